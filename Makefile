@@ -1,0 +1,40 @@
+# facecap: two commands on a fresh machine.
+#   make demo   - create .venv (once), render/replay the bundled sample through the graph, write out/
+#   make test   - create .venv (once), run the whole test suite
+PYTHON   ?= python3
+VENV     := .venv
+PY       := $(VENV)/bin/python
+PACKAGES := facecap_common facecap_tracker facecap_geometry facecap_animator facecap_bringup
+STAMP    := $(VENV)/.facecap-installed
+# Everything that changes what the venv must contain.
+DEPS     := requirements/requirements.txt requirements/constraints.txt \
+            $(foreach p,$(PACKAGES),src/$(p)/setup.py)
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test bench sample clean
+
+venv: $(STAMP)
+
+$(STAMP): $(DEPS)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check \
+	    -r requirements/requirements.txt -c requirements/constraints.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+	    $(foreach p,$(PACKAGES),-e src/$(p))
+	touch $@
+
+demo: $(STAMP)
+	$(VENV)/bin/facecap demo --out out
+
+test: $(STAMP)
+	$(PY) -m pytest tests $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	$(PY) bench/frame_hop.py
+
+# Regenerate bags/sample.mcap from the synthetic rig (deterministic for the seed).
+sample: $(STAMP)
+	$(VENV)/bin/facecap sim --preset sample --out out/sample-sim --bag bags/sample.mcap
+
+clean:
+	rm -rf out ros_ws/build ros_ws/install ros_ws/log

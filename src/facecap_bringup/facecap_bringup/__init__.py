@@ -1,0 +1,1 @@
+"""facecap bringup: the ``facecap`` command, launcher, synthetic mirror rig, bags, viewer."""

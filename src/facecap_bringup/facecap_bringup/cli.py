@@ -1,0 +1,47 @@
+"""The ``facecap`` command: one verb per job (see the README's command table).
+
+Each verb lives in its own module exposing ``add_parser(subparsers)``; the parser it registers sets
+``func(args) -> int``. Errors a user can fix are :class:`FacecapError` and print as one line.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from facecap_common.errors import FacecapError
+
+# verb module (facecap_bringup.<name>) for each verb, in help order
+VERB_MODULES = ("sim", "demo", "check_session", "record", "play")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="facecap",
+        description="3D facial motion capture from one camera and two mirrors (ROS 2 Jazzy).")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for name in VERB_MODULES:
+        try:
+            module = importlib.import_module(f"facecap_bringup.verbs.{name}")
+        except ModuleNotFoundError as e:
+            if e.name != f"facecap_bringup.verbs.{name}":
+                raise
+            continue  # verb not built yet
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FacecapError as e:
+        print(f"facecap {args.verb}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

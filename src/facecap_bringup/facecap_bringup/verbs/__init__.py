@@ -1,0 +1,1 @@
+"""One module per ``facecap`` verb; each exposes ``add_parser(subparsers)``."""

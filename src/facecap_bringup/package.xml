@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>facecap_bringup</name>
+  <version>0.1.0</version>
+  <description>facecap command line, launcher, synthetic mirror rig, MCAP recorder/player and rerun viewer.</description>
+  <maintainer email="maintainers@facecap.dev">facecap maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>facecap_common</exec_depend>
+  <exec_depend>facecap_tracker</exec_depend>
+  <exec_depend>facecap_geometry</exec_depend>
+  <exec_depend>facecap_animator</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-rerun</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

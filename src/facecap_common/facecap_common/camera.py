@@ -1,0 +1,117 @@
+"""Camera intrinsics in the ROS ``camera_info`` YAML format (what ``camera_calibration`` writes).
+
+The pinhole + plumb_bob model of OpenCV / Zhang calibration (paper section 4): ``K`` is the 3x3
+camera matrix, ``D`` the distortion coefficients (k1, k2, p1, p2, k3) of raw image pixels.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .errors import SessionError
+
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Intrinsics of the one physical camera; pixel coordinates are raw (distorted)."""
+
+    width: int
+    height: int
+    K: np.ndarray  # (3, 3) float64
+    D: np.ndarray = field(default_factory=lambda: np.zeros(5))  # (n,) float64
+    distortion_model: str = "plumb_bob"
+    name: str = "facecap_camera"
+
+    @classmethod
+    def from_focal(cls, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
+                   D=None, name: str = "facecap_camera") -> "CameraIntrinsics":
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return cls(int(width), int(height), K, np.zeros(5) if D is None else np.asarray(D, float),
+                   "plumb_bob", name)
+
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection matrix of the (unrectified, monocular) camera: [K | 0]."""
+        return np.hstack([self.K, np.zeros((3, 1))])
+
+    def to_camera_info_dict(self) -> dict:
+        """The ROS camera_info YAML mapping."""
+        def mat(a, rows, cols):
+            return {"rows": rows, "cols": cols, "data": [float(v) for v in np.ravel(a)]}
+        return {
+            "image_width": int(self.width),
+            "image_height": int(self.height),
+            "camera_name": self.name,
+            "camera_matrix": mat(self.K, 3, 3),
+            "distortion_model": self.distortion_model,
+            "distortion_coefficients": mat(self.D, 1, len(self.D)),
+            "rectification_matrix": mat(np.eye(3), 3, 3),
+            "projection_matrix": mat(self.P, 3, 4),
+        }
+
+    @classmethod
+    def from_camera_info_dict(cls, d, where: str = "camera_info") -> "CameraIntrinsics":
+        """Parse a ROS camera_info mapping; raises :class:`SessionError` naming the bad key."""
+        if not isinstance(d, dict):
+            raise SessionError(f"{where}: expected a mapping, got {type(d).__name__}")
+
+        def need(key):
+            if key not in d:
+                raise SessionError(f"{where}: missing key '{key}'")
+            return d[key]
+
+        def matrix(key, shape):
+            m = need(key)
+            data = m.get("data") if isinstance(m, dict) else m
+            try:
+                a = np.asarray(data, dtype=float)
+            except (TypeError, ValueError):
+                raise SessionError(f"{where}.{key}: expected numbers") from None
+            if shape is not None and a.size != int(np.prod(shape)):
+                raise SessionError(f"{where}.{key}: expected {int(np.prod(shape))} numbers, "
+                                   f"got {a.size}")
+            if not np.all(np.isfinite(a)):
+                raise SessionError(f"{where}.{key}: values must be finite")
+            return a.reshape(shape) if shape is not None else a.ravel()
+
+        width, height = need("image_width"), need("image_height")
+        for key, v in (("image_width", width), ("image_height", height)):
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise SessionError(f"{where}.{key}: expected a positive integer, got {v!r}")
+        K = matrix("camera_matrix", (3, 3))
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise SessionError(f"{where}.camera_matrix: focal lengths must be positive")
+        model = d.get("distortion_model", "plumb_bob")
+        if model not in DISTORTION_MODELS:
+            raise SessionError(f"{where}.distortion_model: '{model}' is not one of "
+                               f"{', '.join(DISTORTION_MODELS)}")
+        D = matrix("distortion_coefficients", None) if "distortion_coefficients" in d \
+            else np.zeros(5)
+        return cls(width, height, K, D, model, str(d.get("camera_name", "facecap_camera")))
+
+    @classmethod
+    def load(cls, path) -> "CameraIntrinsics":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise SessionError(f"{path}: cannot read camera_info file ({e.strerror})") from None
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise SessionError(f"{path}: not valid YAML ({_yaml_where(e)})") from None
+        return cls.from_camera_info_dict(d, where=str(path))
+
+    def save(self, path) -> None:
+        Path(path).write_text(yaml.safe_dump(self.to_camera_info_dict(), sort_keys=False))
+
+
+def _yaml_where(e: yaml.YAMLError) -> str:
+    mark = getattr(e, "problem_mark", None)
+    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+    return f"line {mark.line + 1}: {problem}" if mark is not None else problem
