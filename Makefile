@@ -21,6 +21,8 @@ $(STAMP): $(DEPS)
 	    -r requirements/requirements.txt -c requirements/constraints.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
 	    $(foreach p,$(PACKAGES),-e src/$(p))
+	@# ament_python puts console scripts in lib/<pkg>/ (for `ros2 run`); link them onto the PATH
+	for f in $(VENV)/lib/facecap_*/*; do ln -sf "$$(realpath $$f)" $(VENV)/bin/; done
 	touch $@
 
 demo: $(STAMP)

@@ -1,60 +1,76 @@
 # facecap session file: everything the graph needs to know about one capture set-up.
-# Load and validate with `facecap check-session FILE` (a malformed file is refused with one line
-# naming the key and the problem). Paths are relative to this file.
+# `facecap check-session FILE` validates it; a malformed file is refused with one line naming
+# the key and the problem. Relative paths are relative to this file. `facecap sim` writes a full
+# one (57 markers) next to its capture; this example is complete but keeps only a few markers.
 facecap_session: 1            # format version (required)
 name: example-rig             # free text, used in logs and recordings
 
-camera:                       # intrinsics of the one physical camera (Zhang calibration, paper 4)
-  camera_info: camera_info.yaml   # a ROS camera_info YAML (what `facecap calibrate` writes) ...
-  # ... or inline instead of camera_info:
-  # width: 720
-  # height: 480
-  # fx: 800.0
-  # fy: 800.0
-  # cx: 359.5
-  # cy: 239.5
-  # distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3
+camera:                       # the one physical camera (Zhang calibration, paper section 4)
+  # Either a ROS camera_info YAML (what `facecap calibrate` / camera_calibration write) ...
+  #   camera_info: camera_info.yaml
+  # ... or the intrinsics inline:
+  width: 720
+  height: 480
+  fx: 800.0
+  fy: 800.0
+  cx: 359.5
+  cy: 239.5
+  distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3 (raw pixels are distorted)
   frame_id: facecap_camera_optical
 
-views:                        # image regions (polygons, pixels) of the front view and the mirrors
-  front:        {polygon: [[240, 0], [480, 0], [480, 480], [240, 480]]}
-  mirror_left:  {polygon: [[0, 0], [240, 0], [240, 480], [0, 480]]}     # mirror on the image left
-  mirror_right: {polygon: [[480, 0], [720, 0], [720, 480], [480, 480]]}
+views:                        # image regions (polygons, pixels) of the front view and mirrors;
+  front:                      # only data inside a view's polygon is used for that view (4.1)
+    polygon: [[250, 0], [470, 0], [470, 480], [250, 480]]
+  mirror_left:                # the mirror seen on the left of the image
+    polygon: [[0, 40], [240, 40], [240, 460], [0, 460]]
+  mirror_right:               # the mirror seen on the right of the image
+    polygon: [[480, 40], [720, 40], [720, 460], [480, 460]]
 
-markers:                      # every marker: name, face region, colour, first-frame positions
+markers:                      # every marker: name, region, colour, first-frame positions
   - name: lip_contour_00
-    region: upper_lip         # jaw, lower_mouth, lower_lip, upper_lip, upper_mouth, left_cheek,
-                              # right_cheek, nose, left_eye, right_eye, forehead (paper fig. 8),
-                              # or ear / ruler for markers that are not face feature points
-    colour: "#d02020"         # RGB of the dot (tracker templates start from the first frame)
-    initial:                  # pixel position in each view where it is visible in frame 0
-      front: [352.0, 301.5]
+    region: upper_lip         # one of the 11 face regions (paper fig. 8): jaw, lower_mouth,
+                              # lower_lip, upper_lip, upper_mouth, left_cheek, right_cheek, nose,
+                              # left_eye, right_eye, forehead; or ear / ruler (not feature points)
+    colour: "#d02020"         # RGB of the dot, '#rrggbb' or [r, g, b]
+    initial:                  # h_i(0): pixel position in each view where it is visible in
+      front: [352.0, 301.5]   # frame 0 (paper 3.2 step 1; the user clicks these)
       mirror_left: [171.2, 298.0]
-  - name: ear_l_upper
-    region: ear
-    colour: "#20a040"
-    initial: {front: [260.0, 230.0], mirror_left: [120.0, 231.0]}
-  # ...
+  - name: lip_contour_05
+    region: lower_lip
+    colour: "#2040d0"
+    initial: {front: [361.0, 322.0], mirror_right: [560.4, 318.9]}
+  - {name: ear_l_upper, region: ear, colour: "#20a040", initial: {front: [262.0, 228.0], mirror_left: [118.0, 226.0]}}
+  - {name: ear_l_lower, region: ear, colour: "#d0c020", initial: {front: [265.0, 262.0], mirror_left: [121.0, 262.5]}}
+  - {name: ear_r_upper, region: ear, colour: "#20a040", initial: {front: [457.0, 228.0], mirror_right: [601.0, 226.0]}}
+  - {name: ear_r_lower, region: ear, colour: "#d0c020", initial: {front: [454.0, 262.0], mirror_right: [598.0, 262.5]}}
+  - {name: ruler_left, region: ruler, colour: "#d020d0", initial: {front: [330.0, 420.0], mirror_left: [200.0, 418.0]}}
+  - {name: ruler_centre, region: ruler, colour: "#20a040", initial: {front: [360.0, 421.0]}}
 
 head:
-  rigid_markers: [ear_l_upper, ear_l_lower, ear_r_upper, ear_r_lower]   # >= 3, paper 4.2
+  rigid_markers: [ear_l_upper, ear_l_lower, ear_r_upper, ear_r_lower]   # >= 3 (paper 4.2)
 
-rulers:                       # reference ruler(s): two markers and their true distance (paper 4.1)
+rulers:                       # reference rulers: two markers and their true distance (paper 4.1)
   - {markers: [ruler_left, ruler_centre], length_mm: 40.0}
 
-source:                       # default frame source (overridable on the command line)
-  uri: capture.mkv            # /dev/video0, 0, a video file, an image folder or an .mcap bag
-  rate: realtime              # realtime | max | a number in Hz
+source:                       # default frame source; frame_source parameters override it
+  uri: capture.mkv            # /dev/video0, 0 (device index), a video file, an image folder,
+                              # or an .mcap bag with /facecap/image_raw[/compressed]
+  rate: realtime              # realtime | max | frames per second
   loop: false
   start_frame: 0
 
-tracker:                      # paper section 3 (defaults shown)
+tracker:                      # adaptive Kalman tracking, paper section 3.2 (defaults shown)
   search_window_px: 15        # half-size of the search window around the prediction
   template_px: 7              # half-size of a marker's RGB template
-  sigma_base_px: 0.5          # sigma_base: base measurement standard deviation (pixels)
-  alpha: 4.0                  # weight of the correlation cost in the measurement variance
-  velocity_sigma_px: 2.0      # sigma_v: process noise on velocity per frame (pixels)
+  sigma_base_px: 0.5          # sigma_base: base measurement standard deviation
+  alpha: 4.0                  # weight of the correlation cost: sigma^2 = sigma_base^2 + alpha*Cost
+  velocity_sigma_px: 2.0      # sigma_v: process noise of the velocity per frame
   lost_cost: 0.6              # cost above which a measurement is treated as an occlusion
 
-reconstruction: {}            # paper section 4 parameters (defaults)
-animation: {}                 # paper section 5 parameters (defaults)
+reconstruction:               # paper sections 4.1-4.2 (defaults shown)
+  plane_frames: 30            # frames at the start used to estimate the mirror planes
+  max_residual_px: 3.0        # reprojection residual above which a 3D point is dropped
+
+animation:                    # paper section 5 (defaults shown)
+  rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0)
+  blink_period_s: 2.5         # mean interval of the random eyelid blinks

@@ -122,6 +122,8 @@ def ros_node(domain_id):
 def console_script(name: str) -> Path:
     """Path of a console script installed in the venv (``make venv``)."""
     path = BIN / name
+    if not path.exists():  # ament_python installs console scripts in lib/<package>/
+        path = next(Path(sys.prefix, "lib").glob(f"facecap_*/{name}"), path)
     if not path.exists():
         pytest.fail(f"console script '{name}' is not installed in {BIN}: run `make venv`")
     return path

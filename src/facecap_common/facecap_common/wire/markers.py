@@ -19,9 +19,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
 from .pointcloud import cloud_to_points, points_to_cloud
-
-VIEWS = ("front", "mirror_left", "mirror_right")
 
 
 class MarkerStatus(IntEnum):

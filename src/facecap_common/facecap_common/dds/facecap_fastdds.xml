@@ -1,0 +1,38 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  facecap's default Fast DDS participant profile (loaded by facecap_common.dds.ensure_dds_profile).
+
+  The built-in shared-memory transport has ~0.5 MB segments: 720x480 and 1080p bgr8 frames
+  overflow them (best-effort loses most frames, reliable retries and stalls). This profile gives
+  shared memory 64 MiB segments and a 16 MiB message size, and keeps UDPv4 so nodes on other
+  hosts are still discovered and reached. See docs/transport.md for the measurements.
+
+  Opt out: FACECAP_DDS_PROFILE=default (Fast DDS defaults), or point FACECAP_DDS_PROFILE /
+  FASTRTPS_DEFAULT_PROFILES_FILE at your own file.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>facecap_shm</transport_id>
+        <type>SHM</type>
+        <segment_size>67108864</segment_size>
+        <maxMessageSize>16777216</maxMessageSize>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>facecap_udp</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+
+    <participant profile_name="facecap_participant" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>facecap_shm</transport_id>
+          <transport_id>facecap_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
