@@ -1,0 +1,126 @@
+"""Start facecap nodes as separate processes and always reap them (``launch`` is not on PyPI).
+
+Each node runs as ``python -m <module> --ros-args --params-file <yaml>`` in its own process group,
+with parameters written as a standard ``ros__parameters`` file so a user can rerun any node by
+hand with the same file. The graph gets its own ``ROS_DOMAIN_ID`` unless one is set.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from facecap_common.errors import FacecapError
+
+
+@dataclass
+class NodeSpec:
+    name: str                      #: node name (also the log and params file name)
+    module: str                    #: python module with a ``main()``
+    parameters: dict = field(default_factory=dict)
+    namespace: str = "/facecap"
+
+
+class GraphError(FacecapError):
+    """A node of the graph failed to start or exited with an error."""
+
+
+class Graph:
+    """Processes of one node graph; a context manager that kills whatever is left on exit."""
+
+    def __init__(self, run_dir: Path, *, domain_id: int | None = None):
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.env = dict(os.environ)
+        if domain_id is not None:
+            self.env["ROS_DOMAIN_ID"] = str(domain_id)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env["PYTHONUNBUFFERED"] = "1"
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, object] = {}
+
+    def start(self, spec: NodeSpec) -> subprocess.Popen:
+        params = self.run_dir / f"{spec.name}.params.yaml"
+        params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}},
+                                         sort_keys=False))
+        log = open(self.run_dir / f"{spec.name}.log", "w")
+        self._logs[spec.name] = log
+        cmd = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
+               "-r", f"__ns:={spec.namespace}", "--params-file", str(params)]
+        p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+        self.procs[spec.name] = p
+        return p
+
+    def wait(self, name: str, timeout: float) -> int:
+        """Wait for a node to exit by itself; raises :class:`GraphError` on timeout or failure."""
+        p = self.procs[name]
+        try:
+            rc = p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise GraphError(f"node '{name}' did not finish within {timeout:.0f} s "
+                             f"(log: {self.run_dir / (name + '.log')})") from None
+        if rc != 0:
+            raise GraphError(f"node '{name}' exited with code {rc}: {self.last_line(name)}")
+        return rc
+
+    def stop(self, name: str, timeout: float = 10.0) -> int:
+        """SIGINT (a clean shutdown, e.g. the recorder closes its file), then SIGKILL."""
+        p = self.procs[name]
+        if p.poll() is None:
+            _signal(p, signal.SIGINT)
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                _signal(p, signal.SIGKILL)
+                p.wait()
+        return p.returncode
+
+    def alive(self, name: str) -> bool:
+        return self.procs[name].poll() is None
+
+    def last_line(self, name: str) -> str:
+        self._logs[name].flush()
+        lines = (self.run_dir / f"{name}.log").read_text(errors="replace").strip().splitlines()
+        return lines[-1] if lines else "(no output)"
+
+    def close(self) -> None:
+        for name in list(self.procs):
+            self.stop(name, timeout=5.0)
+        for log in self._logs.values():
+            log.close()
+
+    def __enter__(self) -> "Graph":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
+
+
+def private_domain_id() -> int:
+    """A domain id for a self-contained run (demo, process) unless the user chose one."""
+    if "ROS_DOMAIN_ID" in os.environ:
+        return int(os.environ["ROS_DOMAIN_ID"])
+    return 101 + os.getpid() % 100
+
+
+def _signal(p: subprocess.Popen, sig) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except ProcessLookupError:
+        pass
