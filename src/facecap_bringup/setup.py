@@ -19,6 +19,8 @@ setup(
     entry_points={
         "console_scripts": [
             "facecap = facecap_bringup.cli:main",
+            "recorder = facecap_bringup.recorder_node:main",
+            "player = facecap_bringup.player_node:main",
         ],
     },
 )

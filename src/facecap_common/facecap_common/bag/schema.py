@@ -30,7 +30,7 @@ _TYPE = re.compile(rf"^({_NAME})/(?:({_NAME})/)?({_NAME})$")
 
 
 def split_type_name(type_name: str) -> tuple[str, str, str]:
-    """``'sensor_msgs/msg/Image'`` or ``'sensor_msgs/Image'`` -> ``('sensor_msgs', 'msg', 'Image')``."""
+    """``'sensor_msgs/msg/Image'`` (or ``'sensor_msgs/Image'``) -> its three parts."""
     m = _TYPE.match(type_name)
     if m is None:
         raise BagError(f"'{type_name}' is not a ROS message type name (expected pkg/msg/Type)")
