@@ -1,0 +1,242 @@
+"""``frame_source``: publishes a camera, video file, image folder or bag as ``image_raw``.
+
+Topics (relative, default namespace ``/facecap``): ``image_raw`` (sensor_msgs/Image bgr8),
+``camera_info`` (every frame, same stamp), optionally ``image_raw/compressed`` (jpeg), and
+``/diagnostics`` at 1 Hz. Header stamps: the acquisition time for a device, the publish time for a
+file, folder or bag (so downstream latency can be measured from the stamp).
+
+A worker thread reads, paces (absolute deadlines, :class:`~facecap_tracker.sources.Pacer`) and
+publishes; the executor only serves discovery, parameters and the diagnostics timer. At the end of
+a non-looping source the node logs a summary and the process exits 0.
+
+    frame_source --ros-args -p source:=capture.mkv -p rate:=30.0 -p camera_info_url:=cam.yaml
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+from facecap_common import topics
+from facecap_common.camera import CameraIntrinsics
+from facecap_common.errors import FacecapError, SessionError
+from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.wire.camera_info import camera_info_to_msg
+from facecap_common.wire.header import header
+from facecap_common.wire.image import compressed_to_msg, image_to_msg
+
+from .sources import Pacer, open_source, parse_rate
+
+NODE_NAME = "frame_source"
+
+
+@dataclass(frozen=True)
+class SessionParam:
+    session: str = param("", "Session YAML; its `source` and `camera` sections give the defaults "
+                             "of the parameters below. Optional.")
+
+
+@dataclass(frozen=True)
+class FrameSourceParams:
+    source: str = param("", "Frame source: /dev/videoN or an index, a video file, an image "
+                            "folder or an .mcap bag (default: the session's source.uri).")
+    rate: str = param("realtime", "realtime (the source's fps, or the recorded stamps of a bag), "
+                                  "max, or a rate in Hz.")
+    loop: bool = param(False, "Start again at start_frame at the end of a file, folder or bag.")
+    start_frame: int = param(0, "First frame of a file, folder or bag.")
+    max_frames: int = param(0, "Stop after this many frames (0: all).")
+    width: int = param(0, "Device frame width to request (0: the device's default).")
+    height: int = param(0, "Device frame height to request (0: the device's default).")
+    fps: float = param(0.0, "Device frame rate to request; nominal rate of an image folder "
+                            "(0: device default / 30 Hz).")
+    fourcc: str = param("", "Device pixel format to request, e.g. MJPG or YUYV (empty: default).")
+    camera_info_url: str = param("", "camera_info YAML (path or file:// URL). Default: the "
+                                     "session's camera; without either no camera_info is sent.")
+    frame_id: str = param(topics.CAMERA_FRAME, "frame_id of image_raw and camera_info.")
+    publish_compressed: bool = param(False, "Also publish image_raw/compressed (jpeg).")
+    jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).")
+    wait_for_subscribers: int = param(0, "Hold the first frame until image_raw has this many "
+                                         "subscribers (0: do not wait).")
+    wait_for_subscribers_timeout: float = param(30.0, "Seconds to wait for those subscribers "
+                                                      "before giving up with an error.")
+
+
+class FrameSourceNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME, namespace=topics.NAMESPACE)
+        self.done = Future()
+        session_path = declare_parameters(self, SessionParam()).session
+        defaults, camera = _session_defaults(session_path)
+        p = self.params = declare_parameters(self, defaults)
+        self.rate = _checked(parse_rate, p.rate)
+        if p.max_frames < 0:
+            raise FacecapError(f"parameter 'max_frames': must be >= 0, got {p.max_frames}")
+        if not 1 <= p.jpeg_quality <= 100:
+            raise FacecapError(f"parameter 'jpeg_quality': must be in 1..100, got {p.jpeg_quality}")
+        if p.camera_info_url:
+            camera = _load_camera_info(p.camera_info_url)
+        self.camera: CameraIntrinsics | None = camera
+
+        self.src = open_source(p.source, width=p.width, height=p.height, fps=p.fps,
+                               fourcc=p.fourcc, start_frame=p.start_frame, loop=p.loop)
+        for note in self.src.notes:
+            self.get_logger().warning(note)
+
+        self.pub_image = self.create_publisher(Image, topics.IMAGE_RAW, topics.IMAGE_QOS)
+        self.pub_info = (self.create_publisher(CameraInfo, topics.CAMERA_INFO, topics.LATCHED_QOS)
+                         if camera is not None else None)
+        self.pub_compressed = (self.create_publisher(CompressedImage, topics.IMAGE_COMPRESSED,
+                                                     topics.IMAGE_QOS)
+                               if p.publish_compressed else None)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        if camera is None:
+            self.get_logger().warning("no camera_info_url and no session camera: camera_info "
+                                      "is not published")
+        self.published = 0
+        self._window = (time.monotonic(), 0)
+        self._pacer: Pacer | None = None
+        self._stop = threading.Event()
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f"{self.src.name}: {self.src.frame_count or 'unknown'} frames, "
+                               f"rate {self.rate}, publishing {self.pub_image.topic_name}")
+        self._worker = threading.Thread(target=self._run, name="frame_source", daemon=True)
+        self._worker.start()
+
+    # -- the worker ----------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._wait_for_subscribers()
+            self._publish_all()
+        except FacecapError as e:
+            self._finish(error=e)
+        except Exception as e:  # noqa: BLE001 - after shutdown rclpy raises from publish()
+            self._finish(error=None if self._stop.is_set() else e)
+        else:
+            self._finish()
+
+    def _wait_for_subscribers(self) -> None:
+        want, timeout = self.params.wait_for_subscribers, self.params.wait_for_subscribers_timeout
+        if want <= 0:
+            return
+        deadline = time.monotonic() + timeout
+        while self.pub_image.get_subscription_count() < want:
+            if self._stop.wait(0.02):
+                return
+            if time.monotonic() > deadline:
+                raise FacecapError(f"{self.pub_image.topic_name}: fewer than {want} "
+                                   f"subscriber(s) after {timeout:g} s "
+                                   f"(parameter wait_for_subscribers)")
+
+    def _publish_all(self) -> None:
+        p, src = self.params, self.src
+        pacer = self._pacer = Pacer.for_source(self.rate, src, sleep=self._stop.wait)
+        clock = self.get_clock()
+        self._t_first = None
+        size_checked = False
+        while not self._stop.is_set() and not (p.max_frames and self.published >= p.max_frames):
+            frame = src.read()
+            if frame is None:
+                break
+            if not size_checked and self.camera is not None:
+                size_checked = True
+                h, w = frame.image.shape[:2]
+                if (w, h) != (self.camera.width, self.camera.height):
+                    self.get_logger().warning(f"frames are {w}x{h} but camera_info is "
+                                              f"{self.camera.width}x{self.camera.height}")
+            hdr = header(0, p.frame_id)
+            image_msg = image_to_msg(frame.image, hdr)   # packed before the deadline
+            pacer.wait(frame)
+            if self._stop.is_set():
+                break
+            stamp = frame.stamp_ns if src.live and frame.stamp_ns else clock.now().nanoseconds
+            hdr = header(stamp, p.frame_id)
+            image_msg.header = hdr
+            self.pub_image.publish(image_msg)
+            if self.pub_info is not None:
+                self.pub_info.publish(camera_info_to_msg(self.camera, hdr))
+            if self.pub_compressed is not None:
+                self.pub_compressed.publish(compressed_to_msg(frame.image, hdr,
+                                                              quality=p.jpeg_quality))
+            self.published += 1
+            if self._t_first is None:
+                self._t_first = time.monotonic()
+        if not self._stop.is_set():
+            elapsed = time.monotonic() - (self._t_first or time.monotonic())
+            mean = (self.published - 1) / elapsed if elapsed > 0 else 0.0
+            self.get_logger().info(f"{src.name}: end of source, published {self.published} "
+                                   f"frames in {elapsed:.2f} s (mean {mean:.2f} Hz, "
+                                   f"{pacer.late} late)")
+
+    def _finish(self, error: BaseException | None = None) -> None:
+        if not self.done.done():
+            if error is None:
+                self.done.set_result(0)
+            else:
+                self.done.set_exception(error)
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        t_prev, n_prev = self._window
+        now, n = time.monotonic(), self.published
+        self._window = (now, n)
+        rate = (n - n_prev) / (now - t_prev) if now > t_prev else 0.0
+        late = self._pacer.late if self._pacer is not None else 0
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=f"{self.get_fully_qualified_name()}: frame source",
+            message=f"{rate:.1f} Hz", hardware_id=str(self.src.name),
+            values=[KeyValue(key=k, value=str(v)) for k, v in (
+                ("source", self.src.name), ("frames_published", n), ("rate_hz", f"{rate:.2f}"),
+                ("late_frames", late), ("target_rate", self.rate))])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+    def destroy_node(self):
+        self._stop.set()
+        if self._worker.is_alive():
+            self._worker.join(timeout=2.0)
+        self.src.close()
+        return super().destroy_node()
+
+
+def _checked(fn, value, name: str = "rate"):
+    try:
+        return fn(value)
+    except FacecapError as e:
+        problem = str(e).split(": ", 1)[-1]
+        raise FacecapError(f"parameter '{name}': {problem}") from None
+
+
+def _session_defaults(session_path: str):
+    """Parameter defaults (and the camera) from the session file, if one is given."""
+    defaults = FrameSourceParams()
+    if not session_path:
+        return defaults, None
+    from facecap_common.session import load_session
+    s = load_session(session_path)
+    return replace(defaults, source=s.source.uri or "", rate=str(s.source.rate),
+                   loop=s.source.loop, start_frame=s.source.start_frame,
+                   frame_id=s.camera_frame_id or topics.CAMERA_FRAME), s.camera
+
+
+def _load_camera_info(url: str) -> CameraIntrinsics:
+    if url.startswith("file://"):
+        url = url[len("file://"):]
+    elif "://" in url:
+        raise SessionError(f"camera_info_url {url!r}: only paths and file:// URLs are supported")
+    return CameraIntrinsics.load(Path(url).expanduser())
+
+
+def main(args=None):
+    sys.exit(run_node(FrameSourceNode, args, name=NODE_NAME))
+
+
+if __name__ == "__main__":
+    main()
