@@ -62,8 +62,9 @@ class FrameSourceParams:
     frame_id: str = param(topics.CAMERA_FRAME, "frame_id of image_raw and camera_info.")
     publish_compressed: bool = param(False, "Also publish image_raw/compressed (jpeg).")
     jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).")
-    wait_for_subscribers: int = param(0, "Hold the first frame until image_raw has this many "
-                                         "subscribers (0: do not wait).")
+    wait_for_subscribers: int = param(0, "Hold the first frame until the image topics "
+                                         "(image_raw and image_raw/compressed together) have "
+                                         "this many subscribers (0: do not wait).")
     wait_for_subscribers_timeout: float = param(30.0, "Seconds to wait for those subscribers "
                                                       "before giving up with an error.")
 
@@ -126,13 +127,18 @@ class FrameSourceNode(Node):
         if want <= 0:
             return
         deadline = time.monotonic() + timeout
-        while self.pub_image.get_subscription_count() < want:
+        while self._image_subscribers() < want:
             if self._stop.wait(0.02):
                 return
             if time.monotonic() > deadline:
                 raise FacecapError(f"{self.pub_image.topic_name}: fewer than {want} "
                                    f"subscriber(s) after {timeout:g} s "
                                    f"(parameter wait_for_subscribers)")
+
+    def _image_subscribers(self) -> int:
+        """Subscribers of the frames: image_raw plus image_raw/compressed (e.g. a recorder)."""
+        n = self.pub_image.get_subscription_count()
+        return n + (self.pub_compressed.get_subscription_count() if self.pub_compressed else 0)
 
     def _publish_all(self) -> None:
         p, src = self.params, self.src

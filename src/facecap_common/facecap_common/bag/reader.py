@@ -211,12 +211,12 @@ class BagReader:
                     raise self._error(f"topic '{channel.topic}' is encoded as "
                                       f"'{channel.message_encoding}', not cdr")
         types = {cid: self._type_of(c) for cid, c in self._channels.items()}
-        end = None if end_ns is None else int(end_ns) + 1  # mcap's end_time is exclusive
         try:
             with self._open() as f:
                 reader = SeekingReader(f, validate_crcs=True)
                 for _schema, channel, message in reader.iter_messages(
-                        topics=selected, start_time=start_ns, end_time=end, log_time_order=True):
+                        topics=selected, starting_at=start_ns, ending_at=end_ns,
+                        log_time_order=True):
                     yield RawBagMessage(channel.topic, types[channel.id], message.data,
                                         int(message.log_time), int(message.publish_time))
         except OSError as e:
