@@ -1,0 +1,70 @@
+"""The synthetic capture as an MCAP bag: images, camera_info and ground truth, per frame.
+
+Topics (absolute, the ``/facecap`` namespace; layouts from :mod:`facecap_common.wire`):
+    /facecap/image_raw/compressed         sensor_msgs/CompressedImage (jpeg)
+    /facecap/camera_info                  sensor_msgs/CameraInfo
+    /facecap/ground_truth/markers_3d      PointCloud2, metres, camera optical frame
+    /facecap/ground_truth/head_pose       PoseStamped, head frame in the camera frame, metres
+    /facecap/ground_truth/markers_2d      PointCloud2, one point per marker per view; status
+                                          MEASURED where visible, LOST elsewhere
+All messages of a frame carry the frame stamp as header stamp, log time and publish time.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from facecap_common import topics
+from facecap_common.bag import BagWriter
+from facecap_common.wire.camera_info import camera_info_to_msg
+from facecap_common.wire.header import header
+from facecap_common.wire.image import compressed_to_msg
+from facecap_common.wire.markers import (MarkerStatus, markers_2d_array, markers_2d_to_msg,
+                                         markers_3d_array, markers_3d_to_msg)
+from facecap_common.wire.pose import pose_to_msg
+
+
+def _topic(name: str) -> str:
+    return f"{topics.NAMESPACE}/{name}"
+
+
+class TruthBagWriter:
+    """Writes one frame at a time (see :meth:`write_frame`); call :meth:`close` at the end."""
+
+    def __init__(self, path, rig, jpeg_quality: int = 85):
+        self.rig = rig
+        self.quality = int(jpeg_quality)
+        self._bag = BagWriter(path)
+        n = rig.n_markers
+        self._m3 = markers_3d_array(n)
+        self._m3["marker"] = np.arange(n)
+        self._m2 = markers_2d_array(3 * n)
+        self._m2["marker"] = np.tile(np.arange(n), 3)
+        self._m2["view"] = np.repeat(np.arange(3), n)
+
+    def write_frame(self, stamp_ns: int, image: np.ndarray, truth) -> None:
+        """Record the frame's image (H, W, 3) uint8 BGR and its :class:`~.capture.FrameTruth`."""
+        cam = topics.CAMERA_FRAME
+        w = self._bag.write
+        w(_topic(topics.IMAGE_COMPRESSED),
+          compressed_to_msg(image, header(stamp_ns, cam), "jpeg", self.quality),
+          stamp_ns, stamp_ns, topics.IMAGE_QOS)
+        w(_topic(topics.CAMERA_INFO), camera_info_to_msg(self.rig.camera, header(stamp_ns, cam)),
+          stamp_ns, stamp_ns, topics.LATCHED_QOS)
+        m3 = self._m3.copy()
+        X = np.asarray(truth.X) / 1000.0
+        m3["x"], m3["y"], m3["z"] = X[:, 0], X[:, 1], X[:, 2]
+        w(_topic(topics.GT_MARKERS_3D), markers_3d_to_msg(m3, header(stamp_ns, cam)),
+          stamp_ns, stamp_ns, topics.DATA_QOS)
+        w(_topic(topics.GT_HEAD_POSE),
+          pose_to_msg(truth.R, np.asarray(truth.t) / 1000.0, header(stamp_ns, cam)),
+          stamp_ns, stamp_ns, topics.DATA_QOS)
+        m2 = self._m2.copy()
+        uv = np.asarray(truth.uv).reshape(-1, 2)
+        m2["x"], m2["y"] = uv[:, 0], uv[:, 1]
+        m2["status"] = np.where(np.asarray(truth.visible).ravel(), MarkerStatus.MEASURED,
+                                MarkerStatus.LOST)
+        w(_topic(topics.GT_MARKERS_2D), markers_2d_to_msg(m2, header(stamp_ns, cam)),
+          stamp_ns, stamp_ns, topics.DATA_QOS)
+
+    def close(self) -> None:
+        self._bag.close()

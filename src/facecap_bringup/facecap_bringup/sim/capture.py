@@ -1,0 +1,293 @@
+"""Orchestration of a synthetic capture and its output files.
+
+``simulate(cfg, out_dir)`` writes, in ``out_dir``:
+
+- ``capture.mkv``      the video (FFV1, lossless: the artefacts are the configured ones only)
+- ``session.yaml``     the session file a user would write for it (docs/session.example.yaml),
+                       with initial marker positions carrying a small user click error
+- ``camera_info.yaml`` the intrinsics (ROS camera_info YAML)
+- ``ground_truth.npz`` per-frame truth, see :data:`GROUND_TRUTH_ARRAYS`
+- ``markers_3d.csv``   ``frame,stamp_ns,marker,x_mm,y_mm,z_mm`` (camera optical frame), the
+                       format of ``facecap process`` so the two can be diffed
+and optionally an image folder (PNG per frame) and an MCAP bag (:mod:`.bag`).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from facecap_common.errors import FacecapError
+from facecap_common.topics import CAMERA_FRAME
+from facecap_common.wire.markers import VIEWS
+
+from . import artefacts
+from .config import SimConfig
+from .motion import ACTIONS, make_motion
+from .render import render
+from .rig import Rig, build_rig
+from .scene import Scene, make_scene
+from .truth import views_truth
+
+STAMP0_NS = 1_767_225_600 * 1_000_000_000      # 2026-01-01T00:00:00Z: first frame stamp
+VIDEO_NAME = "capture.mkv"
+VIDEO_FOURCC = "FFV1"
+
+GROUND_TRUTH_ARRAYS = {
+    "frame": "(F,) int64 frame index",
+    "stamps_ns": "(F,) int64 frame stamps (ns); with interlace, the even field's instant",
+    "field_offset_ns": "() int64 delay of the odd rows (0 without interlace)",
+    "markers_3d_m": "(F, N, 3) float64 marker positions, camera optical frame, metres",
+    "head_R": "(F, 3, 3) float64 head pose rotation, head frame -> camera frame",
+    "head_t_m": "(F, 3) float64 head pose translation (metres); frame 0: R = I",
+    "uv": "(F, 3, N, 2) float64 raw (distorted) pixel position per view (VIEWS order)",
+    "visible": "(F, 3, N) bool visible in that view",
+    "occluded": "(F, 3, N) bool hidden by the occlusion artefact (finger) in that view",
+    "glare": "(F, 3, N) bool under the specular glare core (still counted visible)",
+    "facial_weights": "(F, 4) float64 weights of ACTIONS (jaw_open, lip_round, smile, brow)",
+    "facial_displacement_mm": "(F, N, 3) float64 facial motion in the head frame (mm)",
+    "neutral_head_mm": "(N, 3) float64 neutral marker positions in the head frame (mm)",
+    "mirror_planes": "(2, 4) float64 (a, b, c, d): u . x = d, |u| = 1, c < 0, d in metres; "
+                     "rows mirror_left, mirror_right",
+    "K": "(3, 3) float64 camera matrix", "D": "(5,) float64 plumb_bob distortion",
+    "image_size": "(2,) int64 width, height",
+    "marker_names": "(N,) str", "marker_regions": "(N,) str", "views": "(3,) str",
+    "actions": "(4,) str", "fps": "() float64",
+}
+
+
+class SimError(FacecapError):
+    """The synthetic capture cannot be written (bad option or output path)."""
+
+
+@dataclass
+class FrameTruth:
+    """Ground truth of one frame: X (N, 3) mm camera frame, R (3, 3), t (3,) mm, uv (3, N, 2),
+    visible / occluded / glare (3, N) bool, weights (4,), displacement (N_head, 3) mm."""
+
+    X: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    uv: np.ndarray
+    visible: np.ndarray
+    occluded: np.ndarray
+    glare: np.ndarray
+    weights: np.ndarray
+    displacement: np.ndarray
+
+
+class Simulator:
+    """Renders the frames of one capture configuration (pure numpy/OpenCV)."""
+
+    def __init__(self, cfg: SimConfig):
+        self.cfg = cfg
+        self.rig: Rig = build_rig(cfg.rig, distortion=cfg.distortion)
+        self.motion = make_motion(self.rig.head, cfg.motion, self.rig.head_origin, cfg.seed)
+        head = self.rig.head
+        lips = np.array([g in ("lip_contour", "lip_surface") for g in head.groups])
+        self.mouth_centre = head.neutral[lips].mean(axis=0)
+        fps = cfg.motion.fps
+        self.fps = fps
+        face = np.array([g != "ear" for g in head.groups])
+        X0 = head.neutral[face] + self.rig.head_origin
+        uv0 = self.rig.project(X0)
+        self._face_px = uv0.mean(axis=0)
+        self._face_radius_px = float(np.linalg.norm(uv0 - self._face_px, axis=1).max())
+
+    def stamp_ns(self, frame: int) -> int:
+        return STAMP0_NS + int(round(frame * 1e9 / self.fps))
+
+    def scene(self, frame: float, occluder: bool = True) -> Scene:
+        """The scene at (possibly fractional) frame index ``frame``."""
+        t_s = frame / self.fps
+        R, t = self.motion.pose(t_s)
+        occ = artefacts.finger(self.cfg.artefacts, frame, self.fps, self.mouth_centre, R, t) \
+            if occluder else ()
+        return make_scene(self.rig, R, t, self.motion.displacement(t_s), occ)
+
+    def truth(self, frame: int) -> FrameTruth:
+        sc = self.scene(frame)
+        uv, vis = views_truth(sc, self.rig)
+        occluded = np.zeros_like(vis)
+        if sc.occluders:
+            _, vis_clear = views_truth(self.scene(frame, occluder=False), self.rig)
+            occluded = vis_clear & ~vis
+        glare = np.zeros_like(vis)
+        if self.cfg.artefacts.glare:
+            c = self._glare_centre(frame)
+            glare[0] = np.linalg.norm(uv[0] - c, axis=1) <= self.cfg.artefacts.glare_radius_px
+        t_s = frame / self.fps
+        return FrameTruth(sc.markers, sc.R, sc.t, uv, vis, occluded, glare,
+                          self.motion.weights(t_s), self.motion.displacement(t_s))
+
+    def _glare_centre(self, frame: int) -> np.ndarray:
+        return artefacts.glare_centre(self.cfg.artefacts, frame, self.fps, self.cfg.seed,
+                                      self._face_px, self._face_radius_px)
+
+    def image(self, frame: int) -> np.ndarray:
+        """The camera image (H, W, 3) uint8 BGR of frame ``frame``, artefacts applied."""
+        a = self.cfg.artefacts
+        if a.interlace:
+            img = artefacts.interlace(render(self.scene(frame), self.rig, rows=slice(0, None, 2)),
+                                      render(self.scene(frame + 0.5), self.rig,
+                                             rows=slice(1, None, 2)))
+        else:
+            img = render(self.scene(frame), self.rig)
+        if a.glare:
+            img = artefacts.add_glare(img, self._glare_centre(frame), a.glare_radius_px)
+        u8 = np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
+        if a.noise:
+            u8 = artefacts.add_noise(u8, a.noise_sigma_dn, self.cfg.seed, frame)
+        if a.jpeg:
+            u8 = artefacts.jpeg_roundtrip(u8, a.jpeg_quality)
+        return u8
+
+
+def _hex(bgr) -> str:
+    b, g, r = (int(v) for v in bgr)
+    return f"#{r:02x}{g:02x}{b:02x}"
+
+
+def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str) -> dict:
+    """The session file for the capture (docs/session.example.yaml), with the initial positions
+    a user would click in frame 0: the truth plus ``click_sigma_px`` Gaussian error."""
+    rig = sim.rig
+    rng = np.random.default_rng([sim.cfg.seed, 0x636c69])       # click stream ("cli")
+    markers = []
+    for i, name in enumerate(rig.marker_names):
+        initial = {}
+        for v, view in enumerate(VIEWS):
+            if truth0.visible[v, i]:
+                uv = truth0.uv[v, i] + rng.normal(0, rig.cfg.click_sigma_px, 2)
+                initial[view] = [round(float(uv[0]), 1), round(float(uv[1]), 1)]
+        markers.append({"name": name, "region": rig.marker_regions[i],
+                        "colour": _hex(rig.marker_colours[i]), "initial": initial})
+    polys = rig.view_polygons()
+    return {
+        "facecap_session": 1,
+        "name": f"sim-seed{sim.cfg.seed}",
+        "camera": {"camera_info": camera_info_name, "frame_id": CAMERA_FRAME},
+        "views": {v: {"polygon": [[float(x), float(y)] for x, y in polys[v]]} for v in VIEWS},
+        "markers": markers,
+        "head": {"rigid_markers": [n for n, r in zip(rig.marker_names, rig.marker_regions)
+                                   if r == "ear"]},
+        "rulers": [{"markers": ["ruler_left", "ruler_centre"],
+                    "length_mm": float(rig.cfg.ruler_spacing_mm)},
+                   {"markers": ["ruler_centre", "ruler_right"],
+                    "length_mm": float(rig.cfg.ruler_spacing_mm)}],
+        "source": {"uri": VIDEO_NAME, "rate": "realtime", "loop": False, "start_frame": 0},
+        "tracker": {},
+        "reconstruction": {},
+        "animation": {},
+    }
+
+
+def save_npz_deterministic(path: Path, arrays: dict) -> None:
+    """Like ``np.savez_compressed`` but with fixed zip timestamps, so equal arrays give equal
+    bytes."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue())
+
+
+def _write_csv(path: Path, stamps, X_mm, names) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["frame", "stamp_ns", "marker", "x_mm", "y_mm", "z_mm"])
+        for i, (stamp, X) in enumerate(zip(stamps, X_mm)):
+            for name, p in zip(names, X):
+                w.writerow([i, stamp, name, f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}"])
+
+
+def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) -> dict:
+    """Render the capture of ``cfg`` and write every output file; returns a summary dict
+    (frames, ms_per_frame, paths)."""
+    if cfg.frames < 1:
+        raise SimError(f"--frames must be at least 1, got {cfg.frames}")
+    if cfg.motion.fps <= 0:
+        raise SimError(f"--fps must be positive, got {cfg.motion.fps}")
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SimError(f"{out}: cannot create output directory ({e.strerror})") from None
+    if frames_dir is not None:
+        frames_dir = Path(frames_dir)
+        frames_dir.mkdir(parents=True, exist_ok=True)
+    sim = Simulator(cfg)
+    rig = sim.rig
+    video_path = out / VIDEO_NAME
+    writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC),
+                             float(sim.fps), (rig.camera.width, rig.camera.height))
+    if not writer.isOpened():
+        raise SimError(f"{video_path}: cannot open an {VIDEO_FOURCC} video writer")
+    bag = None
+    if bag_path is not None:
+        from .bag import TruthBagWriter      # rclpy messages only when a bag is asked for
+        bag = TruthBagWriter(bag_path, rig, cfg.bag_jpeg_quality)
+    truths, stamps, render_s = [], [], 0.0
+    try:
+        for i in range(cfg.frames):
+            t0 = time.perf_counter()
+            img = sim.image(i)
+            render_s += time.perf_counter() - t0
+            tr = sim.truth(i)
+            stamp = sim.stamp_ns(i)
+            writer.write(img)
+            if frames_dir is not None:
+                cv2.imwrite(str(frames_dir / f"frame_{i:06d}.png"), img)
+            if bag is not None:
+                bag.write_frame(stamp, img, tr)
+            truths.append(tr)
+            stamps.append(stamp)
+            if log is not None and (i % 25 == 0 or i == cfg.frames - 1):
+                log(f"frame {i + 1}/{cfg.frames}")
+    finally:
+        writer.release()
+        if bag is not None:
+            bag.close()
+
+    names = rig.marker_names
+    X_mm = np.stack([t.X for t in truths])
+    field_offset = int(round(0.5e9 / sim.fps)) if cfg.artefacts.interlace else 0
+    arrays = {
+        "frame": np.arange(cfg.frames, dtype=np.int64),
+        "stamps_ns": np.array(stamps, np.int64),
+        "field_offset_ns": np.int64(field_offset),
+        "markers_3d_m": X_mm / 1000.0,
+        "head_R": np.stack([t.R for t in truths]),
+        "head_t_m": np.stack([t.t for t in truths]) / 1000.0,
+        "uv": np.stack([t.uv for t in truths]),
+        "visible": np.stack([t.visible for t in truths]),
+        "occluded": np.stack([t.occluded for t in truths]),
+        "glare": np.stack([t.glare for t in truths]),
+        "facial_weights": np.stack([t.weights for t in truths]),
+        "facial_displacement_mm": np.stack([t.displacement for t in truths]),
+        "neutral_head_mm": rig.head.neutral,
+        "mirror_planes": np.array([np.append(m.u, m.d / 1000.0) for m in rig.mirrors]),
+        "K": rig.K, "D": np.asarray(rig.D, float),
+        "image_size": np.array([rig.camera.width, rig.camera.height], np.int64),
+        "marker_names": np.array(names), "marker_regions": np.array(rig.marker_regions),
+        "views": np.array(VIEWS), "actions": np.array(ACTIONS), "fps": np.float64(sim.fps),
+    }
+    save_npz_deterministic(out / "ground_truth.npz", arrays)
+    _write_csv(out / "markers_3d.csv", stamps, X_mm, names)
+    rig.camera.save(out / "camera_info.yaml")
+    session = session_dict(sim, truths[0], "camera_info.yaml")
+    header = (f"# facecap session written by `facecap sim` (seed {cfg.seed}, {cfg.frames} frames)"
+              f"\n# initial positions: ground truth of frame 0 plus a simulated click error\n")
+    (out / "session.yaml").write_text(header + yaml.safe_dump(
+        session, sort_keys=False, default_flow_style=None, width=100))
+    return {"frames": cfg.frames, "ms_per_frame": 1000.0 * render_s / cfg.frames,
+            "out": str(out), "bag": None if bag_path is None else str(bag_path)}

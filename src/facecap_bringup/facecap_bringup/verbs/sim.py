@@ -1,0 +1,71 @@
+"""``facecap sim``: render a synthetic mirror capture (video, session file, ground truth, bag).
+
+    facecap sim --out DIR [--preset default|sample] [--frames N] [--fps F] [--seed S]
+                [--distortion] [--no-noise] [--no-interlace] [--no-jpeg] [--no-glare]
+                [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR]
+
+See :mod:`facecap_bringup.sim` for the rig and :mod:`facecap_bringup.sim.capture` for the files.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from ..sim.capture import SimError, simulate
+from ..sim.config import PRESETS, SimConfig
+
+_ARTEFACTS = ("noise", "interlace", "jpeg", "glare", "occlusion")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "sim", help="render a synthetic mirror capture with ground truth",
+        description="Render the synthetic mirror rig: one camera, two mirrors beside the cheeks, "
+                    "a generic head with the paper's 54 markers and a ruler. Writes capture.mkv, "
+                    "session.yaml, camera_info.yaml, ground_truth.npz and markers_3d.csv to "
+                    "--out; optionally a bag and PNG frames. Deterministic for a seed.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                   help="default: 150-frame demo with all artefacts; sample: a short capture "
+                        "for bags/sample.mcap")
+    p.add_argument("--frames", type=int, help="number of frames (preset: 150 / 75)")
+    p.add_argument("--fps", type=float, help="frame rate (default 30)")
+    p.add_argument("--seed", type=int, help="random seed of motion and artefacts (default 0)")
+    p.add_argument("--distortion", action="store_true",
+                   help="lens distortion (plumb_bob) on the camera")
+    for name in _ARTEFACTS:
+        p.add_argument(f"--no-{name}", action="store_true", help=f"switch {name} off")
+    p.add_argument("--clean", action="store_true", help="switch every artefact off")
+    p.add_argument("--bag", metavar="PATH", help="also write an MCAP bag of images + truth")
+    p.add_argument("--frames-dir", metavar="DIR", help="also write every frame as a PNG")
+    p.set_defaults(func=run)
+    return p
+
+
+def config_from_args(args) -> SimConfig:
+    """The :class:`SimConfig` of the preset with the command-line overrides applied."""
+    cfg = PRESETS[args.preset]
+    if args.frames is not None:
+        if args.frames < 1:
+            raise SimError(f"--frames must be at least 1, got {args.frames}")
+        cfg = replace(cfg, frames=args.frames)
+    if args.fps is not None:
+        if not args.fps > 0:
+            raise SimError(f"--fps must be positive, got {args.fps}")
+        cfg = replace(cfg, motion=replace(cfg.motion, fps=args.fps))
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    if args.distortion:
+        cfg = replace(cfg, distortion=True)
+    art = cfg.artefacts.clean() if args.clean else cfg.artefacts
+    off = {name: False for name in _ARTEFACTS if getattr(args, f"no_{name}")}
+    return replace(cfg, artefacts=replace(art, **off))
+
+
+def run(args) -> int:
+    cfg = config_from_args(args)
+    summary = simulate(cfg, args.out, bag_path=args.bag, frames_dir=args.frames_dir)
+    extra = f", bag {summary['bag']}" if summary["bag"] else ""
+    print(f"facecap sim: {summary['frames']} frames to {summary['out']}{extra} "
+          f"({summary['ms_per_frame']:.0f} ms/frame render)")
+    return 0
