@@ -35,8 +35,12 @@ bench: $(STAMP)
 	$(PY) bench/frame_hop.py
 
 # Regenerate bags/sample.mcap from the synthetic rig (deterministic for the seed).
+# CDR padding makes bag bytes differ between identical renders: replace only on new content.
 sample: $(STAMP)
-	$(VENV)/bin/facecap sim --preset sample --out out/sample-sim --bag bags/sample.mcap
+	$(VENV)/bin/facecap sim --preset sample --out out/sample-sim --bag out/sample-sim/sample.mcap
+	@if [ -f bags/sample.mcap ] && $(PY) -m facecap_common.bag.compare \
+	    out/sample-sim/sample.mcap bags/sample.mcap; then echo "bags/sample.mcap: unchanged"; \
+	else cp out/sample-sim/sample.mcap bags/sample.mcap && echo "bags/sample.mcap: updated"; fi
 
 clean:
 	rm -rf out ros_ws/build ros_ws/install ros_ws/log

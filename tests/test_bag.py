@@ -386,3 +386,23 @@ def test_writer_closes_file_when_body_raises(tmp_path):
             w.write("/t", String(data="kept"), 1)
             raise RuntimeError("boom")
     assert [m.msg.data for m in BagReader(path).messages()] == ["kept"]
+
+
+def test_compare_sees_content_not_serialised_bytes(tmp_path):
+    from geometry_msgs.msg import PoseStamped
+
+    from facecap_common.bag.compare import first_difference, main
+
+    def bag(path, x):
+        with BagWriter(path) as w:
+            for i in range(3):
+                msg = PoseStamped()
+                msg.header.frame_id = "facecap_camera_optical"  # followed by CDR padding
+                msg.pose.position.x = float(x + i)
+                w.write("/facecap/head_pose", msg, log_time_ns=1000 + i)
+        return path
+
+    a, b, c = bag(tmp_path / "a.mcap", 0), bag(tmp_path / "b.mcap", 0), bag(tmp_path / "c.mcap", 1)
+    assert first_difference(a, b) is None and main([str(a), str(b)]) == 0
+    assert first_difference(a, c) == "message 0 on /facecap/head_pose @ 1000: content differs"
+    assert main([str(a), str(c)]) == 1
