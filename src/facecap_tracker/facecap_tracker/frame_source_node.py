@@ -58,7 +58,8 @@ class FrameSourceParams:
                             "(0: device default / 30 Hz).")
     fourcc: str = param("", "Device pixel format to request, e.g. MJPG or YUYV (empty: default).")
     camera_info_url: str = param("", "camera_info YAML (path or file:// URL). Default: the "
-                                     "session's camera; without either no camera_info is sent.")
+                                     "session's camera, else the camera_info recorded in a bag; "
+                                     "without any no camera_info is sent.")
     frame_id: str = param(topics.CAMERA_FRAME, "frame_id of image_raw and camera_info.")
     publish_compressed: bool = param(False, "Also publish image_raw/compressed (jpeg).")
     jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).")
@@ -83,12 +84,15 @@ class FrameSourceNode(Node):
             raise FacecapError(f"parameter 'jpeg_quality': must be in 1..100, got {p.jpeg_quality}")
         if p.camera_info_url:
             camera = _load_camera_info(p.camera_info_url)
-        self.camera: CameraIntrinsics | None = camera
 
         self.src = open_source(p.source, width=p.width, height=p.height, fps=p.fps,
                                fourcc=p.fourcc, start_frame=p.start_frame, loop=p.loop)
         for note in self.src.notes:
             self.get_logger().warning(note)
+        if camera is None and self.src.camera is not None:
+            camera = self.src.camera
+            self.get_logger().info(f"{self.src.name}: camera_info as recorded in the bag")
+        self.camera: CameraIntrinsics | None = camera
 
         self.pub_image = self.create_publisher(Image, topics.IMAGE_RAW, topics.IMAGE_QOS)
         self.pub_info = (self.create_publisher(CameraInfo, topics.CAMERA_INFO, topics.LATCHED_QOS)

@@ -41,6 +41,7 @@ cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 BAG_IMAGE_TOPICS = ("/facecap/image_raw", "/facecap/image_raw/compressed")
+BAG_CAMERA_INFO_TOPIC = "/facecap/camera_info"
 DEFAULT_FPS = 30.0
 
 
@@ -75,6 +76,7 @@ class FrameSource:
         self.fps: float | None = None          #: nominal frame rate, if known
         self.frame_count: int | None = None    #: frames in the source, if known
         self.notes: list[str] = []             #: non-fatal remarks for the user (log them)
+        self.camera = None                     #: CameraIntrinsics recorded with the frames (bags)
         self._opened = False
         self._loops = 0
 
@@ -383,6 +385,7 @@ class BagSource(FrameSource):
 
     Reads ``/facecap/image_raw`` (sensor_msgs/Image) or, when the bag has no raw images,
     ``/facecap/image_raw/compressed`` (sensor_msgs/CompressedImage); ``topic`` chooses another.
+    The first recorded ``/facecap/camera_info`` becomes :attr:`camera`.
     Needs the ROS message types (``facecap_common.bag``), imported only when a bag is opened.
     """
 
@@ -417,6 +420,11 @@ class BagSource(FrameSource):
                                       f"({' or '.join(self.topics)}); the bag has "
                                       f"{', '.join(sorted(present)) or 'no topics'}")
                 self.topic = found[0]  # the raw images when both were recorded
+            if self.camera is None and BAG_CAMERA_INFO_TOPIC in self._reader.topics():
+                from facecap_common.wire.camera_info import camera_info_from_msg
+                first = next(iter(self._reader.messages(topics=[BAG_CAMERA_INFO_TOPIC])), None)
+                if first is not None:
+                    self.camera = camera_info_from_msg(first[1])
             self._it = iter(self._reader.messages(topics=[self.topic]))
         except SourceError:
             raise
