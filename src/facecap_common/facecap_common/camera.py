@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 
 from .errors import SessionError
+from .yamlfile import read_yaml
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
 
@@ -96,22 +97,8 @@ class CameraIntrinsics:
 
     @classmethod
     def load(cls, path) -> "CameraIntrinsics":
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise SessionError(f"{path}: cannot read camera_info file ({e.strerror})") from None
-        try:
-            d = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise SessionError(f"{path}: not valid YAML ({_yaml_where(e)})") from None
-        return cls.from_camera_info_dict(d, where=str(path))
+        return cls.from_camera_info_dict(read_yaml(path, "camera_info file"), where=str(path))
 
     def save(self, path) -> None:
         Path(path).write_text(yaml.safe_dump(self.to_camera_info_dict(), sort_keys=False))
 
-
-def _yaml_where(e: yaml.YAMLError) -> str:
-    mark = getattr(e, "problem_mark", None)
-    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-    return f"line {mark.line + 1}: {problem}" if mark is not None else problem

@@ -16,10 +16,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from .camera import CameraIntrinsics, _yaml_where
+from .camera import CameraIntrinsics
 from .errors import SessionError
+from .yamlfile import read_yaml
 
 FORMAT_VERSION = 1
 #: Views in the order used on the wire (``markers_2d.view``): the front view and the two mirrors,
@@ -167,16 +167,7 @@ class Session:
 def load_session(path) -> Session:
     """Read and validate a session file; raises :class:`SessionError` with one line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SessionError(f"{path}: session file not found") from None
-    except OSError as e:
-        raise SessionError(f"{path}: cannot read session file ({e.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise SessionError(f"{path}: not valid YAML ({_yaml_where(e)})") from None
+    data = read_yaml(path, "session file")
     return parse_session(data, path=path)
 
 
