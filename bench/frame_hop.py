@@ -40,7 +40,7 @@ def run_publisher(width: int, height: int, rate: float, n: int) -> None:
     import numpy as np
     from sensor_msgs.msg import Image
 
-    from facecap_common.topics import IMAGE_QOS
+    from facecap_common.qos import IMAGE_QOS
     from facecap_common.wire.header import header
     from facecap_common.wire.image import image_to_msg
     from facecap_tracker.sources import Frame, Pacer
@@ -72,7 +72,7 @@ def run_subscriber(n: int, timeout: float) -> None:
     import numpy as np
     from sensor_msgs.msg import Image
 
-    from facecap_common.topics import IMAGE_QOS
+    from facecap_common.qos import IMAGE_QOS
     from facecap_common.wire.header import stamp_ns
 
     rclpy, node = _init("bench_sub")

@@ -14,7 +14,7 @@ from mcap.writer import Writer
 from facecap_common.bag import BagReader, BagWriter, message_definition, qos_from_yaml, qos_to_yaml
 from facecap_common.bag.qos import DEFAULT_QOS, playback_qos, request_qos
 from facecap_common.errors import BagError
-from facecap_common.topics import IMAGE_QOS, LATCHED_QOS
+from facecap_common.qos import IMAGE_QOS, LATCHED_QOS
 from facecap_common.wire.header import header, stamp_ns
 from facecap_common.wire.image import image_from_msg, image_to_msg
 from facecap_common.wire.markers import markers_3d_array, markers_3d_from_msg, markers_3d_to_msg

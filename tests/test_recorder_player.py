@@ -8,7 +8,7 @@ import pytest
 
 from conftest import console_script
 from facecap_common.bag import BagReader, BagWriter
-from facecap_common.topics import IMAGE_QOS, LATCHED_QOS
+from facecap_common.qos import IMAGE_QOS, LATCHED_QOS
 from facecap_common.wire.header import header
 from facecap_common.wire.image import image_to_msg
 from facecap_common.wire.pose import pose_to_msg

@@ -7,8 +7,9 @@ import pytest
 
 from conftest import REPO, console_script
 from facecap_common.bag import BagReader
+from facecap_common.qos import IMAGE_QOS, LATCHED_QOS
 from facecap_common.topics import (CAMERA_INFO, GT_HEAD_POSE, GT_MARKERS_2D, GT_MARKERS_3D,
-                                   IMAGE_COMPRESSED, IMAGE_RAW, LATCHED_QOS, IMAGE_QOS, NAMESPACE)
+                                   IMAGE_COMPRESSED, IMAGE_RAW, NAMESPACE)
 
 SAMPLE = REPO / "bags" / "sample.mcap"
 T = {name: f"{NAMESPACE}/{name}" for name in (IMAGE_COMPRESSED, CAMERA_INFO, GT_MARKERS_2D,
@@ -82,7 +83,7 @@ def test_frame_source_replays_the_sample_bag(processes, ros_node, sample):
 def test_player_replays_the_ground_truth(processes, ros_node, sample):
     from sensor_msgs.msg import PointCloud2
 
-    from facecap_common.topics import DATA_QOS
+    from facecap_common.qos import DATA_QOS
     from facecap_common.wire.markers import markers_3d_from_msg
 
     got = []

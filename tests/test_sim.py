@@ -278,3 +278,16 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     from facecap_bringup.cli import main
     assert main(["sim", "--out", str(tmp_path), "--frames", "0"]) == 2
     assert "--frames" in capsys.readouterr().err
+
+
+def test_the_rig_core_does_not_need_ros():
+    """The renderer is a pure core: only sim/bag.py imports ROS messages."""
+    import subprocess
+    import sys
+
+    code = ("import sys, facecap_bringup.sim.capture; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'sensor_msgs', 'std_msgs', 'geometry_msgs')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

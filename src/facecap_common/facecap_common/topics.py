@@ -1,6 +1,5 @@
-"""Topic names (relative: nodes run in the ``/facecap`` namespace), frame ids and QoS profiles."""
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
-
+"""Topic names (relative: nodes run in the ``/facecap`` namespace) and frame ids; no rclpy here
+(the QoS of each kind of topic is in :mod:`facecap_common.qos`)."""
 NAMESPACE = "/facecap"
 
 IMAGE_RAW = "image_raw"
@@ -21,17 +20,3 @@ GT_HEAD_POSE = "ground_truth/head_pose"
 
 CAMERA_FRAME = "facecap_camera_optical"
 HEAD_FRAME = "facecap_head"
-
-# Images: reliable with a short queue. With the shipped Fast DDS profile (large shared-memory
-# segments) reliable delivery of 720x480 and 1080p frames costs a few ms; see docs/transport.md.
-IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-# Small per-frame topics: reliable, short history.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-# Per-session constants (camera_info, mirror planes): latched for late joiners.
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

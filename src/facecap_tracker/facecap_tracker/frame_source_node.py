@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from facecap_common import topics
+from facecap_common import qos, topics
 from facecap_common.camera import CameraIntrinsics
 from facecap_common.errors import FacecapError, SessionError
 from facecap_common.node import declare_parameters, param, run_node
@@ -94,11 +94,11 @@ class FrameSourceNode(Node):
             self.get_logger().info(f"{self.src.name}: camera_info as recorded in the bag")
         self.camera: CameraIntrinsics | None = camera
 
-        self.pub_image = self.create_publisher(Image, topics.IMAGE_RAW, topics.IMAGE_QOS)
-        self.pub_info = (self.create_publisher(CameraInfo, topics.CAMERA_INFO, topics.LATCHED_QOS)
+        self.pub_image = self.create_publisher(Image, topics.IMAGE_RAW, qos.IMAGE_QOS)
+        self.pub_info = (self.create_publisher(CameraInfo, topics.CAMERA_INFO, qos.LATCHED_QOS)
                          if camera is not None else None)
         self.pub_compressed = (self.create_publisher(CompressedImage, topics.IMAGE_COMPRESSED,
-                                                     topics.IMAGE_QOS)
+                                                     qos.IMAGE_QOS)
                                if p.publish_compressed else None)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         if camera is None:

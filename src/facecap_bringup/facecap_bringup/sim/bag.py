@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from facecap_common import topics
+from facecap_common import qos, topics
 from facecap_common.bag import BagWriter
 from facecap_common.wire.camera_info import camera_info_to_msg
 from facecap_common.wire.header import header
@@ -47,24 +47,24 @@ class TruthBagWriter:
         w = self._bag.write
         w(_topic(topics.IMAGE_COMPRESSED),
           compressed_to_msg(image, header(stamp_ns, cam), "jpeg", self.quality),
-          stamp_ns, stamp_ns, topics.IMAGE_QOS)
+          stamp_ns, stamp_ns, qos.IMAGE_QOS)
         w(_topic(topics.CAMERA_INFO), camera_info_to_msg(self.rig.camera, header(stamp_ns, cam)),
-          stamp_ns, stamp_ns, topics.LATCHED_QOS)
+          stamp_ns, stamp_ns, qos.LATCHED_QOS)
         m3 = self._m3.copy()
         X = np.asarray(truth.X) / 1000.0
         m3["x"], m3["y"], m3["z"] = X[:, 0], X[:, 1], X[:, 2]
         w(_topic(topics.GT_MARKERS_3D), markers_3d_to_msg(m3, header(stamp_ns, cam)),
-          stamp_ns, stamp_ns, topics.DATA_QOS)
+          stamp_ns, stamp_ns, qos.DATA_QOS)
         w(_topic(topics.GT_HEAD_POSE),
           pose_to_msg(truth.R, np.asarray(truth.t) / 1000.0, header(stamp_ns, cam)),
-          stamp_ns, stamp_ns, topics.DATA_QOS)
+          stamp_ns, stamp_ns, qos.DATA_QOS)
         m2 = self._m2.copy()
         uv = np.asarray(truth.uv).reshape(-1, 2)
         m2["x"], m2["y"] = uv[:, 0], uv[:, 1]
         m2["status"] = np.where(np.asarray(truth.visible).ravel(), MarkerStatus.MEASURED,
                                 MarkerStatus.LOST)
         w(_topic(topics.GT_MARKERS_2D), markers_2d_to_msg(m2, header(stamp_ns, cam)),
-          stamp_ns, stamp_ns, topics.DATA_QOS)
+          stamp_ns, stamp_ns, qos.DATA_QOS)
 
     def close(self) -> None:
         self._bag.close()

@@ -26,7 +26,7 @@ import yaml
 
 from facecap_common.errors import FacecapError
 from facecap_common.topics import CAMERA_FRAME
-from facecap_common.wire.markers import VIEWS
+from facecap_common.session import VIEWS
 
 from . import artefacts
 from .config import SimConfig

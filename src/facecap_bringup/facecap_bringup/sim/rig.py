@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from facecap_common.camera import CameraIntrinsics
-from facecap_common.wire.markers import VIEWS
+from facecap_common.session import VIEWS
 
 from .config import RigConfig
 from .head import HeadModel, generic_head
