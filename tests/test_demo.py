@@ -47,3 +47,12 @@ def test_demo_writes_a_complete_recording(tmp_path, ros_env):
     assert rows.get("Points3D:positions") == FRAMES
     truth = np.load(out / "sim" / "ground_truth.npz")
     assert truth["markers_3d_m"].shape[0] == FRAMES
+
+
+def test_demo_refuses_a_malformed_domain_id_before_rendering(tmp_path, ros_env):
+    env = dict(ros_env, ROS_DOMAIN_ID="abc")
+    r = subprocess.run([str(console_script("facecap")), "demo", "--out", str(tmp_path / "o")],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "facecap demo: error: ROS_DOMAIN_ID='abc': expected an integer 0..232"
+    assert not (tmp_path / "o").exists()

@@ -37,6 +37,14 @@ def test_example_loads_with_every_section():
     assert list(s.rigid_indices()) == [2, 3, 4, 5]
 
 
+@pytest.mark.parametrize("uri,expected", [("0", "0"), (2, "2"), ("/dev/video1", "/dev/video1"),
+                                          ("clips/take1.mkv", "{dir}/clips/take1.mkv")])
+def test_source_uri_devices_stay_devices_and_files_are_relative(tmp_path, example, uri, expected):
+    example["source"] = {"uri": uri}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(example))
+    assert load_session(tmp_path / "s.yaml").source.uri == expected.format(dir=tmp_path)
+
+
 def test_round_trip_through_to_dict(example):
     s = parse_session(example)
     again = parse_session(yaml.safe_load(yaml.safe_dump(s.to_dict())))
@@ -130,6 +138,19 @@ def test_unparseable_files(tmp_path, content, message):
     with pytest.raises(SessionError, match=r".*") as e:
         load_session(f)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_binary_file_and_directory_are_refused(tmp_path, example):
+    (tmp_path / "bin.yaml").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(SessionError, match=r"bin\.yaml: session file is not a text \(UTF-8\) file"):
+        load_session(tmp_path / "bin.yaml")
+    with pytest.raises(SessionError, match="is a directory"):
+        load_session(tmp_path)
+    (tmp_path / "cam.yaml").write_bytes(b"\xff\xfe\x00garbage")
+    example["camera"] = {"camera_info": "cam.yaml"}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(example))
+    with pytest.raises(SessionError, match="camera_info file is not a text"):
+        load_session(tmp_path / "s.yaml")
 
 
 def test_missing_file_and_missing_camera_info(tmp_path, example):

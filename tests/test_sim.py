@@ -291,3 +291,15 @@ def test_the_rig_core_does_not_need_ros():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+def test_unwritable_frames_dir_is_one_line(tmp_path, capsys):
+    from facecap_bringup.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    rc = main(["sim", "--out", str(tmp_path / "o"), "--frames", "1", "--clean",
+               "--frames-dir", str(blocker / "frames")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err
+    assert err.startswith("facecap sim: error:") and "cannot create frames directory" in err

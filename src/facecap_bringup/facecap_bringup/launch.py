@@ -18,6 +18,12 @@ import yaml
 
 from facecap_common.errors import FacecapError
 
+# Self-contained runs pick a domain in 101..200 (clear of the default 0 and of the tests' 1..230
+# spread only by chance); Fast DDS on localhost accepts ids up to 232.
+PRIVATE_DOMAIN_BASE = 101
+PRIVATE_DOMAIN_SPAN = 100
+MAX_DOMAIN_ID = 232
+
 
 @dataclass
 class NodeSpec:
@@ -114,9 +120,12 @@ def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
 
 def private_domain_id() -> int:
     """A domain id for a self-contained run (demo, process) unless the user chose one."""
-    if "ROS_DOMAIN_ID" in os.environ:
-        return int(os.environ["ROS_DOMAIN_ID"])
-    return 101 + os.getpid() % 100
+    value = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if not value:
+        return PRIVATE_DOMAIN_BASE + os.getpid() % PRIVATE_DOMAIN_SPAN
+    if not value.isdigit() or not 0 <= int(value) <= MAX_DOMAIN_ID:
+        raise GraphError(f"ROS_DOMAIN_ID={value!r}: expected an integer 0..{MAX_DOMAIN_ID}")
+    return int(value)
 
 
 def _signal(p: subprocess.Popen, sig) -> None:

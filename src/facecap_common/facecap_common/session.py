@@ -383,9 +383,9 @@ class _Parser:
         uri = s.get("uri")
         if isinstance(uri, bool) or (uri is not None and not isinstance(uri, (str, int))):
             self.fail("source.uri", f"expected a path, device or index, got {uri!r}")
-        if uri is not None and isinstance(uri, str) and self.path is not None \
+        if isinstance(uri, str) and self.path is not None and not uri.isdigit() \
                 and not uri.startswith("/dev/") and not Path(uri).is_absolute():
-            uri = str(self.path.parent / uri)
+            uri = str(self.path.parent / uri)  # a file or folder beside the session
         return SourceConfig(
             uri=None if uri is None else str(uri),
             rate=parse_rate(s.get("rate", "realtime"), where=f"{self.where}: source.rate"),

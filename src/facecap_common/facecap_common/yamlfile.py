@@ -16,6 +16,10 @@ def read_yaml(path, what: str):
         text = path.read_text()
     except FileNotFoundError:
         raise SessionError(f"{path}: {what} not found") from None
+    except UnicodeDecodeError:
+        raise SessionError(f"{path}: {what} is not a text (UTF-8) file") from None
+    except IsADirectoryError:
+        raise SessionError(f"{path}: {what} is a directory, not a file") from None
     except OSError as e:
         raise SessionError(f"{path}: cannot read {what} ({e.strerror})") from None
     try:

@@ -202,12 +202,18 @@ def save_npz_deterministic(path: Path, arrays: dict) -> None:
 
 
 def _write_csv(path: Path, stamps, X_mm, names) -> None:
+    """``frame,stamp_ns,marker,x_mm,y_mm,z_mm``: one row per marker per frame, (F, N, 3) mm."""
+    X_mm = np.asarray(X_mm, float)
+    F, N = X_mm.shape[:2]
+    rows = np.empty((F * N, 6), dtype=object)
+    rows[:, 0] = np.repeat(np.arange(F), N)
+    rows[:, 1] = np.repeat(np.asarray(stamps, dtype=np.int64), N)
+    rows[:, 2] = np.tile(np.asarray(names, dtype=object), F)
+    rows[:, 3:] = np.char.mod("%.4f", X_mm.reshape(-1, 3))
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(["frame", "stamp_ns", "marker", "x_mm", "y_mm", "z_mm"])
-        for i, (stamp, X) in enumerate(zip(stamps, X_mm)):
-            for name, p in zip(names, X):
-                w.writerow([i, stamp, name, f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}"])
+        w.writerows(rows.tolist())
 
 
 def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) -> dict:
@@ -224,7 +230,11 @@ def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) 
         raise SimError(f"{out}: cannot create output directory ({e.strerror})") from None
     if frames_dir is not None:
         frames_dir = Path(frames_dir)
-        frames_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            frames_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise SimError(f"{frames_dir}: cannot create frames directory ({e.strerror})") \
+                from None
     sim = Simulator(cfg)
     rig = sim.rig
     video_path = out / VIDEO_NAME
@@ -246,7 +256,9 @@ def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) 
             stamp = sim.stamp_ns(i)
             writer.write(img)
             if frames_dir is not None:
-                cv2.imwrite(str(frames_dir / f"frame_{i:06d}.png"), img)
+                png = frames_dir / f"frame_{i:06d}.png"
+                if not cv2.imwrite(str(png), img):
+                    raise SimError(f"{png}: cannot write frame")
             if bag is not None:
                 bag.write_frame(stamp, img, tr)
             truths.append(tr)

@@ -24,6 +24,9 @@ from facecap_common.wire.header import stamp_ns
 
 from ..launch import Graph, NodeSpec, private_domain_id
 
+# After frame_source has ended (its frames acknowledged), time for the recorder to take the last
+# ones from its reader queue before SIGINT closes the bag.
+RECORDER_DRAIN_S = 1.0
 IMAGE_TOPIC = f"{NAMESPACE}/{IMAGE_COMPRESSED}"
 INFO_TOPIC = f"{NAMESPACE}/{CAMERA_INFO}"
 
@@ -42,6 +45,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from ..cli import main as facecap
 
+    domain_id = private_domain_id()  # a bad ROS_DOMAIN_ID fails before anything is rendered
     out = Path(args.out)
     sim_dir = out / "sim"
     t0 = time.monotonic()
@@ -59,14 +63,14 @@ def run(args) -> int:
     bag_path = out / "capture.mcap"
     bag_path.unlink(missing_ok=True)
     t1 = time.monotonic()
-    with Graph(out / "run", domain_id=private_domain_id()) as graph:
+    with Graph(out / "run", domain_id=domain_id) as graph:
         graph.start(NodeSpec("recorder", "facecap_bringup.recorder_node",
                              {"output": str(bag_path), "topics": [IMAGE_TOPIC, INFO_TOPIC]}))
         graph.start(NodeSpec("frame_source", "facecap_tracker.frame_source_node",
                              {"session": str(session_path), "rate": "realtime",
                               "publish_compressed": True, "wait_for_subscribers": 1}))
         graph.wait("frame_source", timeout=args.timeout)
-        time.sleep(1.0)  # let the recorder take the last frames off the wire
+        time.sleep(RECORDER_DRAIN_S)
         if graph.stop("recorder") != 0:
             raise FacecapError(f"recorder failed: {graph.last_line('recorder')}")
     t_play = time.monotonic() - t1
