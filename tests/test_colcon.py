@@ -76,3 +76,35 @@ def test_installed_frame_source_runs_from_the_install_tree(colcon_install, ros_e
                        env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_shipped_parameter_files_use_declared_parameters_of_the_right_type():
+    """ros_ws/config/*.params.yaml: rclpy ignores unknown keys silently, so check them here."""
+    import dataclasses
+
+    import yaml
+
+    from facecap_tracker.frame_source_node import FrameSourceParams, SessionParam
+
+    declared = {f.name: f.default for cls in (FrameSourceParams, SessionParam)
+                for f in dataclasses.fields(cls)}
+    files = sorted((REPO / "ros_ws" / "config").glob("frame_source*.params.yaml"))
+    assert files
+    for path in files:
+        params = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+        for key, value in params.items():
+            assert key in declared, f"{path.name}: '{key}' is not a frame_source parameter"
+            assert type(value) is type(declared[key]), f"{path.name}: '{key}' has type " \
+                f"{type(value).__name__}, the node declares {type(declared[key]).__name__}"
+
+
+def test_the_camera_parameter_file_reaches_the_node(ros_env):
+    """No camera here: the node must have taken source=/dev/video0 from the file and refused it
+    with one line."""
+    from conftest import console_script
+
+    r = subprocess.run([str(console_script("frame_source")), "--ros-args", "--params-file",
+                        str(REPO / "ros_ws" / "config" / "frame_source.params.yaml")],
+                       env=ros_env, capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0
+    assert r.stderr.strip().count("\n") == 0 and "/dev/video0" in r.stderr, r.stderr
