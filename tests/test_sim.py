@@ -16,14 +16,13 @@ import pytest
 
 from facecap_bringup.sim.capture import Simulator
 from facecap_bringup.sim.config import ArtefactConfig, SimConfig
-from facecap_bringup.sim.render import render
-from facecap_common.wire.markers import VIEWS
+from facecap_bringup.sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
+from facecap_common.session import VIEWS
 
-CENTROID_PX = 0.5
+CENTROID_PX = CENTROID_TOLERANCE_PX  # 0.5 px, the issue's bound
 REFLECT_PX = 1e-6
 RAY_MM = 0.1
 CLICK_PX = 4.0
-WINDOW = 4          # half size of the centroid window (pixels)
 MOVING_FRAME = 40   # a frame with head motion and facial motion well under way
 
 
@@ -42,51 +41,33 @@ def sim_distorted():
     return Simulator(_clean(distortion=True))
 
 
-def _centroid(img: np.ndarray, plate: np.ndarray, uv: np.ndarray) -> np.ndarray | None:
-    """Intensity-weighted centroid of the marker-colour pixels in a window around ``uv``; the
-    weights are the colour difference to ``plate``, the same frame rendered without dots."""
-    cx, cy = int(round(uv[0])), int(round(uv[1]))
-    sl = np.s_[cy - WINDOW:cy + WINDOW + 1, cx - WINDOW:cx + WINDOW + 1]
-    w = np.linalg.norm(img[sl].astype(float) - plate[sl].astype(float), axis=2)
-    if w.max() < 10.0:
-        return None
-    w[w < 0.05 * w.max()] = 0
-    ys, xs = np.mgrid[-WINDOW:WINDOW + 1, -WINDOW:WINDOW + 1]
-    return np.array([cx + (w * xs).sum() / w.sum(), cy + (w * ys).sum() / w.sum()])
-
-
-def _plate(s: Simulator, frame: int) -> np.ndarray:
-    """The frame without marker dots (dots of zero size)."""
-    cfg = s.cfg
-    bare = replace(cfg, rig=replace(cfg.rig, marker_radius_mm=1e-9))
-    return Simulator(bare).image(frame)
-
-
-def _isolated(uv: np.ndarray, vis: np.ndarray, min_px: float = 2 * WINDOW + 2) -> np.ndarray:
-    d = np.linalg.norm(uv[:, None] - uv[None], axis=2)
-    d[~vis[None, :].repeat(len(vis), 0)] = np.inf
-    np.fill_diagonal(d, np.inf)
-    return vis & (d.min(axis=1) > min_px)
-
-
-@pytest.mark.parametrize("which", ["sim", "sim_distorted"])
+@pytest.mark.parametrize("distortion", [False, True], ids=["pinhole", "distorted"])
 @pytest.mark.parametrize("frame", [0, MOVING_FRAME])
-def test_centroids_match_truth(request, which, frame):
-    s = request.getfixturevalue(which)
-    img = s.image(frame)
-    plate = _plate(s, frame)
-    tr = s.truth(frame)
-    checked, worst = 0, 0.0
-    for v in range(3):
-        for i in np.flatnonzero(_isolated(tr.uv[v], tr.visible[v])):
-            c = _centroid(img, plate, tr.uv[v, i])
-            assert c is not None, f"{s.rig.marker_names[i]} not drawn in {VIEWS[v]}"
-            err = float(np.linalg.norm(c - tr.uv[v, i]))
-            worst = max(worst, err)
-            assert err < CENTROID_PX, f"{s.rig.marker_names[i]} in {VIEWS[v]}: {err:.3f} px"
-            checked += 1
-    assert checked >= 0.6 * tr.visible.sum(), (checked, tr.visible.sum())
-    print(f"{which} frame {frame}: {checked} blobs, worst centroid error {worst:.3f} px")
+def test_centroids_match_truth(distortion, frame):
+    report = check_centroids(_clean(distortion=distortion), frame)
+    names = Simulator(_clean()).rig.marker_names
+    assert not np.isnan(report.error_px).any(), [
+        f"{names[m]} not drawn in {VIEWS[v]}"
+        for m, v in zip(report.marker[np.isnan(report.error_px)],
+                        report.view[np.isnan(report.error_px)])]
+    bad = report.error_px >= CENTROID_PX
+    assert not bad.any(), [f"{names[m]} in {VIEWS[v]}: {e:.3f} px" for m, v, e in
+                           zip(report.marker[bad], report.view[bad], report.error_px[bad])]
+    assert report.error_px.size >= 0.6 * report.visible, (report.error_px.size, report.visible)
+    assert report.ok
+    print(f"frame {frame}: {report.error_px.size} dots, worst {report.worst_px:.3f} px")
+
+
+def test_self_test_catches_a_misplaced_dot():
+    """The check can fail: shift the truth by a pixel and every dot is off by about that."""
+    from facecap_bringup.sim.selftest import dot_centroids
+
+    s = Simulator(_clean())
+    img = s.image(0)
+    bare = Simulator(replace(s.cfg, rig=replace(s.cfg.rig, marker_radius_mm=1e-9))).image(0)
+    uv = s.truth(0).uv[0][s.truth(0).visible[0]]
+    err = np.linalg.norm(dot_centroids(img, bare, uv + [1.0, 0.0]) - (uv + [1.0, 0.0]), axis=1)
+    assert np.nanmedian(err) > 0.7
 
 
 def test_frame0_neutral_and_visible(sim):
@@ -228,7 +209,7 @@ def test_occlusion_hides_markers_in_truth_and_image():
     assert hidden_frames == 1
 
 
-def test_verb_writes_every_file(tmp_path):
+def test_verb_writes_every_file(tmp_path, capsys):
     from facecap_bringup.cli import main
     from facecap_common.bag import BagReader
     from facecap_common.session import load_session
@@ -236,7 +217,10 @@ def test_verb_writes_every_file(tmp_path):
     out = tmp_path / "sim"
     bag = tmp_path / "sim.mcap"
     assert main(["sim", "--out", str(out), "--frames", "3", "--seed", "5", "--bag", str(bag),
-                 "--frames-dir", str(tmp_path / "png")]) == 0
+                 "--frames-dir", str(tmp_path / "png"), "--self-test"]) == 0
+    report = capsys.readouterr().out
+    assert "self-test frame 0:" in report and "self-test frame 2:" in report
+    assert "FAILED" not in report
     for name in ("capture.mkv", "session.yaml", "camera_info.yaml", "ground_truth.npz",
                  "markers_3d.csv"):
         assert (out / name).stat().st_size > 0, name
@@ -248,6 +232,10 @@ def test_verb_writes_every_file(tmp_path):
     assert gt["mirror_planes"].shape == (2, 4) and np.all(gt["mirror_planes"][:, 2] < 0)
     lines = (out / "markers_3d.csv").read_text().splitlines()
     assert lines[0] == "frame,stamp_ns,marker,x_mm,y_mm,z_mm" and len(lines) == 1 + 3 * n
+    last = lines[-1].split(",")
+    assert last[:3] == ["2", str(gt["stamps_ns"][2]), str(gt["marker_names"][-1])]
+    np.testing.assert_allclose([float(v) for v in last[3:]], gt["markers_3d_m"][2, -1] * 1000,
+                               atol=1e-4)
     # the lossless video holds exactly the rendered frames (artefacts included)
     cap = cv2.VideoCapture(str(out / "capture.mkv"))
     ok, first = cap.read()

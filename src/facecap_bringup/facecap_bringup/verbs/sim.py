@@ -2,7 +2,7 @@
 
     facecap sim --out DIR [--preset default|sample] [--frames N] [--fps F] [--seed S]
                 [--distortion] [--no-noise] [--no-interlace] [--no-jpeg] [--no-glare]
-                [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR]
+                [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR] [--self-test]
 
 See :mod:`facecap_bringup.sim` for the rig and :mod:`facecap_bringup.sim.capture` for the files.
 """
@@ -11,10 +11,13 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
+import numpy as np
+
 from ..sim.capture import SimError, simulate
 from ..sim.config import PRESETS, SimConfig
 
 _ARTEFACTS = ("noise", "interlace", "jpeg", "glare", "occlusion")
+SELF_TEST_MOVING_FRAME = 40   # well into the facial and head motion (1.3 s at 30 fps)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -38,6 +41,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--clean", action="store_true", help="switch every artefact off")
     p.add_argument("--bag", metavar="PATH", help="also write an MCAP bag of images + truth")
     p.add_argument("--frames-dir", metavar="DIR", help="also write every frame as a PNG")
+    p.add_argument("--self-test", action="store_true",
+                   help="after rendering, check that the dots of the first frame and of a frame "
+                        "in motion lie within 0.5 px of the ground truth (exit 1 if not)")
     p.set_defaults(func=run)
     return p
 
@@ -68,4 +74,17 @@ def run(args) -> int:
     extra = f", bag {summary['bag']}" if summary["bag"] else ""
     print(f"facecap sim: {summary['frames']} frames to {summary['out']}{extra} "
           f"({summary['ms_per_frame']:.0f} ms/frame render)")
-    return 0
+    return _self_test(cfg) if args.self_test else 0
+
+
+def _self_test(cfg: SimConfig) -> int:
+    from ..sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
+
+    ok = True
+    for frame in sorted({0, min(SELF_TEST_MOVING_FRAME, cfg.frames - 1)}):
+        r = check_centroids(cfg, frame)
+        ok &= r.ok
+        print(f"facecap sim: self-test frame {frame}: {r.error_px.size} dots of {r.visible} "
+              f"visible, median {np.nanmedian(r.error_px):.3f} px, worst {r.worst_px:.3f} px "
+              f"(tolerance {CENTROID_TOLERANCE_PX} px): {'ok' if r.ok else 'FAILED'}")
+    return 0 if ok else 1
