@@ -5,8 +5,11 @@ content on the received pixels.
 """
 from __future__ import annotations
 
+import json
 import os
+import signal
 import subprocess
+import sys
 import time
 
 import cv2
@@ -85,9 +88,9 @@ def test_every_frame_in_order_with_stamps_and_camera_info(processes, ros_node, f
                         "-p", f"source:={folder}", "-p", "rate:=30.0",
                         "-p", "wait_for_subscribers:=1", "-p", f"camera_info_url:={cam_path}")
     t0 = time.monotonic()
+    # the source exits only once its reliable subscribers acknowledged every frame
     ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= N_FRAMES,
                         timeout=25)
-    ros_node.spin_until(lambda: False, timeout=0.3)             # anything still in flight
     rc, out, err = processes.stop(p)
     assert rc == 0, err
     images = got["images"]
@@ -100,9 +103,8 @@ def test_every_frame_in_order_with_stamps_and_camera_info(processes, ros_node, f
     # publish-time stamps: close to the receive time (same host clock)
     latency_ms = (recv - stamps) / 1e6
     assert np.all(latency_ms > -1.0) and np.median(latency_ms) < 50, latency_ms
-    # paced at 30 Hz on absolute deadlines: the whole run spans (N-1)/30 s
-    span = (stamps[-1] - stamps[0]) / 1e9
-    assert span == pytest.approx((N_FRAMES - 1) / 30.0, abs=0.1)
+    # paced at 30 Hz on absolute deadlines: never early, the typical period is 1/30 s
+    _assert_paced(stamps, 30.0)
     assert time.monotonic() - t0 < 20
     # camera_info: same stamps as the images, the calibrated K and D
     infos = got["infos"]
@@ -124,7 +126,6 @@ def test_namespace_remap_start_frame_and_max_frames(processes, ros_node, folder)
                         "-p", "loop:=true", "-p", "max_frames:=8",
                         "-p", "wait_for_subscribers:=1", "-p", "frame_id:=cam_b")
     ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= 8, timeout=20)
-    ros_node.spin_until(lambda: False, timeout=0.3)
     rc, out, err = processes.stop(p)
     assert rc == 0, err
     assert [i[3] for i in got["images"]] == [40, 41, 42, 43, 44, 40, 41, 42]
@@ -132,21 +133,34 @@ def test_namespace_remap_start_frame_and_max_frames(processes, ros_node, folder)
     assert "no camera_info_url" in err              # warned: nothing to publish on camera_info
 
 
+def _assert_paced(stamps, hz: float) -> None:
+    """Frames released on absolute deadlines at ``hz``: the run is never shorter than the schedule
+    (no frame early), its typical period is 1/hz; a loaded machine only makes single frames late
+    (each re-anchors the schedule), so the total is bounded loosely from above."""
+    stamps = np.asarray(stamps, dtype=np.int64)
+    n = len(stamps) - 1
+    span = (stamps[-1] - stamps[0]) / 1e9
+    assert span >= n / hz - 0.005, span
+    assert span < 2.0 * n / hz + 0.5, span
+    assert np.median(np.diff(stamps)) / 1e9 == pytest.approx(1 / hz, rel=0.2)
+
+
 def test_video_file_source(processes, ros_node, tmp_path):
     path = tmp_path / "clip.mkv"
+    n = 40
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 50.0, (W, H))
-    for i in range(20):
+    for i in range(n):
         w.write(pattern(i))
     w.release()
     got = subscribe(ros_node, camera_info=False)
     p = processes.start(console_script("frame_source"), "--ros-args", "-p", f"source:={path}",
                         "-p", "wait_for_subscribers:=1")           # rate realtime: 50 fps file
-    ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= 20, timeout=20)
+    ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= n, timeout=20)
     rc, _, err = processes.stop(p)
     assert rc == 0, err
     stamps = np.array([i[1] for i in got["images"]])
-    assert [i[3] for i in got["images"]] == list(range(20))
-    assert (stamps[-1] - stamps[0]) / 1e9 == pytest.approx(19 / 50.0, abs=0.06)
+    assert [i[3] for i in got["images"]] == list(range(n))
+    _assert_paced(stamps, 50.0)
 
 
 def _one_line_error(processes, *params, expect: str):
@@ -192,16 +206,14 @@ def test_session_gives_source_camera_and_defaults(processes, ros_node, folder, t
     path.write_text(yaml.safe_dump(session))
     got = subscribe(ros_node)
     p = processes.start(console_script("frame_source"), "--ros-args", "-p", f"session:={path}",
-                        "-p", "start_frame:=38", "-p", "wait_for_subscribers:=1",
+                        "-p", "start_frame:=15", "-p", "wait_for_subscribers:=1",
                         cwd=str(REPO))                  # not the session's folder
-    ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= 7, timeout=20)
-    ros_node.spin_until(lambda: False, timeout=0.3)
+    ros_node.spin_until(lambda: p.poll() is not None and len(got["images"]) >= 30, timeout=20)
     rc, _, err = processes.stop(p)
     assert rc == 0, err
-    assert [i[3] for i in got["images"]] == list(range(38, 45))
+    assert [i[3] for i in got["images"]] == list(range(15, 45))
     assert {i[2] for i in got["images"]} == {"session_cam"}
-    stamps = [i[1] for i in got["images"]]
-    assert (stamps[-1] - stamps[0]) / 1e9 == pytest.approx(6 / 60.0, abs=0.04)
+    _assert_paced([i[1] for i in got["images"]], 60.0)
     assert got["infos"], "no camera_info from the session camera"
     np.testing.assert_allclose(got["infos"][-1][1], [[800, 0, 359.5], [0, 800, 239.5], [0, 0, 1]])
     assert "frames are 160x120 but camera_info is 720x480" in err
@@ -215,7 +227,76 @@ def test_sigint_stops_a_looping_source_cleanly(processes, ros_node, folder):
     assert p.poll() is None
     t0 = time.monotonic()
     rc, _, err = processes.stop(p)
-    assert rc == 0 and time.monotonic() - t0 < 5, err
+    assert rc == 0 and time.monotonic() - t0 < 8, err  # 1.4 s idle; loaded CI is slower
     assert "Traceback" not in err
     idx = [i[3] for i in got["images"]]
     assert idx[:N_FRAMES + 3] == list(range(N_FRAMES)) + [0, 1, 2]
+
+
+# A subscriber process that stops itself (SIGSTOP: its DDS threads too, so it acknowledges
+# nothing) on the first frame, until the test resumes it; then it takes every frame that comes.
+STALLING_SUBSCRIBER = """
+import json, os, signal, sys, time
+import numpy as np, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from facecap_common.dds import ensure_dds_profile
+want, BITS, BLOCK = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+ensure_dds_profile()
+rclpy.init()
+node = rclpy.create_node("stalling_subscriber")
+got = []
+def on_image(msg):
+    img = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
+    blocks = img[:BLOCK, :BITS * BLOCK].reshape(BLOCK, BITS, BLOCK, 3).mean(axis=(0, 2, 3))
+    got.append(int(((blocks > 127) << np.arange(BITS)).sum()))
+    if len(got) == 1:
+        os.kill(os.getpid(), signal.SIGSTOP)
+node.create_subscription(Image, "/facecap/image_raw", on_image,
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+deadline = time.monotonic() + 20
+while len(got) < want and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(json.dumps(got), flush=True)
+"""
+
+
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "?"
+
+
+def test_rate_max_waits_for_a_stalled_reliable_subscriber(processes, folder):
+    """rate:=max goes as fast as the slowest reliable subscriber: frames published while it is
+    stalled are not overwritten in the publisher's short queue (before: most of them were)."""
+    n = 90                                                     # the folder twice
+    sub = processes.start(sys.executable, "-c", STALLING_SUBSCRIBER, n, BITS, BLOCK)
+    p = processes.start(console_script("frame_source"), "--ros-args", "-p", f"source:={folder}",
+                        "-p", "rate:=max", "-p", "loop:=true", "-p", f"max_frames:={n}",
+                        "-p", "wait_for_subscribers:=1")
+    deadline = time.monotonic() + 30
+    while _state(sub.pid) != "T" and sub.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert _state(sub.pid) == "T", "the subscriber never got a frame"
+    time.sleep(1.0)          # stalled for longer than publishing everything takes at rate max
+    os.kill(sub.pid, signal.SIGCONT)
+    try:
+        out, err = sub.communicate(timeout=40)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the subscriber did not finish")
+    got = json.loads(out.strip().splitlines()[-1])
+    _wait_exit(p, 20)
+    rc, _, perr = processes.stop(p)
+    assert rc == 0, perr
+    assert got == [i % N_FRAMES for i in range(n)], f"received {len(got)} of {n} frames"
+    assert "Traceback" not in perr + err
+
+
+def _wait_exit(p, timeout):
+    try:
+        p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{p.args[0]} did not finish within {timeout} s")

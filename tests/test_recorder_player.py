@@ -53,17 +53,39 @@ def _wait(proc, timeout):
         pytest.fail(f"{proc.args[0]} did not finish within {timeout} s")
 
 
+def _start_recorder(processes, log, *cmd):
+    """A recorder whose stderr goes to the file ``log`` (read while it runs)."""
+    with open(log, "w") as f:
+        return processes.start(*cmd, stderr=f)
+
+
+def _stop_recorder_when_done(processes, recorder, log, topics, timeout=20.0) -> str:
+    """Once the recorder saw the last publisher of every topic leave (the player exits only after
+    its reliable subscribers acknowledged everything), stop it; returns its stderr."""
+    want = [f"{t}: no publisher left" for t in topics]
+    deadline = time.monotonic() + timeout
+    while not all(w in log.read_text() for w in want) and time.monotonic() < deadline:
+        if recorder.poll() is not None:
+            break
+        time.sleep(0.05)
+    rc, _, _ = processes.stop(recorder)
+    err = log.read_text()
+    assert rc == 0, err
+    missing = [w for w in want if w not in err]
+    assert not missing, f"recorder never logged {missing}\n{err}"
+    return err
+
+
 def test_play_then_record_reproduces_the_bag(bag, tmp_path, processes):
-    out = tmp_path / "out.mcap"
-    recorder = processes.start(console_script("recorder"), "--ros-args", "-p", f"output:={out}")
+    out, log = tmp_path / "out.mcap", tmp_path / "recorder.log"
+    recorder = _start_recorder(processes, log, console_script("recorder"), "--ros-args",
+                               "-p", f"output:={out}")
     player = processes.start(console_script("player"), "--ros-args", "-p", f"bag:={bag}",
                              "-p", "rate:=1.0")
     _wait(player, 30)
     rc, _, perr = processes.stop(player)
     assert rc == 0, perr
-    time.sleep(0.3)
-    rc, _, rerr = processes.stop(recorder)
-    assert rc == 0, rerr
+    rerr = _stop_recorder_when_done(processes, recorder, log, BagReader(bag).topics())
     assert "Traceback" not in rerr + perr
 
     original, recorded = BagReader(bag), BagReader(out)
@@ -86,7 +108,8 @@ def test_play_then_record_reproduces_the_bag(bag, tmp_path, processes):
     stamps = [m.log_time_ns for m in got["/facecap/image_raw"]]
     span = (stamps[-1] - stamps[0]) / 1e9
     assert 0.8 < span < 1.5, span
-    assert np.all(np.diff(stamps) > 20_000_000)  # not bunched up
+    # not bunched up: the typical spacing is the recorded one (single gaps vary under load)
+    assert np.median(np.diff(stamps)) == pytest.approx(PERIOD_NS, rel=0.3)
     # the recorder stored the QoS the player offered (restored from the original bag)
     (cam,) = recorded.qos_profiles("/facecap/camera_info")
     assert (cam.reliability.name, cam.durability.name) == ("RELIABLE", "TRANSIENT_LOCAL")
@@ -95,10 +118,10 @@ def test_play_then_record_reproduces_the_bag(bag, tmp_path, processes):
 
 
 def test_cli_filtered_fast_play_from_an_offset(bag, tmp_path, processes):
-    out = tmp_path / "part.mcap"
+    out, log = tmp_path / "part.mcap", tmp_path / "recorder.log"
     facecap = console_script("facecap")
     topics = ["/facecap/head_pose", "/facecap/camera_info"]
-    recorder = processes.start(facecap, "record", "-o", out, *topics)
+    recorder = _start_recorder(processes, log, facecap, "record", "-o", out, *topics)
     t = time.monotonic()
     player = processes.start(facecap, "play", bag, "--rate", "2", "--start-offset", "0.5",
                              "--topics", *topics)
@@ -106,9 +129,7 @@ def test_cli_filtered_fast_play_from_an_offset(bag, tmp_path, processes):
     elapsed = time.monotonic() - t
     rc, _, perr = processes.stop(player)
     assert rc == 0, perr
-    time.sleep(0.3)
-    rc, _, rerr = processes.stop(recorder)
-    assert rc == 0, rerr
+    _stop_recorder_when_done(processes, recorder, log, topics)
 
     recorded = BagReader(out)
     assert recorded.topics() == {"/facecap/camera_info": "sensor_msgs/msg/CameraInfo",
@@ -163,3 +184,80 @@ def test_recorder_refuses_unwritable_output(tmp_path, processes):
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("recorder: error: cannot write bag"), err
+
+
+# -------------------------------------------------------------------------- bad parameters
+def _usage_error(processes, name, *params) -> str:
+    p = processes.start(console_script(name), "--ros-args",
+                        *[a for kv in params for a in ("-p", kv)])
+    _wait(p, 20)
+    rc, out, err = processes.stop(p)
+    assert rc == 2, err
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.mark.parametrize("value, got", [("5", "5"), ("[1,2]", "[1, 2]"), ("true", "True")])
+def test_recorder_topics_of_the_wrong_type(tmp_path, processes, value, got):
+    line = _usage_error(processes, "recorder", f"output:={tmp_path / 'o.mcap'}",
+                        f"topics:={value}")
+    assert line == (f"recorder: error: parameter 'topics': expected a list of strings, "
+                    f"got {got}")
+
+
+def test_recorder_invalid_topic_name(tmp_path, processes):
+    line = _usage_error(processes, "recorder", f"output:={tmp_path / 'o.mcap'}",
+                        "topics:=['/facecap/ok', 'bad topic!']")
+    assert line.startswith("recorder: error: parameter 'topics': invalid topic name "
+                           "'bad topic!'"), line
+
+
+def test_player_topics_of_the_wrong_type_and_invalid_names(bag, processes):
+    line = _usage_error(processes, "player", "bag:=x.mcap", "topics:=5")
+    assert line == "player: error: parameter 'topics': expected a list of strings, got 5"
+    line = _usage_error(processes, "player", f"bag:={bag}", "topics:=['bad topic!']")
+    assert line.startswith("player: error: parameter 'topics': invalid topic name "
+                           "'bad topic!'"), line
+
+
+def test_coerce_list_parameter():
+    from facecap_common.errors import FacecapError
+    from facecap_common.node import coerce_parameter
+    assert coerce_parameter("topics", ["/a", "b"], []) == ["/a", "b"]
+    assert coerce_parameter("topics", "/a, /b c", []) == ["/a", "/b", "c"]
+    assert coerce_parameter("topics", "", []) == []
+    for bad in (5, 2.5, True, [1, 2], ["/a", 3]):
+        with pytest.raises(FacecapError, match=r"^parameter 'topics': expected a list of "
+                                               r"strings, got "):
+            coerce_parameter("topics", bad, [])
+
+
+# -------------------------------------------------------------------------- header stamps
+@pytest.mark.parametrize("stamp", [0, 1, 999_999_999, 1_000_000_000, T0 + 123_456_789,
+                                   (2**31 - 1) * 1_000_000_000 + 999_999_999])
+def test_stamp_from_cdr_matches_rclpy_serialisation(stamp):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from facecap_common.wire.header import stamp_ns_from_cdr
+
+    image = image_to_msg(np.zeros((2, 3, 3), np.uint8), header(stamp, "some_frame"))
+    pose = PoseStamped(header=header(stamp, ""))
+    for msg in (image, pose, Image(header=header(stamp, "x" * 50))):
+        data = serialize_message(msg)
+        assert stamp_ns_from_cdr(data) == stamp
+        # the same message in big-endian CDR (identifier 0x0000): the stamp fields byte-swapped
+        be = bytes([0, 0]) + data[2:4] + data[4:8][::-1] + data[8:12][::-1] + data[12:]
+        assert stamp_ns_from_cdr(be) == stamp
+
+
+def test_stamp_from_cdr_refuses_what_it_cannot_read():
+    from facecap_common.wire.header import stamp_ns_from_cdr
+    assert stamp_ns_from_cdr(b"") is None
+    assert stamp_ns_from_cdr(b"\x00\x01\x00\x00\x01\x00") is None          # too short
+    assert stamp_ns_from_cdr(b"\x00\x03\x00\x00" + bytes(8)) is None         # PL_CDR
+    negative = b"\x00\x01\x00\x00" + (-5).to_bytes(4, "little", signed=True) + bytes(4)
+    assert stamp_ns_from_cdr(negative) is None

@@ -11,7 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
+from facecap_common import bag
 from facecap_common.errors import SourceError
+from facecap_common.session import parse_rate as session_parse_rate
 from facecap_tracker.sources import (DeviceSource, Frame, ImageFolderSource, Pacer,
                                      VideoFileSource, open_source, parse_rate)
 
@@ -208,6 +210,16 @@ def test_missing_device_index(uri):
     assert str(e.value) == "/dev/video99 (index 99): no such video device"
 
 
+@pytest.mark.parametrize("uri, index", [("0", 0), ("3", 3), (3, 3)])
+def test_digit_string_is_a_device_index(monkeypatch, uri, index):
+    """"0" / "3" (e.g. a session's ``source.uri: '0'``) name /dev/videoN, never a relative path."""
+    opened = []
+    monkeypatch.setattr(DeviceSource, "_open", lambda self: opened.append(self.path))
+    src = open_source(uri)
+    assert isinstance(src, DeviceSource) and src.index == index
+    assert opened == [f"/dev/video{index}"]
+
+
 def test_device_path_that_is_not_a_device():
     with pytest.raises(SourceError, match="/dev/null: cannot open the video device|"
                                           "/dev/null: permission denied"):
@@ -230,7 +242,6 @@ def test_nothing_to_open():
 
 # ----------------------------------------------------------------------------------- bags
 def test_bag_source_raw_and_compressed(tmp_path):
-    bag = pytest.importorskip("facecap_common.bag", reason="facecap_common.bag not available")
     from facecap_common.wire.header import header
     from facecap_common.wire.image import compressed_to_msg, image_to_msg
 
@@ -254,7 +265,6 @@ def test_bag_source_raw_and_compressed(tmp_path):
 
 
 def test_bag_errors(tmp_path):
-    bag = pytest.importorskip("facecap_common.bag", reason="facecap_common.bag not available")
     from std_msgs.msg import String
     other = tmp_path / "other.mcap"
     with bag.BagWriter(other) as w:
@@ -346,10 +356,44 @@ def test_pacer_never_waits_for_max_or_live_device(kw):
     assert c.sleeps == [] and p.released == 10
 
 
+class StoppingClock(FakeClock):
+    """A clock whose sleep reports a stop (returns True, as threading.Event.wait does once set)
+    without the time moving; fails the test instead of hanging if the pacer keeps sleeping."""
+
+    def sleep(self, seconds: float) -> bool:
+        self.sleeps.append(seconds)
+        if len(self.sleeps) > 10:
+            raise AssertionError(f"Pacer.wait busy-spins after a stop ({len(self.sleeps)} sleeps)")
+        return True
+
+
+@pytest.mark.parametrize("rate", [10.0, "realtime"])
+def test_pacer_returns_at_once_when_the_sleep_reports_a_stop(rate):
+    c = StoppingClock()
+    p = Pacer(rate, fps=25.0, clock=c.clock, sleep=c.sleep)
+    f0, f1 = frames(2)
+    assert p.wait(f0) == 0 and not p.stopped        # the first frame is due at once
+    assert p.wait(f1) == 0
+    assert p.stopped and len(c.sleeps) == 1 and p.released == 1
+
+
 @pytest.mark.parametrize("bad", ["fast", "0", -5, 0.0, True, "nan"])
 def test_bad_rate(bad):
     with pytest.raises(SourceError, match="rate"):
         parse_rate(bad)
+
+
+@pytest.mark.parametrize("value", ["RealTime", "max", "59.94", 30, "fast", True, -1])
+def test_parse_rate_is_the_session_one(value):
+    """sources.parse_rate is facecap_common.session.parse_rate, raising SourceError."""
+    try:
+        want = session_parse_rate(value, where="rate")
+    except Exception as e:  # noqa: BLE001
+        with pytest.raises(SourceError) as got:
+            parse_rate(value)
+        assert str(got.value) == str(e)
+    else:
+        assert parse_rate(value) == want
 
 
 def test_rate_words_and_numbers():

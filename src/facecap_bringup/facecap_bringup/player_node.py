@@ -13,7 +13,8 @@ Parameters:
 
 Each topic is published with its recorded type and the QoS restored from the bag's
 ``offered_qos_profiles``; messages go out as the recorded CDR bytes (no deserialisation), at
-``first + (log_time - t0) / rate``. The node exits 0 at the end of the bag unless looping.
+``first + (log_time - t0) / rate``. The node exits 0 at the end of the bag unless looping, after
+the reliable subscribers acknowledged the last messages (at most ``FINAL_ACK_TIMEOUT_S``).
 """
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ import sys
 import threading
 import time
 
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy
@@ -32,7 +32,20 @@ from facecap_common.bag import BagReader
 from facecap_common.bag.qos import playback_qos
 from facecap_common.bag.reader import message_class
 from facecap_common.errors import BagError, FacecapError
-from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.node import declare_parameters, param, resolve_topics, run_node, wait_for_acks
+
+# Once every replayed topic has its subscribers, wait this long before the first message: the
+# graph shows a subscriber before its reader has finished the reliable handshake, and a message
+# published in between is lost.
+HANDSHAKE_SETTLE_S = 0.2
+# Poll period of the subscriber count while waiting for subscribers.
+SUBSCRIBER_POLL_S = 0.05
+# At the end, how long reliable subscribers get to acknowledge the last messages before exit.
+FINAL_ACK_TIMEOUT_S = 3.0
+# Longest single sleep while waiting for a message's due time (bounds the reaction to a stop).
+MAX_SLEEP_S = 0.1
+# How long destroy_node waits for the worker thread to notice the stop.
+WORKER_JOIN_TIMEOUT_S = 2.0
 
 
 @dataclasses.dataclass
@@ -61,9 +74,7 @@ class PlayerNode(Node):
         self.params = p
         self.reader = BagReader(p.bag)
         available = self.reader.topics()
-        topics = p.topics
-        if isinstance(topics, str):
-            topics = [t for t in topics.replace(",", " ").split() if t]
+        topics = resolve_topics(self, p.topics)
         if topics:
             missing = [t for t in topics if t not in available]
             if missing:
@@ -119,21 +130,21 @@ class PlayerNode(Node):
             lacking = [t for t, pub in self.publishers_by_topic.items()
                        if pub.get_subscription_count() < need]
             if not lacking:
-                time.sleep(0.2)  # let the matched readers finish their handshake
+                time.sleep(HANDSHAKE_SETTLE_S)  # let the matched readers finish the handshake
                 return
             if time.monotonic() > deadline:
                 self.get_logger().warning(
                     f"no subscriber on {', '.join(lacking)} after {self.params.wait_timeout:g} s; "
                     f"replaying anyway")
                 return
-            time.sleep(0.05)
+            time.sleep(SUBSCRIBER_POLL_S)
 
-    def _wait_for_acks(self, timeout: float = 3.0) -> None:
+    def _wait_for_acks(self, timeout: float = FINAL_ACK_TIMEOUT_S) -> None:
         """Reliable subscribers acknowledge the last messages before the process exits."""
-        deadline = time.monotonic() + timeout
-        for pub in self.publishers_by_topic.values():
-            left = max(0.0, deadline - time.monotonic())
-            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        if not wait_for_acks(self.publishers_by_topic.values(), timeout, stop=self._stop):
+            if not self._stop.is_set():
+                self.get_logger().warning(f"the last messages were not acknowledged by every "
+                                          f"subscriber within {timeout:g} s")
 
     def _play_once(self) -> None:
         start_ns = self.reader.start_time_ns + int(self.params.start_offset * 1e9)
@@ -151,7 +162,7 @@ class PlayerNode(Node):
             if rate > 0:
                 due = wall0 + (m.log_time_ns - t0) / 1e9 / rate
                 while (delay := due - time.monotonic()) > 0:
-                    if self._stop.wait(min(delay, 0.1)):
+                    if self._stop.wait(min(delay, MAX_SLEEP_S)):
                         return
             self.publishers_by_topic[m.topic].publish(m.data)
             self.published += 1
@@ -171,7 +182,7 @@ class PlayerNode(Node):
     def destroy_node(self):
         self._stop.set()
         if self._worker.is_alive():
-            self._worker.join(timeout=2.0)
+            self._worker.join(timeout=WORKER_JOIN_TIMEOUT_S)
         return super().destroy_node()
 
 

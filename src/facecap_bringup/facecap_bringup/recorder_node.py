@@ -12,11 +12,13 @@ as a topic shows up in the graph, with the QoS its publishers offer (reliable / 
 only when all of them offer it, as ``ros2 bag record`` does); the offered profiles are stored in
 the bag so that ``player`` and ``ros2 bag play`` restore them. ``log_time`` is the receive time,
 ``publish_time`` the message's ``header.stamp`` when it has one. SIGINT / SIGTERM finishes the file.
+
+When the last publisher of a recorded topic leaves the graph (e.g. the player finished), the
+recorder logs ``<topic>: no publisher left, <N> messages recorded``.
 """
 from __future__ import annotations
 
 import dataclasses
-import struct
 import sys
 
 from rclpy.node import Node
@@ -26,10 +28,13 @@ from facecap_common.bag import BagWriter
 from facecap_common.bag.qos import request_qos
 from facecap_common.bag.reader import message_class
 from facecap_common.errors import BagError
-from facecap_common.node import declare_parameters, param, print_error, run_node
+from facecap_common.node import declare_parameters, param, print_error, resolve_topics, run_node
 from facecap_common.topics import NAMESPACE
+from facecap_common.wire.header import stamp_ns_from_cdr
 
 _IGNORED = ("/rosout", "/parameter_events")
+# Shortest accepted discovery_period: each look at the graph costs a few ms of the executor.
+MIN_DISCOVERY_PERIOD_S = 0.05
 
 
 @dataclasses.dataclass
@@ -47,15 +52,7 @@ def _stamp_reader(type_name: str):
     fields = list(cls.get_fields_and_field_types().items())
     if not fields or fields[0] != ("header", "std_msgs/Header"):
         return None
-
-    def stamp(data: bytes) -> int | None:
-        if len(data) < 12:
-            return None
-        little = data[1] & 1  # encapsulation id: 0x0001 CDR_LE, 0x0000 CDR_BE
-        sec, nsec = struct.unpack_from("<iI" if little else ">iI", data, 4)
-        ns = sec * 1_000_000_000 + nsec
-        return ns if ns >= 0 else None
-    return stamp
+    return stamp_ns_from_cdr
 
 
 class RecorderNode(Node):
@@ -63,19 +60,19 @@ class RecorderNode(Node):
         overrides = [Parameter(k, value=v) for k, v in (parameter_overrides or {}).items()]
         super().__init__("recorder", parameter_overrides=overrides)
         p = declare_parameters(self, RecorderParams())
-        topics = p.topics
-        if isinstance(topics, str):
-            topics = [t for t in topics.replace(",", " ").split() if t]
-        self._wanted = [self.resolve_topic_name(t) for t in topics]
+        self._wanted = resolve_topics(self, p.topics)
         self._types: dict[str, str] = {}
         self._subs = {}
+        self._counts: dict[str, int] = {}       # messages recorded per topic
+        self._publisher_counts: dict[str, int] = {}  # per recorded topic, at the last look
         self._waiting_logged: set[str] = set()
         self.bag = BagWriter(p.output, compression=p.compression)
         self.get_logger().info(
             f"recording {', '.join(self._wanted) if self._wanted else NAMESPACE + '/*'} "
             f"to {p.output}")
         self._discover()
-        self._timer = self.create_timer(max(0.05, p.discovery_period), self._discover)
+        self._timer = self.create_timer(max(MIN_DISCOVERY_PERIOD_S, p.discovery_period),
+                                        self._discover)
 
     def _wants(self, topic: str) -> bool:
         if self._wanted:
@@ -83,6 +80,7 @@ class RecorderNode(Node):
         return topic.startswith(NAMESPACE + "/") and topic not in _IGNORED
 
     def _discover(self) -> None:
+        self._check_publishers()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subs or not self._wants(topic) or not types:
                 continue
@@ -101,7 +99,18 @@ class RecorderNode(Node):
             self._subs[topic] = self.create_subscription(
                 cls, topic, self._callback(topic, type_name, stamp, offered),
                 request_qos(offered), raw=True)
+            self._counts[topic] = 0
+            self._publisher_counts[topic] = len(offered)
             self.get_logger().info(f"recording {topic} ({type_name})")
+
+    def _check_publishers(self) -> None:
+        """Log once when the last publisher of a recorded topic goes away."""
+        for topic, before in self._publisher_counts.items():
+            now = self.count_publishers(topic)
+            if before and not now:
+                self.get_logger().info(f"{topic}: no publisher left, {self._counts[topic]} "
+                                       f"messages recorded")
+            self._publisher_counts[topic] = now
 
     def _callback(self, topic, type_name, stamp, offered):
         clock = self.get_clock()
@@ -110,6 +119,7 @@ class RecorderNode(Node):
             now = clock.now().nanoseconds
             published = stamp(data) if stamp is not None else None
             self.bag.write_serialized(topic, type_name, data, now, published, qos=offered)
+            self._counts[topic] += 1
         return record
 
     def destroy_node(self):

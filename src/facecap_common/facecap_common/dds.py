@@ -13,10 +13,15 @@ before ``rclpy.init``; :func:`facecap_common.node.run_node` calls it.
 
 A profile file the user already named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` /
 ``FASTDDS_DEFAULT_PROFILES_FILE`` always wins over all three.
+
+Whichever file is chosen must exist and be well-formed XML: Fast DDS silently falls back to its
+built-in transports when it cannot parse a profile, so :func:`ensure_dds_profile` refuses such a
+file with a one-line :class:`~facecap_common.errors.FacecapError` instead.
 """
 from __future__ import annotations
 
 import os
+import xml.etree.ElementTree as ET
 from importlib.resources import files
 from pathlib import Path
 
@@ -35,22 +40,37 @@ def ensure_dds_profile(environ=None) -> Path | None:
     """Point Fast DDS at facecap's transport profile unless the user chose one.
 
     Returns the profile file in effect (``None``: Fast DDS defaults). Raises
-    :class:`~facecap_common.errors.FacecapError` when ``FACECAP_DDS_PROFILE`` names a missing file.
+    :class:`~facecap_common.errors.FacecapError` when the chosen file is missing or is not
+    well-formed XML.
     """
     env = os.environ if environ is None else environ
     for var in PROFILE_ENV_VARS:
         if env.get(var):
-            return Path(env[var])
+            path = Path(env[var]).expanduser()
+            _check_profile(path, f"{var}={env[var]}")
+            return path
     choice = env.get(ENV_CHOICE, "").strip()
     if choice.lower() == "default":
         return None
     if choice:
         path = Path(choice).expanduser().resolve()
-        if not path.is_file():
-            raise FacecapError(f"{ENV_CHOICE}={choice}: no such Fast DDS profile file "
-                               f"(use 'default' for Fast DDS defaults)")
+        _check_profile(path, f"{ENV_CHOICE}={choice}")
     else:
         path = shipped_profile()
+        _check_profile(path, "shipped profile")
     for var in PROFILE_ENV_VARS:
         env[var] = str(path)
     return path
+
+
+def _check_profile(path: Path, where: str) -> None:
+    """:class:`FacecapError` unless ``path`` is a readable, well-formed XML file."""
+    if not path.is_file():
+        raise FacecapError(f"{where}: no such Fast DDS profile file "
+                           f"(use {ENV_CHOICE}=default for Fast DDS defaults)")
+    try:
+        ET.parse(path)
+    except ET.ParseError as e:
+        raise FacecapError(f"{where}: {path} is not a valid Fast DDS XML profile ({e})") from None
+    except OSError as e:
+        raise FacecapError(f"{where}: cannot read {path} ({e.strerror})") from None

@@ -7,7 +7,18 @@ file, folder or bag (so downstream latency can be measured from the stamp).
 
 A worker thread reads, paces (absolute deadlines, :class:`~facecap_tracker.sources.Pacer`) and
 publishes; the executor only serves discovery, parameters and the diagnostics timer. At the end of
-a non-looping source the node logs a summary and the process exits 0.
+a non-looping source the node waits (at most ``END_ACK_TIMEOUT_S``) until the reliable subscribers
+acknowledged the last frames, so the tail is not lost when the process exits, logs a summary and
+the process exits 0.
+
+``rate:=max`` means "as fast as the slowest reliable subscriber": the image publishers keep the
+last ``qos.IMAGE_QOS.depth`` frames, so before that many frames are unacknowledged the worker
+waits until every reliable subscriber acknowledged them (at most ``MAX_RATE_ACK_TIMEOUT_S``, then
+it goes on with a warning); no frame is overwritten before a subscriber received it. (Fast DDS
+acknowledges on writer heartbeats: frames of ~64 KB and more carry one, smaller ones may wait for
+the periodic heartbeat.) camera_info is latched with depth 1: a slow subscriber gets the latest.
+A subscriber that takes messages more slowly than they arrive still needs a queue (depth) of its
+own deep enough for the run.
 
     frame_source --ros-args -p source:=capture.mkv -p rate:=30.0 -p camera_info_url:=cam.yaml
 """
@@ -27,14 +38,28 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from facecap_common import qos, topics
 from facecap_common.camera import CameraIntrinsics
 from facecap_common.errors import FacecapError, SessionError
-from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.node import declare_parameters, param, run_node, wait_for_acks
+from facecap_common.session import parse_rate
 from facecap_common.wire.camera_info import camera_info_to_msg
 from facecap_common.wire.header import header
 from facecap_common.wire.image import compressed_to_msg, image_to_msg
 
-from .sources import Pacer, open_source, parse_rate
+from .sources import Pacer, open_source
 
 NODE_NAME = "frame_source"
+# Period of the /diagnostics status (and of the rate it reports).
+DIAGNOSTICS_PERIOD_S = 1.0
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
+DIAGNOSTICS_DEPTH = 10
+# Poll period of the subscriber count while waiting for subscribers.
+SUBSCRIBER_POLL_S = 0.02
+# How long destroy_node waits for the worker thread (a pending ack wait ends within ACK_POLL_S).
+WORKER_JOIN_TIMEOUT_S = 2.0
+# rate:=max: longest wait for the reliable subscribers to acknowledge the queued frames before
+# going on (more than Fast DDS's default 3 s writer heartbeat period, which small frames may need).
+MAX_RATE_ACK_TIMEOUT_S = 5.0
+# End of a non-looping source: longest wait for the last messages to be acknowledged before exit.
+END_ACK_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -48,7 +73,8 @@ class FrameSourceParams:
     source: str = param("", "Frame source: /dev/videoN or an index, a video file, an image "
                             "folder or an .mcap bag (default: the session's source.uri).")
     rate: str = param("realtime", "realtime (the source's fps, or the recorded stamps of a bag), "
-                                  "max, or a rate in Hz.")
+                                  "max (as fast as the slowest reliable subscriber "
+                                  "acknowledges each frame), or a rate in Hz.")
     loop: bool = param(False, "Start again at start_frame at the end of a file, folder or bag.")
     start_frame: int = param(0, "First frame of a file, folder or bag.")
     max_frames: int = param(0, "Stop after this many frames (0: all).")
@@ -100,15 +126,20 @@ class FrameSourceNode(Node):
         self.pub_compressed = (self.create_publisher(CompressedImage, topics.IMAGE_COMPRESSED,
                                                      qos.IMAGE_QOS)
                                if p.publish_compressed else None)
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              DIAGNOSTICS_DEPTH)
         if camera is None:
             self.get_logger().warning("no camera_info_url and no session camera: camera_info "
                                       "is not published")
         self.published = 0
+        self._image_publishers = [pub for pub in (self.pub_image, self.pub_compressed)
+                                  if pub is not None]
+        self._unacked = 0   # rate max: frames published since all were last acknowledged
         self._window = (time.monotonic(), 0)
         self._pacer: Pacer | None = None
         self._stop = threading.Event()
-        self.create_timer(1.0, self._publish_diagnostics)
+        self._unacked_warned = False
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(f"{self.src.name}: {self.src.frame_count or 'unknown'} frames, "
                                f"rate {self.rate}, publishing {self.pub_image.topic_name}")
         self._worker = threading.Thread(target=self._run, name="frame_source", daemon=True)
@@ -132,7 +163,7 @@ class FrameSourceNode(Node):
             return
         deadline = time.monotonic() + timeout
         while self._image_subscribers() < want:
-            if self._stop.wait(0.02):
+            if self._stop.wait(SUBSCRIBER_POLL_S):
                 return
             if time.monotonic() > deadline:
                 raise FacecapError(f"{self.pub_image.topic_name}: fewer than {want} "
@@ -177,12 +208,34 @@ class FrameSourceNode(Node):
             self.published += 1
             if self._t_first is None:
                 self._t_first = time.monotonic()
+            if self.rate == "max":
+                self._throttle()
         if not self._stop.is_set():
             elapsed = time.monotonic() - (self._t_first or time.monotonic())
             mean = (self.published - 1) / elapsed if elapsed > 0 else 0.0
             self.get_logger().info(f"{src.name}: end of source, published {self.published} "
                                    f"frames in {elapsed:.2f} s (mean {mean:.2f} Hz, "
                                    f"{pacer.late} late)")
+            # the tail must not die with the process
+            self._wait_for_acks(self._image_publishers + [self.pub_info], END_ACK_TIMEOUT_S)
+
+    def _throttle(self) -> None:
+        """rate max: before the image queues could overwrite an unacknowledged frame, wait."""
+        self._unacked += 1
+        if wait_for_acks(self._image_publishers, 0.0):
+            self._unacked = 0
+        elif self._unacked >= qos.IMAGE_QOS.depth:
+            self._wait_for_acks(self._image_publishers, MAX_RATE_ACK_TIMEOUT_S)
+            self._unacked = 0
+
+    def _wait_for_acks(self, publishers, timeout: float) -> None:
+        """Until the reliable subscribers acknowledged everything ``publishers`` published."""
+        if not wait_for_acks(publishers, timeout, stop=self._stop):
+            if not self._stop.is_set() and not self._unacked_warned:
+                self._unacked_warned = True
+                self.get_logger().warning(f"frame {self.published - 1} not acknowledged by every "
+                                          f"subscriber within {timeout:g} s (a subscriber is "
+                                          f"stalled); going on, frames may be lost")
 
     def _finish(self, error: BaseException | None = None) -> None:
         if not self.done.done():
@@ -211,7 +264,7 @@ class FrameSourceNode(Node):
     def destroy_node(self):
         self._stop.set()
         if self._worker.is_alive():
-            self._worker.join(timeout=2.0)
+            self._worker.join(timeout=WORKER_JOIN_TIMEOUT_S)
         self.src.close()
         return super().destroy_node()
 

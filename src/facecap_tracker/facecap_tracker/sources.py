@@ -35,7 +35,8 @@ os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from facecap_common.errors import FacecapError, SourceError  # noqa: E402
+from facecap_common.errors import FacecapError, SessionError, SourceError  # noqa: E402
+from facecap_common.session import parse_rate as _parse_rate  # noqa: E402
 
 cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
 
@@ -506,22 +507,13 @@ def open_source(uri, *, width: int = 0, height: int = 0, fps: float = 0.0, fourc
 
 
 # ------------------------------------------------------------------------------------- pacing
-def parse_rate(rate) -> str | float:
-    """``"realtime"``, ``"max"`` or a positive float (Hz); :class:`SourceError` otherwise."""
-    if isinstance(rate, str):
-        word = rate.strip().lower()
-        if word in ("realtime", "max"):
-            return word
-    if isinstance(rate, bool):
-        raise SourceError(f"rate: expected realtime, max or a rate in Hz, got {rate!r}")
+def parse_rate(rate, where: str = "rate") -> str | float:
+    """:func:`facecap_common.session.parse_rate` (``"realtime"``, ``"max"`` or a positive float,
+    Hz), raising :class:`SourceError` instead of ``SessionError``."""
     try:
-        hz = float(rate)
-    except (TypeError, ValueError):
-        raise SourceError(f"rate: expected realtime, max or a rate in Hz, got {rate!r}") \
-            from None
-    if not np.isfinite(hz) or hz <= 0:
-        raise SourceError(f"rate: a rate in Hz must be a positive number, got {rate!r}")
-    return hz
+        return _parse_rate(rate, where=where)
+    except SessionError as e:
+        raise SourceError(str(e)) from None
 
 
 class Pacer:
@@ -536,7 +528,10 @@ class Pacer:
     ``t0`` is the time the first frame is released. A frame released more than ``slack`` periods
     after its deadline counts as *late* and the schedule is re-anchored on it (no burst to catch
     up); so is a recorded stamp that jumps backwards (a looping bag) or by more than ``max_gap_s``.
-    ``clock`` (monotonic ns) and ``sleep`` (seconds) are injectable for tests and for stopping.
+    ``clock`` (monotonic ns) and ``sleep`` (seconds) are injectable for tests and for stopping:
+    a ``sleep`` that returns ``True`` (as ``threading.Event.wait`` does once the event is set)
+    aborts the wait; :meth:`wait` then returns at once, the frame is not released and
+    :attr:`stopped` is set.
     """
 
     def __init__(self, rate, *, fps: float | None = None, live: bool = False,
@@ -556,6 +551,7 @@ class Pacer:
         self.max_gap_ns = int(max_gap_s * 1e9)
         self.late = 0       #: frames released later than their deadline + slack
         self.released = 0
+        self.stopped = False  #: a sleep reported a stop (see the class docstring)
         self._t0: int | None = None
         self._k = 0          # frames since the anchor
         self._stamp0: int | None = None
@@ -580,13 +576,15 @@ class Pacer:
         return self._t0 + self._k * self.period_ns
 
     def wait(self, frame: Frame) -> int:
-        """Block until ``frame`` is due; returns its lateness in ns (0 when on time)."""
+        """Block until ``frame`` is due; returns its lateness in ns (0 when on time, or stopped)."""
         due = self.deadline(frame)
         lateness = 0
         if due is not None:
             now = self.clock()
             while now < due:
-                self.sleep((due - now) / 1e9)
+                if self.sleep((due - now) / 1e9) is True:
+                    self.stopped = True
+                    return 0
                 now = self.clock()
             lateness = now - due
             reanchor = self._t0 is None or lateness > self.slack_ns

@@ -34,5 +34,18 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+
+    <!-- Writers heartbeat every 50 ms instead of every 3 s: reliable readers acknowledge
+         small messages (camera_info, markers, small test frames) promptly, so a writer that
+         waits for acknowledgements (frame_source at rate=max and at the end of a file, the
+         player at the end of a bag) is not held for seconds. -->
+    <data_writer profile_name="facecap_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
