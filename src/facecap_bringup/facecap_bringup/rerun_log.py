@@ -20,6 +20,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from facecap_common.session import VIEWS, Session
+from facecap_common.wire.markers import MarkerStatus
 
 APPLICATION_ID = "facecap"
 _VIEW_COLOURS = {"front": (255, 255, 255), "mirror_left": (80, 200, 255),
@@ -84,8 +85,7 @@ class RerunLog:
 
     def log_markers_2d(self, points: np.ndarray, source: str = "tracked") -> None:
         """``points``: a structured array in the ``markers_2d`` layout (facecap_common.wire)."""
-        keep = points["status"] != 2  # MarkerStatus.LOST
-        p = points[keep]
+        p = points[points["status"] != MarkerStatus.LOST]
         self.rec.log(f"/world/camera/image/{source}_2d",
                      rr.Points2D(np.stack([p["x"], p["y"]], axis=1), class_ids=p["marker"],
                                  radii=3.0 if source == "tracked" else 1.5))

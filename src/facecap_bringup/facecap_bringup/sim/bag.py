@@ -18,8 +18,9 @@ from facecap_common.bag import BagWriter
 from facecap_common.wire.camera_info import camera_info_to_msg
 from facecap_common.wire.header import header
 from facecap_common.wire.image import compressed_to_msg
-from facecap_common.wire.markers import (MarkerStatus, markers_2d_array, markers_2d_to_msg,
-                                         markers_3d_array, markers_3d_to_msg)
+from facecap_common.wire.markers import (markers_2d_from_views, markers_2d_to_msg,
+                                         markers_3d_from_positions, markers_3d_to_msg,
+                                         status_from_visibility)
 from facecap_common.wire.pose import pose_to_msg
 
 
@@ -34,12 +35,6 @@ class TruthBagWriter:
         self.rig = rig
         self.quality = int(jpeg_quality)
         self._bag = BagWriter(path)
-        n = rig.n_markers
-        self._m3 = markers_3d_array(n)
-        self._m3["marker"] = np.arange(n)
-        self._m2 = markers_2d_array(3 * n)
-        self._m2["marker"] = np.tile(np.arange(n), 3)
-        self._m2["view"] = np.repeat(np.arange(3), n)
 
     def write_frame(self, stamp_ns: int, image: np.ndarray, truth) -> None:
         """Record the frame's image (H, W, 3) uint8 BGR and its :class:`~.capture.FrameTruth`."""
@@ -50,19 +45,13 @@ class TruthBagWriter:
           stamp_ns, stamp_ns, qos.IMAGE_QOS)
         w(_topic(topics.CAMERA_INFO), camera_info_to_msg(self.rig.camera, header(stamp_ns, cam)),
           stamp_ns, stamp_ns, qos.LATCHED_QOS)
-        m3 = self._m3.copy()
-        X = np.asarray(truth.X) / 1000.0
-        m3["x"], m3["y"], m3["z"] = X[:, 0], X[:, 1], X[:, 2]
+        m3 = markers_3d_from_positions(np.asarray(truth.X) / 1000.0)
         w(_topic(topics.GT_MARKERS_3D), markers_3d_to_msg(m3, header(stamp_ns, cam)),
           stamp_ns, stamp_ns, qos.DATA_QOS)
         w(_topic(topics.GT_HEAD_POSE),
           pose_to_msg(truth.R, np.asarray(truth.t) / 1000.0, header(stamp_ns, cam)),
           stamp_ns, stamp_ns, qos.DATA_QOS)
-        m2 = self._m2.copy()
-        uv = np.asarray(truth.uv).reshape(-1, 2)
-        m2["x"], m2["y"] = uv[:, 0], uv[:, 1]
-        m2["status"] = np.where(np.asarray(truth.visible).ravel(), MarkerStatus.MEASURED,
-                                MarkerStatus.LOST)
+        m2 = markers_2d_from_views(truth.uv, status_from_visibility(truth.visible))
         w(_topic(topics.GT_MARKERS_2D), markers_2d_to_msg(m2, header(stamp_ns, cam)),
           stamp_ns, stamp_ns, qos.DATA_QOS)
 

@@ -113,31 +113,24 @@ def _check_recording(bag_path: Path, n_frames: int) -> dict:
 
 def _write_rrd(path: Path, session, bag_path: Path, truth) -> None:
     """The recorded frames with the rig's ground truth, frame by frame."""
-    from facecap_common.wire.markers import MarkerStatus, markers_2d_array, markers_3d_array
+    from facecap_common.wire.markers import (markers_2d_from_views, markers_3d_from_positions,
+                                             status_from_visibility)
 
     from ..rerun_log import RerunLog
 
     uv, visible = truth["uv"], truth["visible"]            # (F, V, N, 2), (F, V, N)
     X, R, t = truth["markers_3d_m"], truth["head_R"], truth["head_t_m"]
-    F, V, N = visible.shape
-    pts2 = markers_2d_array(V * N)
-    pts2["marker"] = np.tile(np.arange(N), V)
-    pts2["view"] = np.repeat(np.arange(V), N)
-    pts3 = markers_3d_array(N)
-    pts3["marker"] = np.arange(N)
     with RerunLog(session, save=path) as log:
         reader = BagReader(bag_path)
         for frame, (_, msg, _, _) in enumerate(reader.messages(topics=[IMAGE_TOPIC])):
-            if frame >= F:
+            if frame >= len(visible):
                 break
             log.set_frame(frame, stamp_ns(msg.header))
             log.log_image(jpeg=bytes(msg.data))
-            pts2["x"], pts2["y"] = uv[frame, ..., 0].ravel(), uv[frame, ..., 1].ravel()
-            pts2["status"] = np.where(visible[frame].ravel(), MarkerStatus.MEASURED,
-                                      MarkerStatus.LOST)
-            log.log_markers_2d(pts2, source="truth")
-            pts3["x"], pts3["y"], pts3["z"] = X[frame].T
-            log.log_markers_3d(pts3, source="truth")
+            log.log_markers_2d(markers_2d_from_views(uv[frame],
+                                                     status_from_visibility(visible[frame])),
+                               source="truth")
+            log.log_markers_3d(markers_3d_from_positions(X[frame]), source="truth")
             log.log_head_pose(R[frame], t[frame], source="truth")
 
 

@@ -43,6 +43,33 @@ def markers_3d_array(n: int) -> np.ndarray:
     return np.zeros(n, dtype=MARKERS_3D_DTYPE)
 
 
+def markers_2d_from_views(uv: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """The ``markers_2d`` points of every marker in every view: ``uv`` (V, N, 2) pixels,
+    ``status`` (V, N) :class:`MarkerStatus` values; view-major, marker index within a view."""
+    uv = np.asarray(uv, float)
+    V, N = uv.shape[:2]
+    points = markers_2d_array(V * N)
+    points["x"], points["y"] = uv[..., 0].ravel(), uv[..., 1].ravel()
+    points["marker"] = np.tile(np.arange(N), V)
+    points["view"] = np.repeat(np.arange(V), N)
+    points["status"] = np.asarray(status).ravel()
+    return points
+
+
+def status_from_visibility(visible: np.ndarray) -> np.ndarray:
+    """MEASURED where ``visible`` (bool, any shape), LOST elsewhere (ground truth)."""
+    return np.where(visible, MarkerStatus.MEASURED, MarkerStatus.LOST).astype(np.uint8)
+
+
+def markers_3d_from_positions(X: np.ndarray) -> np.ndarray:
+    """The ``markers_3d`` points of (N, 3) positions in metres, marker index = row."""
+    X = np.asarray(X, float)
+    points = markers_3d_array(len(X))
+    points["x"], points["y"], points["z"] = X[:, 0], X[:, 1], X[:, 2]
+    points["marker"] = np.arange(len(X))
+    return points
+
+
 def markers_2d_to_msg(points: np.ndarray, header):
     return points_to_cloud(np.asarray(points, dtype=MARKERS_2D_DTYPE), header)
 
