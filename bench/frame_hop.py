@@ -23,6 +23,8 @@ import subprocess
 import sys
 import time
 
+from facecap_bringup.launch import signal_group
+
 TOPIC = "/facecap_bench/image_raw"
 PROFILES = {"shipped": None, "default": "default"}
 
@@ -106,10 +108,7 @@ class Children:
     def kill_all(self):
         for p in self.procs:
             if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                signal_group(p, signal.SIGKILL)
             try:
                 p.communicate(timeout=5)
             except Exception:

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from facecap_bringup.launch import signal_group
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -58,24 +60,18 @@ class Processes:
     def stop(self, p: subprocess.Popen, timeout: float = 10.0):
         """SIGINT (the way a user stops a node), then SIGKILL; returns (rc, stdout, stderr)."""
         if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
+            signal_group(p, signal.SIGINT)
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
+            signal_group(p, signal.SIGKILL)
             out, err = p.communicate()
         return p.returncode, out, err
 
     def reap(self):
         for p in self.procs:
             if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                signal_group(p, signal.SIGKILL)
             try:
                 p.communicate(timeout=5)
             except Exception:

@@ -80,11 +80,11 @@ class Graph:
         """SIGINT (a clean shutdown, e.g. the recorder closes its file), then SIGKILL."""
         p = self.procs[name]
         if p.poll() is None:
-            _signal(p, signal.SIGINT)
+            signal_group(p, signal.SIGINT)
             try:
                 p.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
-                _signal(p, signal.SIGKILL)
+                signal_group(p, signal.SIGKILL)
                 p.wait()
         return p.returncode
 
@@ -128,7 +128,9 @@ def private_domain_id() -> int:
     return int(value)
 
 
-def _signal(p: subprocess.Popen, sig) -> None:
+def signal_group(p: subprocess.Popen, sig) -> None:
+    """Send ``sig`` to the process group of ``p`` (started with ``start_new_session=True``);
+    a group that is already gone is not an error."""
     try:
         os.killpg(p.pid, sig)
     except ProcessLookupError:
