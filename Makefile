@@ -4,7 +4,7 @@
 PYTHON   ?= python3
 VENV     := .venv
 PY       := $(VENV)/bin/python
-PACKAGES := facecap_common facecap_tracker facecap_geometry facecap_animator facecap_bringup
+PACKAGES := facecap_common facecap_sim facecap_tracker facecap_geometry facecap_animator facecap_bringup
 STAMP    := $(VENV)/.facecap-installed
 # Everything that changes what the venv must contain.
 DEPS     := requirements/requirements.txt requirements/constraints.txt \

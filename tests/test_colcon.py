@@ -1,4 +1,4 @@
-"""The ROS packaging cannot rot: colcon sees five ament_python packages and builds the workspace,
+"""The ROS packaging cannot rot: colcon sees six ament_python packages and builds the workspace,
 and a node executable installed by colcon runs from the install tree (issue 2 item 2)."""
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from conftest import REPO
 
 PACKAGES = ["facecap_animator", "facecap_bringup", "facecap_common", "facecap_geometry",
-            "facecap_tracker"]
+            "facecap_sim", "facecap_tracker"]
 COLCON = Path(sys.executable).parent / "colcon"
 
 

@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
-from facecap_bringup.sim.capture import Simulator
-from facecap_bringup.sim.config import ArtefactConfig, SimConfig
-from facecap_bringup.sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
+from facecap_sim.capture import Simulator
+from facecap_sim.config import ArtefactConfig, SimConfig
+from facecap_sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
 from facecap_common.session import VIEWS
 
 CENTROID_PX = CENTROID_TOLERANCE_PX  # 0.5 px, the issue's bound
@@ -60,7 +60,7 @@ def test_centroids_match_truth(distortion, frame):
 
 def test_self_test_catches_a_misplaced_dot():
     """The check can fail: shift the truth by a pixel and every dot is off by about that."""
-    from facecap_bringup.sim.selftest import dot_centroids
+    from facecap_sim.selftest import dot_centroids
 
     s = Simulator(_clean())
     img = s.image(0)
@@ -132,7 +132,7 @@ def test_mirror_images_are_flipped_and_far_side_hidden(sim):
         assert not tr.visible[v, sel].any(), f"far cheek seen in {VIEWS[v]}"
         assert tr.visible[v, np.array([r == side for r in regions])].all()
     # not only back-facing: the rays to the far cheek's dots run into the head first
-    from facecap_bringup.sim.scene import trace
+    from facecap_sim.scene import trace
     sc = sim.scene(0)
     for v, far in ((1, "left_cheek"), (2, "right_cheek")):
         c, _ = sc.marker_discs(v, sim.rig.mirrors)
@@ -269,11 +269,11 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
 
 
 def test_the_rig_core_does_not_need_ros():
-    """The renderer is a pure core: only sim/bag.py imports ROS messages."""
+    """The rig is a pure core: facecap_sim imports no ROS (its bag is facecap_bringup.sim_bag)."""
     import subprocess
     import sys
 
-    code = ("import sys, facecap_bringup.sim.capture; "
+    code = ("import sys, facecap_sim.capture, facecap_sim.selftest; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'sensor_msgs', 'std_msgs', 'geometry_msgs')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -10,6 +10,7 @@
   <exec_depend>facecap_common</exec_depend>
   <exec_depend>facecap_tracker</exec_depend>
   <exec_depend>facecap_geometry</exec_depend>
+  <exec_depend>facecap_sim</exec_depend>
   <exec_depend>facecap_animator</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -4,7 +4,7 @@
                 [--distortion] [--no-noise] [--no-interlace] [--no-jpeg] [--no-glare]
                 [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR] [--self-test]
 
-See :mod:`facecap_bringup.sim` for the rig and :mod:`facecap_bringup.sim.capture` for the files.
+See :mod:`facecap_sim` for the rig and :mod:`facecap_sim.capture` for the files.
 """
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..sim.capture import SimError, simulate
-from ..sim.config import PRESETS, SimConfig
+from facecap_sim.capture import SimError, simulate
+from facecap_sim.config import PRESETS, SimConfig
 
 _ARTEFACTS = ("noise", "interlace", "jpeg", "glare", "occlusion")
 SELF_TEST_MOVING_FRAME = 40   # well into the facial and head motion (1.3 s at 30 fps)
@@ -70,15 +70,19 @@ def config_from_args(args) -> SimConfig:
 
 def run(args) -> int:
     cfg = config_from_args(args)
-    summary = simulate(cfg, args.out, bag_path=args.bag, frames_dir=args.frames_dir)
-    extra = f", bag {summary['bag']}" if summary["bag"] else ""
+    sinks = []
+    if args.bag:
+        from ..sim_bag import TruthBagWriter   # rclpy messages only when a bag is asked for
+        sinks.append(TruthBagWriter(args.bag, cfg))
+    summary = simulate(cfg, args.out, frames_dir=args.frames_dir, sinks=sinks)
+    extra = f", bag {args.bag}" if args.bag else ""
     print(f"facecap sim: {summary['frames']} frames to {summary['out']}{extra} "
           f"({summary['ms_per_frame']:.0f} ms/frame render)")
     return _self_test(cfg) if args.self_test else 0
 
 
 def _self_test(cfg: SimConfig) -> int:
-    from ..sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
+    from facecap_sim.selftest import CENTROID_TOLERANCE_PX, check_centroids
 
     ok = True
     for frame in sorted({0, min(SELF_TEST_MOVING_FRAME, cfg.frames - 1)}):

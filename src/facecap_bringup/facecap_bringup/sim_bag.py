@@ -1,4 +1,4 @@
-"""The synthetic capture as an MCAP bag: images, camera_info and ground truth, per frame.
+"""The synthetic capture (:mod:`facecap_sim`) as an MCAP bag: images, camera_info and ground truth, per frame.
 
 Topics (absolute, the ``/facecap`` namespace; layouts from :mod:`facecap_common.wire`):
     /facecap/image_raw/compressed         sensor_msgs/CompressedImage (jpeg)
@@ -29,15 +29,18 @@ def _topic(name: str) -> str:
 
 
 class TruthBagWriter:
-    """Writes one frame at a time (see :meth:`write_frame`); call :meth:`close` at the end."""
+    """A frame sink of :func:`facecap_sim.capture.simulate` for the capture of ``cfg`` (a
+    :class:`facecap_sim.config.SimConfig`): writes one frame at a time, :meth:`close` at the end."""
 
-    def __init__(self, path, rig, jpeg_quality: int = 85):
-        self.rig = rig
-        self.quality = int(jpeg_quality)
+    def __init__(self, path, cfg):
+        from facecap_sim.rig import build_rig
+
+        self.rig = build_rig(cfg.rig, distortion=cfg.distortion)
+        self.quality = int(cfg.bag_jpeg_quality)
         self._bag = BagWriter(path)
 
     def write_frame(self, stamp_ns: int, image: np.ndarray, truth) -> None:
-        """Record the frame's image (H, W, 3) uint8 BGR and its :class:`~.capture.FrameTruth`."""
+        """Record the frame's image (H, W, 3) uint8 BGR and its :class:`facecap_sim.capture.FrameTruth`."""
         cam = topics.CAMERA_FRAME
         w = self._bag.write
         w(_topic(topics.IMAGE_COMPRESSED),

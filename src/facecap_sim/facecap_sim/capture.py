@@ -9,7 +9,9 @@
 - ``ground_truth.npz`` per-frame truth, see :data:`GROUND_TRUTH_ARRAYS`
 - ``markers_3d.csv``   ``frame,stamp_ns,marker,x_mm,y_mm,z_mm`` (camera optical frame), the
                        format of ``facecap process`` so the two can be diffed
-and optionally an image folder (PNG per frame) and an MCAP bag (:mod:`.bag`).
+and optionally an image folder (PNG per frame). Other outputs (the MCAP bag of
+``facecap_bringup.sim_bag``) are *frame sinks*: objects with ``write_frame(stamp_ns, image,
+truth)`` and ``close()`` that :func:`simulate` feeds, so this package needs no ROS messages.
 """
 from __future__ import annotations
 
@@ -216,7 +218,7 @@ def _write_csv(path: Path, stamps, X_mm, names) -> None:
         w.writerows(rows.tolist())
 
 
-def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) -> dict:
+def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> dict:
     """Render the capture of ``cfg`` and write every output file; returns a summary dict
     (frames, ms_per_frame, paths)."""
     if cfg.frames < 1:
@@ -242,10 +244,6 @@ def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) 
                              float(sim.fps), (rig.camera.width, rig.camera.height))
     if not writer.isOpened():
         raise SimError(f"{video_path}: cannot open an {VIDEO_FOURCC} video writer")
-    bag = None
-    if bag_path is not None:
-        from .bag import TruthBagWriter      # rclpy messages only when a bag is asked for
-        bag = TruthBagWriter(bag_path, rig, cfg.bag_jpeg_quality)
     truths, stamps, render_s = [], [], 0.0
     try:
         for i in range(cfg.frames):
@@ -259,16 +257,16 @@ def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) 
                 png = frames_dir / f"frame_{i:06d}.png"
                 if not cv2.imwrite(str(png), img):
                     raise SimError(f"{png}: cannot write frame")
-            if bag is not None:
-                bag.write_frame(stamp, img, tr)
+            for sink in sinks:
+                sink.write_frame(stamp, img, tr)
             truths.append(tr)
             stamps.append(stamp)
             if log is not None and (i % 25 == 0 or i == cfg.frames - 1):
                 log(f"frame {i + 1}/{cfg.frames}")
     finally:
         writer.release()
-        if bag is not None:
-            bag.close()
+        for sink in sinks:
+            sink.close()
 
     names = rig.marker_names
     X_mm = np.stack([t.X for t in truths])
@@ -302,4 +300,4 @@ def simulate(cfg: SimConfig, out_dir, bag_path=None, frames_dir=None, log=None) 
     (out / "session.yaml").write_text(header + yaml.safe_dump(
         session, sort_keys=False, default_flow_style=None, width=100))
     return {"frames": cfg.frames, "ms_per_frame": 1000.0 * render_s / cfg.frames,
-            "out": str(out), "bag": None if bag_path is None else str(bag_path)}
+            "out": str(out)}

@@ -13,23 +13,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from facecap_geometry.mirror import MirrorPlane
-
 from .raycast import Rectangle
 
 
 @dataclass(frozen=True)
-class Mirror(MirrorPlane):
-    """One physical mirror of the rig: the plane (u, d; mm) of
-    :class:`facecap_geometry.mirror.MirrorPlane` plus a name and its reflecting rectangle."""
+class Mirror:
+    """One physical mirror of the rig: the plane u . x = d (unit u with c < 0, d in mm), a name
+    and its reflecting rectangle.
 
+    The rig keeps its own reflection rather than importing facecap_geometry's: the rig is the
+    ground truth that the geometry stage is tested against, so the two must not share code.
+    """
+
+    u: np.ndarray
+    d: float
     name: str = ""
     rect: Rectangle | None = None
 
     @property
     def H(self) -> np.ndarray:
         """Householder matrix I - 2 u u^T (eq. 12), as used on directions and normals."""
-        return self.householder
+        return np.eye(3) - 2.0 * np.outer(self.u, self.u)
+
+    def reflect(self, points: np.ndarray) -> np.ndarray:
+        """Mirror image H (X - Theta) + Theta of (..., 3) points (eq. 12)."""
+        points = np.asarray(points, float)
+        return points - 2.0 * (points @ self.u - self.d)[..., None] * self.u
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """(...,) u . x - d: positive on the camera's side."""
+        return np.asarray(points, float) @ self.u - self.d
 
 
 def make_mirror(name: str, side: int, angle_deg: float, offset_mm: float, depth_mm: float,
