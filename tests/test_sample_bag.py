@@ -37,18 +37,19 @@ def test_sample_ground_truth_projects_onto_its_own_images(sample):
     marker's colour there (the bag is consistent, not just well-formed)."""
     from facecap_common.wire.camera_info import camera_info_from_msg
     from facecap_common.wire.image import compressed_from_msg
-    from facecap_common.wire.markers import MarkerStatus, markers_2d_from_msg, markers_3d_from_msg
+    from facecap_common.wire.markers import markers_2d_from_msg, markers_3d_from_msg
 
     cam = camera_info_from_msg(sample[T[CAMERA_INFO]][0][0])
     for frame in (0, len(sample[T[IMAGE_COMPRESSED]]) // 2):
         p3 = markers_3d_from_msg(sample[T[GT_MARKERS_3D]][frame][0])
-        p2 = markers_2d_from_msg(sample[T[GT_MARKERS_2D]][frame][0])
-        front = p2[(p2["view"] == 0) & (p2["status"] == MarkerStatus.MEASURED)]
-        X = np.stack([p3["x"], p3["y"], p3["z"]], 1).astype(float)[front["marker"]]
+        m2 = markers_2d_from_msg(sample[T[GT_MARKERS_2D]][frame][0], len(p3))
+        (marker,) = np.nonzero(m2.measured[0])
+        front = m2.uv[0, marker]
+        X = np.stack([p3["x"], p3["y"], p3["z"]], 1).astype(float)[marker]
         uv, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam.K, cam.D)
-        assert np.abs(uv[:, 0] - np.stack([front["x"], front["y"]], 1)).max() < 0.01
+        assert np.abs(uv[:, 0] - front).max() < 0.01
         img = compressed_from_msg(sample[T[IMAGE_COMPRESSED]][frame][0]).astype(float)
-        u, v = np.round(front["x"]).astype(int), np.round(front["y"]).astype(int)
+        u, v = np.round(front[:, 0]).astype(int), np.round(front[:, 1]).astype(int)
         # a 3 mm dot is ~5 px wide: 4 px and 7 px below its centre is skin
         at_dot, skin, skin2 = img[v, u], img[v + 4, u], img[v + 7, u]
         dot_contrast = np.linalg.norm(at_dot - skin, axis=1)

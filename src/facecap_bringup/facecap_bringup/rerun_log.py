@@ -20,7 +20,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from facecap_common.session import VIEWS, Session
-from facecap_common.wire.markers import MarkerStatus
+from facecap_common.stages import Markers2D
 
 APPLICATION_ID = "facecap"
 _VIEW_COLOURS = {"front": (255, 255, 255), "mirror_left": (80, 200, 255),
@@ -83,11 +83,11 @@ class RerunLog:
         elif bgr is not None:
             self.rec.log("/world/camera/image", rr.Image(bgr, color_model="BGR"))
 
-    def log_markers_2d(self, points: np.ndarray, source: str = "tracked") -> None:
-        """``points``: a structured array in the ``markers_2d`` layout (facecap_common.wire)."""
-        p = points[points["status"] != MarkerStatus.LOST]
+    def log_markers_2d(self, m: Markers2D, source: str = "tracked") -> None:
+        """The tracked (MEASURED or PREDICTED) markers of every view, as one point set."""
+        view, marker = np.nonzero(m.tracked)
         self.rec.log(f"/world/camera/image/{source}_2d",
-                     rr.Points2D(np.stack([p["x"], p["y"]], axis=1), class_ids=p["marker"],
+                     rr.Points2D(m.uv[view, marker], class_ids=marker,
                                  radii=3.0 if source == "tracked" else 1.5))
 
     def log_markers_3d(self, points: np.ndarray, source: str = "tracked") -> None:

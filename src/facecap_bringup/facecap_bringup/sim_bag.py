@@ -18,9 +18,9 @@ from facecap_common.bag import BagWriter
 from facecap_common.wire.camera_info import camera_info_to_msg
 from facecap_common.wire.header import header
 from facecap_common.wire.image import compressed_to_msg
-from facecap_common.wire.markers import (markers_2d_from_views, markers_2d_to_msg,
-                                         markers_3d_from_positions, markers_3d_to_msg,
-                                         status_from_visibility)
+from facecap_common.stages import Markers2D
+from facecap_common.wire.markers import (markers_2d_to_msg, markers_3d_from_positions,
+                                         markers_3d_to_msg)
 from facecap_common.wire.pose import pose_to_msg
 
 
@@ -37,11 +37,15 @@ class TruthBagWriter:
 
         self.rig = build_rig(cfg.rig, distortion=cfg.distortion)
         self.quality = int(cfg.bag_jpeg_quality)
-        self._bag = BagWriter(path)
+        self.path = path
+        self._bag: BagWriter | None = None      # opened on the first frame, after simulate()
+                                                # created the output folder
 
     def write_frame(self, stamp_ns: int, image: np.ndarray, truth) -> None:
         """Record the frame's image (H, W, 3) uint8 BGR and its :class:`facecap_sim.capture.FrameTruth`."""
         cam = topics.CAMERA_FRAME
+        if self._bag is None:
+            self._bag = BagWriter(self.path)
         w = self._bag.write
         w(_topic(topics.IMAGE_COMPRESSED),
           compressed_to_msg(image, header(stamp_ns, cam), "jpeg", self.quality),
@@ -54,9 +58,10 @@ class TruthBagWriter:
         w(_topic(topics.GT_HEAD_POSE),
           pose_to_msg(truth.R, np.asarray(truth.t) / 1000.0, header(stamp_ns, cam)),
           stamp_ns, stamp_ns, qos.DATA_QOS)
-        m2 = markers_2d_from_views(truth.uv, status_from_visibility(truth.visible))
-        w(_topic(topics.GT_MARKERS_2D), markers_2d_to_msg(m2, header(stamp_ns, cam)),
+        m2 = Markers2D.from_truth(truth.uv, truth.visible, stamp_ns=stamp_ns)
+        w(_topic(topics.GT_MARKERS_2D), markers_2d_to_msg(m2, cam),
           stamp_ns, stamp_ns, qos.DATA_QOS)
 
     def close(self) -> None:
-        self._bag.close()
+        if self._bag is not None:
+            self._bag.close()

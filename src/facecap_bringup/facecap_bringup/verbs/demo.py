@@ -113,8 +113,8 @@ def _check_recording(bag_path: Path, n_frames: int) -> dict:
 
 def _write_rrd(path: Path, session, bag_path: Path, truth) -> None:
     """The recorded frames with the rig's ground truth, frame by frame."""
-    from facecap_common.wire.markers import (markers_2d_from_views, markers_3d_from_positions,
-                                             status_from_visibility)
+    from facecap_common.stages import Markers2D
+    from facecap_common.wire.markers import markers_3d_from_positions
 
     from ..rerun_log import RerunLog
 
@@ -127,8 +127,7 @@ def _write_rrd(path: Path, session, bag_path: Path, truth) -> None:
                 break
             log.set_frame(frame, stamp_ns(msg.header))
             log.log_image(jpeg=bytes(msg.data))
-            log.log_markers_2d(markers_2d_from_views(uv[frame],
-                                                     status_from_visibility(visible[frame])),
+            log.log_markers_2d(Markers2D.from_truth(uv[frame], visible[frame], frame),
                                source="truth")
             log.log_markers_3d(markers_3d_from_positions(X[frame]), source="truth")
             log.log_head_pose(R[frame], t[frame], source="truth")

@@ -4,9 +4,13 @@
     x, y     float32  pixel coordinates (OpenCV convention, origin at the top-left pixel centre)
     marker   uint16   index of the marker in the session file's ``markers`` list
     view     uint8    index of the view in :data:`VIEWS` (0 front, 1 mirror_left, 2 mirror_right)
-    status   uint8    :class:`MarkerStatus`
+    status   uint8    :class:`~facecap_common.stages.MarkerStatus`
     cost     float32  RGB correlation cost of the measurement (paper eq. 3; 0 for ground truth)
-    variance float32  measurement variance sigma_base^2 + alpha * cost (paper section 3.2, step 4)
+    sigma    float32  measurement standard deviation sqrt(sigma_base^2 + alpha * cost) in pixels
+                      (paper section 3.2, step 4; 0 for ground truth)
+Every marker of every view has a point (view-major, marker index within a view); a LOST one has
+NaN x, y (and the cloud is then not dense). :func:`markers_2d_to_msg` / :func:`markers_2d_from_msg`
+convert a :class:`~facecap_common.stages.Markers2D`.
 
 ``/facecap/markers_3d`` and ``/facecap/facial_motion``: metres, one point per marker:
     x, y, z  float32
@@ -15,22 +19,15 @@
 """
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 
 from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
-from .pointcloud import cloud_to_points, points_to_cloud
-
-
-class MarkerStatus(IntEnum):
-    MEASURED = 0   # found in the search window
-    PREDICTED = 1  # occluded or unreliable: the Kalman prediction is published
-    LOST = 2       # not visible / not tracked in this view
-
+from ..stages import MarkerStatus, Markers2D
+from .header import header, stamp_ns
+from .pointcloud import PointCloudLayoutError, cloud_to_points, points_to_cloud
 
 MARKERS_2D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("marker", "<u2"), ("view", "u1"),
-                             ("status", "u1"), ("cost", "<f4"), ("variance", "<f4")])
+                             ("status", "u1"), ("cost", "<f4"), ("sigma", "<f4")])
 MARKERS_3D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("marker", "<u2"),
                              ("residual", "<f4")])
 
@@ -70,12 +67,66 @@ def markers_3d_from_positions(X: np.ndarray) -> np.ndarray:
     return points
 
 
-def markers_2d_to_msg(points: np.ndarray, header):
-    return points_to_cloud(np.asarray(points, dtype=MARKERS_2D_DTYPE), header)
+def points_from_markers_2d(m: Markers2D) -> np.ndarray:
+    """The ``markers_2d`` points of a :class:`Markers2D` (every marker of every view)."""
+    points = markers_2d_from_views(m.uv, m.status)
+    points["cost"] = np.nan_to_num(np.asarray(m.cost, float).ravel(), nan=0.0)
+    points["sigma"] = np.nan_to_num(np.asarray(m.sigma_px, float).ravel(), nan=0.0)
+    return points
 
 
-def markers_2d_from_msg(msg) -> np.ndarray:
+def markers_2d_from_points(points: np.ndarray, n_markers: int, frame: int = 0,
+                           stamp: int = 0) -> Markers2D:
+    """The :class:`Markers2D` of ``markers_2d`` points for a session of ``n_markers`` markers.
+
+    Points may come in any order and need not cover every marker (missing ones are LOST);
+    raises :class:`PointCloudLayoutError` for a marker or view index out of range, a status
+    that is not a :class:`MarkerStatus`, or a tracked point with a non-finite position.
+    """
+    V = len(VIEWS)
+    marker = points["marker"].astype(int)
+    view = points["view"].astype(int)
+    status = points["status"].astype(int)
+    if np.any(marker >= n_markers):
+        raise PointCloudLayoutError(f"marker index {int(marker.max())} out of range "
+                                    f"(the session has {n_markers} markers)")
+    if np.any(view >= V):
+        raise PointCloudLayoutError(f"view index {int(view.max())} out of range (0..{V - 1})")
+    if np.any(status > MarkerStatus.LOST):
+        raise PointCloudLayoutError(f"status {int(status.max())} is not a marker status "
+                                    f"(0 measured, 1 predicted, 2 lost)")
+    xy = np.stack([points["x"], points["y"]], axis=1).astype(float)
+    tracked = status != MarkerStatus.LOST
+    if not np.isfinite(xy[tracked]).all():
+        raise PointCloudLayoutError("a measured or predicted point has a NaN/inf position")
+    out = Markers2D.empty(n_markers, frame, stamp, V)
+    t = tracked
+    out.uv[view[t], marker[t]] = xy[t]
+    out.status[view[t], marker[t]] = status[t]
+    meas = status == MarkerStatus.MEASURED
+    out.cost[view[meas], marker[meas]] = points["cost"][meas]
+    out.sigma_px[view[meas], marker[meas]] = points["sigma"][meas]
+    return out
+
+
+def markers_2d_to_msg(m: Markers2D, frame_id: str):
+    """The ``markers_2d`` PointCloud2 of a :class:`Markers2D`, stamped with its stamp."""
+    points = points_from_markers_2d(m)
+    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
+    msg.is_dense = bool(np.isfinite(points["x"]).all())
+    return msg
+
+
+def markers_2d_points_from_msg(msg) -> np.ndarray:
+    """The raw ``markers_2d`` points of a message (structured array, :data:`MARKERS_2D_DTYPE`)."""
     return cloud_to_points(msg, MARKERS_2D_DTYPE)
+
+
+def markers_2d_from_msg(msg, n_markers: int, frame: int = 0) -> Markers2D:
+    """The :class:`Markers2D` of a ``markers_2d`` message; raises
+    :class:`PointCloudLayoutError` (one line) when the message does not fit the session."""
+    return markers_2d_from_points(markers_2d_points_from_msg(msg), n_markers, frame,
+                                  stamp_ns(msg.header))
 
 
 def markers_3d_to_msg(points: np.ndarray, header):
