@@ -12,7 +12,8 @@ import sys
 from facecap_common.errors import FacecapError
 
 # verb module (facecap_bringup.<name>) for each verb, in help order
-VERB_MODULES = ("sim", "demo", "check_session", "record", "play")
+VERB_MODULES = ("sim", "demo", "launch", "process", "check_session", "detect", "calibrate",
+                "reconstruct", "fit_model", "export", "view", "label", "record", "play", "bag")
 
 
 def build_parser() -> argparse.ArgumentParser:
