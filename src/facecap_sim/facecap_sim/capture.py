@@ -15,7 +15,6 @@ truth)`` and ``close()`` that :func:`simulate` feeds, so this package needs no R
 """
 from __future__ import annotations
 
-import csv
 import io
 import time
 import zipfile
@@ -26,6 +25,7 @@ import cv2
 import numpy as np
 import yaml
 
+from facecap_common.csvfiles import Points3DWriter
 from facecap_common.errors import FacecapError
 from facecap_common.topics import CAMERA_FRAME
 from facecap_common.session import VIEWS
@@ -203,21 +203,6 @@ def save_npz_deterministic(path: Path, arrays: dict) -> None:
             zf.writestr(info, buf.getvalue())
 
 
-def _write_csv(path: Path, stamps, X_mm, names) -> None:
-    """``frame,stamp_ns,marker,x_mm,y_mm,z_mm``: one row per marker per frame, (F, N, 3) mm."""
-    X_mm = np.asarray(X_mm, float)
-    F, N = X_mm.shape[:2]
-    rows = np.empty((F * N, 6), dtype=object)
-    rows[:, 0] = np.repeat(np.arange(F), N)
-    rows[:, 1] = np.repeat(np.asarray(stamps, dtype=np.int64), N)
-    rows[:, 2] = np.tile(np.asarray(names, dtype=object), F)
-    rows[:, 3:] = np.char.mod("%.4f", X_mm.reshape(-1, 3))
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(["frame", "stamp_ns", "marker", "x_mm", "y_mm", "z_mm"])
-        w.writerows(rows.tolist())
-
-
 def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> dict:
     """Render the capture of ``cfg`` and write every output file; returns a summary dict
     (frames, ms_per_frame, paths)."""
@@ -292,7 +277,9 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
         "views": np.array(VIEWS), "actions": np.array(ACTIONS), "fps": np.float64(sim.fps),
     }
     save_npz_deterministic(out / "ground_truth.npz", arrays)
-    _write_csv(out / "markers_3d.csv", stamps, X_mm, names)
+    with Points3DWriter(out / "markers_3d.csv", names) as csv_3d:
+        for i, (stamp, X) in enumerate(zip(stamps, X_mm)):
+            csv_3d.write(i, stamp, X / 1000.0)
     rig.camera.save(out / "camera_info.yaml")
     session = session_dict(sim, truths[0], "camera_info.yaml")
     header = (f"# facecap session written by `facecap sim` (seed {cfg.seed}, {cfg.frames} frames)"
