@@ -13,9 +13,10 @@ rejects numpy fixed-size array fields, see docs/PLATFORM.md).
         ...
 """
 from .qos import DEFAULT_QOS, qos_from_yaml, qos_to_yaml
-from .reader import BagMessage, BagReader, RawBagMessage
+from .reader import BagAttachment, BagMessage, BagReader, RawBagMessage
 from .schema import message_definition, type_name_of
 from .writer import BagWriter, Compression
 
-__all__ = ["BagWriter", "BagReader", "BagMessage", "RawBagMessage", "Compression", "DEFAULT_QOS",
-           "qos_to_yaml", "qos_from_yaml", "message_definition", "type_name_of"]
+__all__ = ["BagWriter", "BagReader", "BagAttachment", "BagMessage", "RawBagMessage",
+           "Compression", "DEFAULT_QOS", "qos_to_yaml", "qos_from_yaml", "message_definition",
+           "type_name_of"]

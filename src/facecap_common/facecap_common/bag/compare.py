@@ -2,8 +2,9 @@
 
 Serialised CDR is not a fingerprint of content: Fast CDR leaves its alignment padding bytes
 uninitialised, so re-serialising the same message can give different bytes. Two bags are the
-same when their topics, types, QoS metadata, times and *deserialised* messages are equal. Used by
-``make sample`` so that ``bags/sample.mcap`` is only rewritten when its content changes.
+same when their topics, types, QoS metadata, attachments, times and *deserialised* messages are
+equal. Used by ``make sample`` so that ``bags/sample.mcap`` is only rewritten when its content
+changes.
 """
 from __future__ import annotations
 
@@ -23,6 +24,9 @@ def first_difference(a: str | Path, b: str | Path) -> str | None:
     for topic in ra.topics():
         if ra.qos_profiles(topic) != rb.qos_profiles(topic):
             return f"{topic}: offered QoS differs"
+    if ra.attachments() != rb.attachments():
+        return (f"attachments differ: {[a.name for a in ra.attachments()]} vs "
+                f"{[a.name for a in rb.attachments()]} (or their content)")
     for i, (ma, mb) in enumerate(zip_longest(ra.messages(), rb.messages())):
         if ma is None or mb is None:
             return f"message {i}: one bag ends here"

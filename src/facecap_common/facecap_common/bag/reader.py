@@ -39,6 +39,13 @@ class BagMessage(NamedTuple):
     publish_time_ns: int
 
 
+class BagAttachment(NamedTuple):
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int
+
+
 class RawBagMessage(NamedTuple):
     topic: str
     type_name: str
@@ -159,6 +166,19 @@ class BagReader:
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name."""
         return dict(self._metadata)
+
+    def attachments(self, name: str | None = None) -> list[BagAttachment]:
+        """The Attachment records (files carried in the bag), in file order; only those called
+        ``name`` if given."""
+        try:
+            with self._open() as f:
+                reader = SeekingReader(f, validate_crcs=True)
+                return [BagAttachment(a.name, a.media_type, bytes(a.data), int(a.log_time))
+                        for a in reader.iter_attachments() if name is None or a.name == name]
+        except OSError as e:
+            raise self._error(f"cannot read: {e.strerror or e}") from None
+        except _READ_ERRORS as e:
+            raise self._error(f"damaged MCAP attachment ({_first_line(e)})") from None
 
     @property
     def message_count(self) -> int:

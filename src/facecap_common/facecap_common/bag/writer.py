@@ -131,6 +131,20 @@ class BagWriter:
         """A Metadata record (free-form string key/values, e.g. the session file's name)."""
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
+    def add_attachment(self, name: str, data: bytes, media_type: str,
+                       log_time_ns: int = 0) -> None:
+        """An Attachment record: a whole file carried in the bag (e.g. ``session.yaml``,
+        media type ``application/yaml``), read back by :meth:`BagReader.attachments`.
+        ``log_time_ns`` is also the creation time (fixed, so equal content gives equal bags)."""
+        if self._closed:
+            raise BagError(f"bag '{self.name}' is closed")
+        try:
+            self._writer.add_attachment(create_time=int(log_time_ns), log_time=int(log_time_ns),
+                                        name=str(name), media_type=str(media_type),
+                                        data=bytes(data))
+        except (OSError, McapError) as e:
+            raise BagError(f"cannot write bag '{self.name}': {e}") from None
+
     def _channel(self, topic: str, type_name: str, qos) -> _Channel:
         channel = self._channels.get(topic)
         if channel is not None:
