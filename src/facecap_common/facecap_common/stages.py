@@ -20,7 +20,8 @@ import numpy as np
 
 from .session import VIEWS
 
-__all__ = ["VIEWS", "MarkerStatus", "Markers2D", "Markers3D", "HeadPose", "FacialMotion"]
+__all__ = ["VIEWS", "MarkerStatus", "Markers2D", "Markers3D", "HeadPose", "FacialMotion",
+           "Blendshapes"]
 
 
 class MarkerStatus(IntEnum):
@@ -138,3 +139,17 @@ class FacialMotion:
     @property
     def displacement_m(self) -> np.ndarray:
         return self.xyz_m - self.neutral_m
+
+
+@dataclass(frozen=True)
+class Blendshapes:
+    """Blendshape weights of one frame (``/facecap/blendshapes``, ``blendshapes.csv``).
+
+    names (K,) the shape names (ARKit's 52 in Apple's order for the solver's output,
+    ``facecap_animator.arkit.ARKIT_NAMES``); weights (K,) in [0, 1].
+    """
+
+    frame: int
+    stamp_ns: int
+    names: tuple
+    weights: np.ndarray
