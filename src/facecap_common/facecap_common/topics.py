@@ -12,6 +12,8 @@ FACIAL_MOTION = "facial_motion"
 MIRRORS = "mirrors"
 FACE_MESH = "face_mesh"
 FACE_MESH_VERTICES = "face_mesh/vertices"
+BLENDSHAPES = "blendshapes"
+FACE_JOINT_COMMANDS = "face_joint_commands"
 DIAGNOSTICS = "/diagnostics"
 # Ground truth published / recorded by the synthetic rig (same layouts as the measured topics).
 GT_MARKERS_2D = "ground_truth/markers_2d"
