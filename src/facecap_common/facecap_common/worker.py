@@ -1,0 +1,79 @@
+"""A worker thread that always processes the newest item and drops what it could not get to.
+
+A stage node's subscription callback must never block the executor nor queue frames without
+bound (image_pipeline's rule: callbacks enqueue, a worker does the heavy work). The callback
+calls :meth:`LatestWorker.submit`; the worker thread takes the newest item, and an item replaced
+before the worker took it is *dropped* and counted. No ROS here: the node owns the thread's
+lifetime (``stop()`` in ``destroy_node``).
+"""
+from __future__ import annotations
+
+import threading
+from typing import Any, Callable
+
+# How long stop() waits for the item in progress to finish.
+JOIN_TIMEOUT_S = 2.0
+
+
+class LatestWorker:
+    """Runs ``process(item)`` on a thread for the newest submitted item (a one-slot mailbox).
+
+    ``on_error(exc)`` is called (on the worker thread) when ``process`` raises; the worker goes
+    on with the next item. Counters: :attr:`submitted`, :attr:`processed`, :attr:`dropped`.
+    """
+
+    def __init__(self, process: Callable[[Any], None], *, name: str,
+                 on_error: Callable[[BaseException], None] | None = None):
+        self._process = process
+        self._on_error = on_error
+        self._cond = threading.Condition()
+        self._item: Any = None
+        self._has_item = False
+        self._stopped = False
+        self.submitted = 0
+        self.processed = 0
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, item: Any) -> bool:
+        """Hand ``item`` to the worker; returns True when it replaced an untaken item (dropped)."""
+        with self._cond:
+            replaced = self._has_item
+            if replaced:
+                self.dropped += 1
+            self._item, self._has_item = item, True
+            self.submitted += 1
+            self._cond.notify()
+        return replaced
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Until every submitted item was processed or dropped (tests, end of a run)."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._stopped or self.processed + self.dropped >= self.submitted,
+                timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._has_item or self._stopped)
+                if self._stopped:
+                    return
+                item, self._item, self._has_item = self._item, None, False
+            try:
+                self._process(item)
+            except BaseException as e:  # noqa: BLE001 - reported, the worker goes on
+                if self._on_error is None:
+                    raise
+                self._on_error(e)
+            with self._cond:
+                self.processed += 1
+                self._cond.notify_all()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=JOIN_TIMEOUT_S)
