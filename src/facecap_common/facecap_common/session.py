@@ -19,7 +19,8 @@ import numpy as np
 
 from .camera import CameraIntrinsics
 from .errors import SessionError
-from .yamlfile import read_yaml
+from .yamlfile import MAX_QUOTE_CHARS, read_yaml, shorten
+from .yamlfile import short_repr as _r
 
 FORMAT_VERSION = 1
 #: Views in the order used on the wire (``markers_2d.view``): the front view and the two mirrors,
@@ -188,6 +189,11 @@ class _Parser:
 
     # -- helpers -------------------------------------------------------------------------------
     def fail(self, key: str, problem: str):
+        """Raise the one-line error; quoted values are cut to about
+        :data:`~facecap_common.yamlfile.MAX_QUOTE_CHARS` characters (``_r``), and so is the key
+        path and, as a last guard, the problem."""
+        problem = shorten(problem, 4 * MAX_QUOTE_CHARS)
+        key = shorten(key, 2 * MAX_QUOTE_CHARS)
         raise SessionError(f"{self.where}: {key}: {problem}" if key else f"{self.where}: {problem}")
 
     def mapping(self, value, key: str, allowed=None, required=()) -> dict:
@@ -199,8 +205,9 @@ class _Parser:
         if allowed is not None:
             for k in value:
                 if k not in allowed:
-                    hint = difflib.get_close_matches(str(k), allowed, n=1)
-                    self.fail(_join(key, str(k)), "unknown key"
+                    name = shorten(str(k))
+                    hint = difflib.get_close_matches(name, allowed, n=1)
+                    self.fail(_join(key, name), "unknown key"
                               + (f" (did you mean '{hint[0]}'?)" if hint else
                                  f" (allowed: {', '.join(allowed)})"))
         return value
@@ -208,23 +215,24 @@ class _Parser:
     def number(self, value, key: str, *, positive=False, minimum=None, integer=False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 (integer and not isinstance(value, int)):
-            self.fail(key, f"expected {'an integer' if integer else 'a number'}, got {value!r}")
+            self.fail(key, f"expected {'an integer' if integer else 'a number'}, "
+                           f"got {_r(value)}")
         if not np.isfinite(value):
-            self.fail(key, f"expected a finite number, got {value!r}")
+            self.fail(key, f"expected a finite number, got {_r(value)}")
         if positive and value <= 0:
-            self.fail(key, f"must be > 0, got {value!r}")
+            self.fail(key, f"must be > 0, got {_r(value)}")
         if minimum is not None and value < minimum:
-            self.fail(key, f"must be >= {minimum}, got {value!r}")
+            self.fail(key, f"must be >= {minimum}, got {_r(value)}")
         return value
 
     def string(self, value, key: str) -> str:
         if not isinstance(value, str) or not value.strip():
-            self.fail(key, f"expected a non-empty string, got {value!r}")
+            self.fail(key, f"expected a non-empty string, got {_r(value)}")
         return value
 
     def point(self, value, key: str) -> tuple[float, float]:
         if not isinstance(value, (list, tuple)) or len(value) != 2:
-            self.fail(key, f"expected [x, y] pixels, got {value!r}")
+            self.fail(key, f"expected [x, y] pixels, got {_r(value)}")
         return (float(self.number(value[0], key + "[0]")), float(self.number(value[1], key + "[1]")))
 
     # -- sections ------------------------------------------------------------------------------
@@ -235,7 +243,7 @@ class _Parser:
                                                          "markers", "head"))
         version = d["facecap_session"]
         if version != FORMAT_VERSION:
-            self.fail("facecap_session", f"unsupported format version {version!r} "
+            self.fail("facecap_session", f"unsupported format version {_r(version)} "
                                          f"(this facecap reads version {FORMAT_VERSION})")
         camera, frame_id, camera_info_path = self.camera(d["camera"])
         views = self.views(d["views"], camera)
@@ -244,7 +252,8 @@ class _Parser:
         rigid = self.head(d["head"], names)
         rulers = self.rulers(d.get("rulers", []), names)
         return Session(
-            path=self.path, name=str(d.get("name", self.path.stem if self.path else "session")),
+            path=self.path, name=self.string(d.get("name", self.path.stem if self.path else
+                                                   "session"), "name"),
             camera=camera, camera_frame_id=frame_id, camera_info_path=camera_info_path,
             views=views, markers=markers, rigid_markers=rigid, rulers=rulers,
             source=self.source(d.get("source", {})),
@@ -283,7 +292,7 @@ class _Parser:
         dist = c.get("distortion", [0.0] * 5)
         if not isinstance(dist, list) or len(dist) not in (4, 5, 8, 12, 14):
             self.fail("camera.distortion", f"expected a list of 4, 5, 8, 12 or 14 numbers, "
-                                           f"got {dist!r}")
+                                           f"got {_r(dist)}")
         D = [float(self.number(v, f"camera.distortion[{i}]")) for i, v in enumerate(dist)]
         return CameraIntrinsics.from_focal(w, h, *f, D=D), frame_id, None
 
@@ -315,14 +324,14 @@ class _Parser:
             m = self.mapping(item, key, ("name", "region", "colour", "initial"),
                              required=("name", "region", "colour", "initial"))
             name = self.string(m["name"], f"{key}.name")
-            key = f"markers[{i}] ({name})"
+            key = f"markers[{i}] ({shorten(name, MAX_QUOTE_CHARS // 2)})"
             if name in seen:
                 self.fail(f"{key}.name", "duplicate marker name")
             seen.add(name)
             region = m["region"]
             if region not in MARKER_REGIONS:
-                hint = difflib.get_close_matches(str(region), MARKER_REGIONS, n=1)
-                self.fail(f"{key}.region", f"unknown region {region!r}"
+                hint = difflib.get_close_matches(shorten(str(region)), MARKER_REGIONS, n=1)
+                self.fail(f"{key}.region", f"unknown region {_r(region)}"
                           + (f" (did you mean '{hint[0]}'?)" if hint else
                              f" (one of {', '.join(MARKER_REGIONS)})"))
             init = self.mapping(m["initial"], f"{key}.initial", tuple(views))
@@ -346,7 +355,7 @@ class _Parser:
         if isinstance(value, list) and len(value) == 3 and all(
                 isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value):
             return tuple(value)
-        self.fail(key, f"expected '#rrggbb' or [r, g, b] (0-255), got {value!r}")
+        self.fail(key, f"expected '#rrggbb' or [r, g, b] (0-255), got {_r(value)}")
 
     def head(self, value, names) -> tuple[str, ...]:
         h = self.mapping(value, "head", ("rigid_markers",), required=("rigid_markers",))
@@ -356,7 +365,7 @@ class _Parser:
                                             "paper section 4.2)")
         for i, n in enumerate(rigid):
             if n not in names:
-                self.fail(f"head.rigid_markers[{i}]", f"no marker named {n!r}")
+                self.fail(f"head.rigid_markers[{i}]", f"no marker named {_r(n)}")
         if len(set(rigid)) != len(rigid):
             self.fail("head.rigid_markers", "names must be distinct")
         return tuple(rigid)
@@ -370,10 +379,11 @@ class _Parser:
             r = self.mapping(item, key, ("markers", "length_mm"), required=("markers", "length_mm"))
             pair = r["markers"]
             if not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]:
-                self.fail(f"{key}.markers", f"expected two distinct marker names, got {pair!r}")
+                self.fail(f"{key}.markers", f"expected two distinct marker names, "
+                                            f"got {_r(pair)}")
             for j, n in enumerate(pair):
                 if n not in names:
-                    self.fail(f"{key}.markers[{j}]", f"no marker named {n!r}")
+                    self.fail(f"{key}.markers[{j}]", f"no marker named {_r(n)}")
             out.append(Ruler((pair[0], pair[1]),
                              float(self.number(r["length_mm"], f"{key}.length_mm", positive=True))))
         return tuple(out)
@@ -382,7 +392,7 @@ class _Parser:
         s = self.mapping(value, "source", [f.name for f in fields(SourceConfig)])
         uri = s.get("uri")
         if isinstance(uri, bool) or (uri is not None and not isinstance(uri, (str, int))):
-            self.fail("source.uri", f"expected a path, device or index, got {uri!r}")
+            self.fail("source.uri", f"expected a path, device or index, got {_r(uri)}")
         if isinstance(uri, str) and self.path is not None and not uri.isdigit() \
                 and not uri.startswith("/dev/") and not Path(uri).is_absolute():
             uri = str(self.path.parent / uri)  # a file or folder beside the session
@@ -395,7 +405,7 @@ class _Parser:
 
     def boolean(self, value, key: str) -> bool:
         if not isinstance(value, bool):
-            self.fail(key, f"expected true or false, got {value!r}")
+            self.fail(key, f"expected true or false, got {_r(value)}")
         return value
 
     def params(self, value, section: str, cls):
@@ -424,10 +434,10 @@ def parse_rate(value, where: str = "rate") -> str | float:
     try:
         hz = float(value)
     except (TypeError, ValueError):
-        raise SessionError(f"{where}: expected realtime, max or a rate in Hz, got {value!r}") \
-            from None
+        raise SessionError(f"{where}: expected realtime, max or a rate in Hz, "
+                           f"got {_r(value)}") from None
     if not np.isfinite(hz) or hz <= 0 or isinstance(value, bool):
-        raise SessionError(f"{where}: a rate in Hz must be a positive number, got {value!r}")
+        raise SessionError(f"{where}: a rate in Hz must be a positive number, got {_r(value)}")
     return hz
 
 
