@@ -99,8 +99,9 @@ class BagReader:
         if head != MAGIC:
             raise self._error("not an MCAP file (bad magic bytes at the start)")
         if size < _MIN_SIZE or tail != MAGIC:
-            raise self._error("truncated: no MCAP footer at the end (the recording was not closed "
-                              "cleanly)")
+            raise self._error(f"truncated: no MCAP footer at the end (the recording was not "
+                              f"closed cleanly); recover its complete chunks with: "
+                              f"facecap bag recover {self.path} -o FIXED.mcap")
         try:
             with self._open() as f:
                 reader = SeekingReader(f, validate_crcs=True)
@@ -112,8 +113,8 @@ class BagReader:
         except _READ_ERRORS as e:
             raise self._error(f"damaged MCAP summary ({_first_line(e)})") from None
         if summary is None or summary.statistics is None:
-            raise self._error("has no summary/Statistics record (write it with BagWriter or "
-                              "rosbag2; the file may be truncated)")
+            raise self._error(f"has no summary/Statistics record (the file may be truncated: "
+                              f"facecap bag recover {self.path} -o FIXED.mcap)")
         self._summary = summary
         self._channels: dict[int, Channel] = dict(summary.channels)
         self._schemas: dict[int, Schema] = dict(summary.schemas)

@@ -23,6 +23,11 @@ MESSAGE_ENCODING = "cdr"
 LIBRARY = f"facecap (mcap-python {mcap_version})"
 
 
+class BagFullError(BagError):
+    """Less free space than the writer's ``reserve_bytes`` is left: nothing more is written; the
+    bag can still be closed (its summary fits in the reserve)."""
+
+
 class Compression(Enum):
     """Chunk compression. ZSTD gives the smallest files; LZ4 is cheaper for live 1080p recording."""
     NONE = "none"
@@ -71,6 +76,14 @@ class BagWriter:
 
     Use as a context manager; the file is complete (summary, Statistics, footer) once closed,
     also when the ``with`` body raised. Each topic gets its schema and channel on first use.
+
+    Crash safety (the recorder): :meth:`flush` ends the chunk in progress and hands everything
+    to the OS, so a killed process loses only what came after the last flush, and the complete
+    chunks can be recovered (:mod:`facecap_common.bag.recover`). With ``reserve_bytes`` a message
+    that would leave less free space than that on the file system raises :class:`BagFullError`
+    before anything is written (the bag stays closable: its summary fits in the reserve). Any
+    other write error (ENOSPC, EFBIG, EIO) truncates the file back to the last flush, so that it
+    ends with complete chunks, and raises :class:`BagError` saying how to recover it.
     """
     output: str | os.PathLike | IO[bytes]
     compression: Compression | str = Compression.ZSTD
@@ -81,7 +94,11 @@ class BagWriter:
     _schemas: dict = field(init=False, default_factory=dict, repr=False)
     _channels: dict = field(init=False, default_factory=dict, repr=False)
     _closed: bool = field(init=False, default=False, repr=False)
+    reserve_bytes: int = 0
     message_count: int = field(init=False, default=0)
+    _flushed_offset: int = field(init=False, default=0, repr=False)
+    _unflushed_bytes: int = field(init=False, default=0, repr=False)
+    _broken: str | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self):
         self.compression = Compression.parse(self.compression)
@@ -98,6 +115,9 @@ class BagWriter:
             self._stream = self.output
         self._writer = Writer(self._stream, chunk_size=self.chunk_size, compression=ctype)
         self._writer.start(profile=PROFILE, library=LIBRARY)
+        if self._owns_stream:
+            self._guarded(self._stream.flush)
+            self._flushed_offset = self._stream.tell()
 
     # --- writing -------------------------------------------------------------------------------
     def write(self, topic: str, msg, log_time_ns: int, publish_time_ns: int | None = None,
@@ -114,18 +134,59 @@ class BagWriter:
         """Record an already serialised (CDR) message of type ``type_name`` (``pkg/msg/Type``)."""
         if self._closed:
             raise BagError(f"bag '{self.name}' is closed")
+        if self._broken:
+            raise BagError(self._broken)
+        self._check_free_space(len(data))
         channel = self._channel(topic, normalize_type_name(type_name), qos)
         log_time_ns = int(log_time_ns)
         publish_time_ns = log_time_ns if publish_time_ns is None else int(publish_time_ns)
         if log_time_ns < 0 or publish_time_ns < 0:
             raise BagError(f"bag '{self.name}': negative timestamp on topic '{topic}'")
-        try:
-            self._writer.add_message(channel.id, log_time=log_time_ns, data=bytes(data),
-                                     publish_time=publish_time_ns, sequence=channel.sequence)
-        except (OSError, McapError) as e:
-            raise BagError(f"cannot write bag '{self.name}': {e}") from None
+        self._guarded(lambda: self._writer.add_message(
+            channel.id, log_time=log_time_ns, data=bytes(data), publish_time=publish_time_ns,
+            sequence=channel.sequence))
         channel.sequence += 1
         self.message_count += 1
+        self._unflushed_bytes += len(data)
+
+    def flush(self) -> None:
+        """End the chunk in progress and hand everything written so far to the OS (not fsync:
+        a killed process loses nothing that was flushed; a power cut may)."""
+        if self._closed or self._broken:
+            return
+        self._guarded(self._writer.flush)
+        self._unflushed_bytes = 0
+        if self._owns_stream:
+            self._flushed_offset = self._stream.tell()
+
+    def _check_free_space(self, size: int) -> None:
+        if not self.reserve_bytes or not self._owns_stream:
+            return
+        try:
+            st = os.fstatvfs(self._stream.fileno())
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        if free - self._unflushed_bytes - size < self.reserve_bytes:
+            raise BagFullError(f"bag '{self.name}': less than {self.reserve_bytes / 2**20:.0f} MiB "
+                               f"free on its file system; stopped writing")
+
+    def _guarded(self, write) -> None:
+        """Run a write of the mcap Writer; on an OS error cut the file back to the last flush."""
+        try:
+            write()
+        except (OSError, McapError) as e:
+            problem = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            kept = ""
+            if self._owns_stream and isinstance(e, OSError):
+                try:
+                    os.ftruncate(self._stream.fileno(), self._flushed_offset)
+                    kept = (f"; the file ends with the complete chunks written before (make it "
+                            f"readable with: facecap bag recover {self.name} -o FIXED.mcap)")
+                except OSError:
+                    pass
+            self._broken = f"cannot write bag '{self.name}' ({problem}){kept}"
+            raise BagError(self._broken) from None
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A Metadata record (free-form string key/values, e.g. the session file's name)."""
@@ -172,6 +233,9 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
+        if self._broken:
+            self._abandon()
+            return
         try:
             self._writer.finish()
             if self._owns_stream:
@@ -180,6 +244,20 @@ class BagWriter:
                 self._stream.flush()
         except (OSError, McapError) as e:
             raise BagError(f"cannot finish bag '{self.name}': {e}") from None
+
+    def _abandon(self) -> None:
+        """Close a stream after a write error without writing more (data still buffered in the
+        stream is dropped: the file was cut back to the last flush)."""
+        if not self._owns_stream:
+            return
+        try:
+            os.close(self._stream.fileno())
+        except OSError:
+            pass
+        try:
+            self._stream.close()
+        except (OSError, ValueError):
+            pass
 
     def __enter__(self) -> "BagWriter":
         return self
