@@ -21,7 +21,7 @@ import numpy as np
 from .session import VIEWS
 
 __all__ = ["VIEWS", "MarkerStatus", "Markers2D", "Markers3D", "HeadPose", "FacialMotion",
-           "Blendshapes"]
+           "Blendshapes", "Mirror", "Reconstruction"]
 
 
 class MarkerStatus(IntEnum):
@@ -153,3 +153,45 @@ class Blendshapes:
     stamp_ns: int
     names: tuple
     weights: np.ndarray
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """One mirror plane ``u . x = d`` in the camera optical frame (paper section 4.1, eq. 4):
+    u (3,) unit normal with c < 0, d_m metres (negative: the camera is on the normal's side);
+    residual_px the RMS reprojection residual of the mirror view over the frames it was
+    estimated from; view the session view it belongs to (mirror_left / mirror_right)."""
+
+    view: str
+    u: np.ndarray
+    d_m: float
+    residual_px: float = float("nan")
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """What the reconstructor produces for one frame (paper section 4).
+
+    ``pending`` is True while the mirror planes (or the neutral frame) are not known yet: then
+    markers_3d is all NaN, head_pose and facial_motion are None, and the reconstructor hands the
+    frame again, reconstructed, once they are known. ``mirrors`` is the tuple of
+    :class:`Mirror` in use (empty while pending); ``rejected`` (N,) bool marks markers seen in
+    two or more views whose reprojection residual exceeded ``max_residual_px`` (no point);
+    ``front_only`` (N,) bool those seen in one view only (no point, none guessed).
+    """
+
+    markers_3d: Markers3D
+    head_pose: HeadPose | None
+    facial_motion: FacialMotion | None
+    mirrors: tuple = ()
+    rejected: np.ndarray | None = None
+    front_only: np.ndarray | None = None
+    pending: bool = False
+
+    @property
+    def frame(self) -> int:
+        return self.markers_3d.frame
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.markers_3d.stamp_ns
