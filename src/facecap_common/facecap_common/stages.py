@@ -177,7 +177,7 @@ class Reconstruction:
     frame again, reconstructed, once they are known. ``mirrors`` is the tuple of
     :class:`Mirror` in use (empty while pending); ``rejected`` (N,) bool marks markers seen in
     two or more views whose reprojection residual exceeded ``max_residual_px`` (no point);
-    ``front_only`` (N,) bool those seen in one view only (no point, none guessed).
+    ``single_view`` (N,) bool those seen in one view only (no point, none guessed).
     """
 
     markers_3d: Markers3D
@@ -185,7 +185,7 @@ class Reconstruction:
     facial_motion: FacialMotion | None
     mirrors: tuple = ()
     rejected: np.ndarray | None = None
-    front_only: np.ndarray | None = None
+    single_view: np.ndarray | None = None
     pending: bool = False
 
     @property
