@@ -10,6 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
+    package_data={package_name: ["data/*.yaml"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="facecap maintainers",
@@ -18,6 +19,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "vmc_sender = facecap_animator.vmc_sender_node:main",
+            "livelink_sender = facecap_animator.livelink_sender_node:main",
+            "face_joints = facecap_animator.face_joints_node:main",
         ],
     },
 )
