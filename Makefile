@@ -34,10 +34,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/frame_hop.py
 
-# Regenerate bags/sample.mcap from the synthetic rig (deterministic for the seed).
+# Regenerate bags/sample.mcap (carrying its session) and bags/sample.session.yaml from the
+# synthetic rig (deterministic for the seed).
 # CDR padding makes bag bytes differ between identical renders: replace only on new content.
 sample: $(STAMP)
-	$(VENV)/bin/facecap sim --preset sample --out out/sample-sim --bag out/sample-sim/sample.mcap
+	$(VENV)/bin/facecap sim --preset sample --out out/sample-sim --bag out/sample-sim/sample.mcap \
+	    --force
+	cp out/sample-sim/sample.session.yaml bags/sample.session.yaml
 	@if [ -f bags/sample.mcap ] && $(PY) -m facecap_common.bag.compare \
 	    out/sample-sim/sample.mcap bags/sample.mcap; then echo "bags/sample.mcap: unchanged"; \
 	else cp out/sample-sim/sample.mcap bags/sample.mcap && echo "bags/sample.mcap: updated"; fi

@@ -10,8 +10,11 @@
 - ``markers_3d.csv``   ``frame,stamp_ns,marker,x_mm,y_mm,z_mm`` (camera optical frame), the
                        format of ``facecap process`` so the two can be diffed
 and optionally an image folder (PNG per frame). Other outputs (the MCAP bag of
-``facecap_bringup.sim_bag``) are *frame sinks*: objects with ``write_frame(stamp_ns, image,
-truth)`` and ``close()`` that :func:`simulate` feeds, so this package needs no ROS messages.
+``facecap_bringup.sim_bag``) are *frame sinks* that :func:`simulate` feeds, so this package
+needs no ROS messages: objects with ``write_frame(stamp_ns, image, truth)`` per frame, then
+``write_session(session)`` once with the self-contained session mapping (camera inline, no
+source: :func:`session_dict` with ``camera_info_name=None, source_uri=None``), then ``close()``
+(also after an error).
 """
 from __future__ import annotations
 
@@ -53,7 +56,12 @@ GROUND_TRUTH_ARRAYS = {
     "visible": "(F, 3, N) bool visible in that view",
     "occluded": "(F, 3, N) bool hidden by the occlusion artefact (finger) in that view",
     "glare": "(F, 3, N) bool under the specular glare core (still counted visible)",
-    "facial_weights": "(F, 4) float64 weights of ACTIONS (jaw_open, lip_round, smile, brow)",
+    "view_angle_deg": "(F, 3, N) float64 angle between the marker's normal and its direction "
+                      "to the (virtual) camera of the view: 0 facing it, 90 edge-on (beads: 0)",
+    "facial_weights": "(F, 4) float64 motion activations in [0, 1] of ACTIONS (jaw_open, "
+                      "lip_round, smile, brow_raise): the facial motion is their weighted sum "
+                      "of per-marker bases; the blendshape bench correlates its output with "
+                      "these",
     "facial_displacement_mm": "(F, N, 3) float64 facial motion in the head frame (mm)",
     "neutral_head_mm": "(N, 3) float64 neutral marker positions in the head frame (mm)",
     "mirror_planes": "(2, 4) float64 (a, b, c, d): u . x = d, |u| = 1, c < 0, d in metres; "
@@ -61,7 +69,8 @@ GROUND_TRUTH_ARRAYS = {
     "K": "(3, 3) float64 camera matrix", "D": "(5,) float64 plumb_bob distortion",
     "image_size": "(2,) int64 width, height",
     "marker_names": "(N,) str", "marker_regions": "(N,) str", "views": "(3,) str",
-    "actions": "(4,) str", "fps": "() float64",
+    "actions": "(4,) str names of the facial_weights columns", "fps": "() float64",
+    "rig_name": "() str the rig preset (RigConfig.name, facecap sim --rig)",
 }
 
 
@@ -72,7 +81,8 @@ class SimError(FacecapError):
 @dataclass
 class FrameTruth:
     """Ground truth of one frame: X (N, 3) mm camera frame, R (3, 3), t (3,) mm, uv (3, N, 2),
-    visible / occluded / glare (3, N) bool, weights (4,), displacement (N_head, 3) mm."""
+    visible / occluded / glare (3, N) bool, weights (4,) activations of ACTIONS, displacement
+    (N_head, 3) mm, view_angle (3, N) degrees (see :data:`GROUND_TRUTH_ARRAYS`)."""
 
     X: np.ndarray
     R: np.ndarray
@@ -83,6 +93,7 @@ class FrameTruth:
     glare: np.ndarray
     weights: np.ndarray
     displacement: np.ndarray
+    view_angle: np.ndarray
 
 
 class Simulator:
@@ -127,7 +138,8 @@ class Simulator:
             glare[0] = np.linalg.norm(uv[0] - c, axis=1) <= self.cfg.artefacts.glare_radius_px
         t_s = frame / self.fps
         return FrameTruth(sc.markers, sc.R, sc.t, uv, vis, occluded, glare,
-                          self.motion.weights(t_s), self.motion.displacement(t_s))
+                          self.motion.weights(t_s), self.motion.displacement(t_s),
+                          view_angles(sc, self.rig))
 
     def _glare_centre(self, frame: int) -> np.ndarray:
         return artefacts.glare_centre(self.cfg.artefacts, frame, self.fps, self.cfg.seed,
@@ -152,14 +164,38 @@ class Simulator:
         return u8
 
 
+def view_angles(scene: Scene, rig: Rig) -> np.ndarray:
+    """(3, N) degrees between each marker's disc normal and its direction to the (virtual)
+    camera of each view (0: facing the camera, 90: edge-on; over 90: seen from behind)."""
+    out = np.empty((len(VIEWS), len(scene.markers)))
+    for v in range(len(VIEWS)):
+        centres, normals = scene.marker_discs(v, rig.mirrors)
+        cos = -np.einsum("ij,ij->i", normals, centres) / np.linalg.norm(centres, axis=1)
+        out[v] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
 def _hex(bgr) -> str:
     b, g, r = (int(v) for v in bgr)
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
-def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str) -> dict:
+def _camera_inline(rig: Rig) -> dict:
+    """The session's ``camera`` section with the intrinsics inline (no camera_info file)."""
+    K = rig.K
+    return {"width": int(rig.camera.width), "height": int(rig.camera.height),
+            "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+            "cy": float(K[1, 2]), "distortion": [float(v) for v in rig.D],
+            "frame_id": CAMERA_FRAME}
+
+
+def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str | None,
+                 source_uri: str | None = VIDEO_NAME) -> dict:
     """The session file for the capture (docs/session.example.yaml), with the initial positions
-    a user would click in frame 0: the truth plus ``click_sigma_px`` Gaussian error."""
+    a user would click in frame 0: the truth plus ``click_sigma_px`` Gaussian error.
+
+    ``camera_info_name``: the camera_info file the session names, or ``None`` for the camera
+    inline; ``source_uri``: the source it names, or ``None`` for none (a bag's own session)."""
     rig = sim.rig
     rng = np.random.default_rng([sim.cfg.seed, 0x636c69])       # click stream ("cli")
     markers = []
@@ -175,7 +211,8 @@ def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str) -> d
     return {
         "facecap_session": 1,
         "name": f"sim-seed{sim.cfg.seed}",
-        "camera": {"camera_info": camera_info_name, "frame_id": CAMERA_FRAME},
+        "camera": ({"camera_info": camera_info_name, "frame_id": CAMERA_FRAME}
+                   if camera_info_name is not None else _camera_inline(rig)),
         "views": {v: {"polygon": [[float(x), float(y)] for x, y in polys[v]]} for v in VIEWS},
         "markers": markers,
         "head": {"rigid_markers": [n for n, r in zip(rig.marker_names, rig.marker_regions)
@@ -184,11 +221,28 @@ def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str) -> d
                     "length_mm": float(rig.cfg.ruler_spacing_mm)},
                    {"markers": ["ruler_centre", "ruler_right"],
                     "length_mm": float(rig.cfg.ruler_spacing_mm)}],
-        "source": {"uri": VIDEO_NAME, "rate": "realtime", "loop": False, "start_frame": 0},
+        "source": ({"uri": source_uri} if source_uri is not None else {})
+        | {"rate": "realtime", "loop": False, "start_frame": 0},
         "tracker": {},
         "reconstruction": {},
         "animation": {},
     }
+
+
+def session_text(session: dict, header: str = "") -> str:
+    """The YAML text of a session mapping, after the ``# ...`` comment lines of ``header``."""
+    return header + yaml.safe_dump(session, sort_keys=False, default_flow_style=None, width=100)
+
+
+def output_files(out_dir, frames: int = 0, frames_dir=None) -> list[Path]:
+    """The files :func:`simulate` writes in ``out_dir`` (and the PNGs of ``frames`` frames in
+    ``frames_dir``), to refuse overwriting a user's files."""
+    out = Path(out_dir)
+    files = [out / n for n in (VIDEO_NAME, "session.yaml", "camera_info.yaml",
+                               "ground_truth.npz", "markers_3d.csv")]
+    if frames_dir is not None:
+        files += [Path(frames_dir) / f"frame_{i:06d}.png" for i in range(frames)]
+    return files
 
 
 def save_npz_deterministic(path: Path, arrays: dict) -> None:
@@ -248,6 +302,10 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
             stamps.append(stamp)
             if log is not None and (i % 25 == 0 or i == cfg.frames - 1):
                 log(f"frame {i + 1}/{cfg.frames}")
+        if sinks:
+            carried = session_dict(sim, truths[0], camera_info_name=None, source_uri=None)
+            for sink in sinks:
+                sink.write_session(carried)
     finally:
         writer.release()
         for sink in sinks:
@@ -267,6 +325,7 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
         "visible": np.stack([t.visible for t in truths]),
         "occluded": np.stack([t.occluded for t in truths]),
         "glare": np.stack([t.glare for t in truths]),
+        "view_angle_deg": np.stack([t.view_angle for t in truths]),
         "facial_weights": np.stack([t.weights for t in truths]),
         "facial_displacement_mm": np.stack([t.displacement for t in truths]),
         "neutral_head_mm": rig.head.neutral,
@@ -275,6 +334,7 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
         "image_size": np.array([rig.camera.width, rig.camera.height], np.int64),
         "marker_names": np.array(names), "marker_regions": np.array(rig.marker_regions),
         "views": np.array(VIEWS), "actions": np.array(ACTIONS), "fps": np.float64(sim.fps),
+        "rig_name": np.array(rig.cfg.name),
     }
     save_npz_deterministic(out / "ground_truth.npz", arrays)
     with Points3DWriter(out / "markers_3d.csv", names) as csv_3d:
@@ -284,7 +344,6 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
     session = session_dict(sim, truths[0], "camera_info.yaml")
     header = (f"# facecap session written by `facecap sim` (seed {cfg.seed}, {cfg.frames} frames)"
               f"\n# initial positions: ground truth of frame 0 plus a simulated click error\n")
-    (out / "session.yaml").write_text(header + yaml.safe_dump(
-        session, sort_keys=False, default_flow_style=None, width=100))
+    (out / "session.yaml").write_text(session_text(session, header))
     return {"frames": cfg.frames, "ms_per_frame": 1000.0 * render_s / cfg.frames,
             "out": str(out)}

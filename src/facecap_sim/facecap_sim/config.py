@@ -8,18 +8,35 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 
+# Saturated dot colours (BGR 0..255) the markers cycle through, as on a real subject whose dots
+# repeat a few colours over the face; the ruler's three dots take the first three.
+DEFAULT_PALETTE_BGR = ((30, 30, 220), (40, 190, 30), (220, 70, 30), (20, 210, 230),
+                       (200, 40, 200))
+
+
 @dataclass(frozen=True)
 class RigConfig:
-    """Camera, head placement, mirrors and ruler (paper sections 3.1 and 4, fig. 2)."""
+    """Camera, head placement, mirrors, markers and ruler (paper sections 3.1 and 4, fig. 2).
 
+    The geometry as a parameter set; :data:`RIG_PRESETS` holds tuned, named sets. In the camera
+    optical frame: the head sits ``head_origin_mm[2]`` in front of the camera (the head
+    distance); each mirror is a vertical plane at ``mirror_angle_deg`` to the optical axis,
+    ``mirror_offset_mm`` beside it at the pivot depth ``head z + mirror_depth_mm`` (the mirror
+    distance), so the virtual camera (the camera reflected in the mirror, paper fig. 4) sees the
+    face from the side; markers are discs of ``marker_radius_mm`` in the colours of
+    ``marker_palette_bgr``.
+    """
+
+    name: str = "triple24"                # the preset the set comes from (ground_truth rig_name)
     width: int = 720                      # image size (pixels)
     height: int = 480
-    focal_px: float = 800.0               # fx = fy
+    focal_px: float = 800.0               # focal length, fx = fy (pixels)
     cx: float = 359.5
     cy: float = 239.5
     # plumb_bob k1 k2 p1 p2 k3 used when distortion is switched on (`--distortion`)
     distortion: tuple = (-0.12, 0.05, 0.0006, -0.0004, 0.0)
-    head_origin_mm: tuple = (0.0, -12.0, 580.0)   # ear-marker centroid at frame 0 (camera frame)
+    head_origin_mm: tuple = (0.0, -12.0, 580.0)   # ear-marker centroid at frame 0 (camera
+                                                  # frame); z is the head distance
     # Mirrors: planes parallel to the camera's y axis, one each side, beside the cheeks.
     # Chosen numerically so that each virtual camera sees the face ~62 deg from frontal, the
     # face's mirror image fits the glass and the glass clears the ears in the front view.
@@ -29,14 +46,40 @@ class RigConfig:
     mirror_front_mm: float = 170.0        # rectangle extent toward the camera from that point
     mirror_back_mm: float = 25.0          # rectangle extent away from the camera
     mirror_half_height_mm: float = 130.0  # half height of the rectangle (along y)
-    # Reference ruler: a rigid bar fixed in the world in front of / below the chin (paper 4.1).
+    # Reference ruler: a rigid bar fixed in the world in front of / below the chin (paper 4.1),
+    # carrying three dots ruler_spacing_mm apart along the bar.
     ruler_spacing_mm: float = 40.0
     ruler_centre_mm: tuple = (0.0, 112.0, 505.0)
     ruler_tilt_deg: float = 10.0          # plate normal tilted up toward the camera
-    marker_radius_mm: float = 1.5         # dots of ~3 mm diameter (paper section 6)
+    ruler_yaw_deg: float = 0.0            # bar turned about the vertical axis (0: along x)
+    ruler_plate_half_mm: tuple = (58.0, 7.0)  # half length and half height of the bar
+    # False: flat printed dots on the bar's face; True: beads (spheres) on a thin rod, seen
+    # from any side (a side view sees a flat dot on a frontal bar edge-on)
+    ruler_beads: bool = False
+    marker_radius_mm: float = 1.5         # marker size: dots of ~3 mm diameter (paper section 6)
+    marker_palette_bgr: tuple = DEFAULT_PALETTE_BGR   # dot colours, cycled over the markers
     skin_tolerance_mm: float = 6.0        # a marker within this of the skin along a ray shows
     min_facing_cos: float = 0.12          # a disc seen more obliquely than this is not visible
     click_sigma_px: float = 0.7           # user click error of the initial positions (session)
+
+
+#: Named rig geometries (``facecap sim --rig NAME``), independent of the capture presets.
+#: Viewing angle = angle between the face's frontal direction and the direction to a mirror's
+#: virtual camera, at frame 0 (``bench``-free check: tests/test_rig_presets.py).
+RIG_PRESETS = {
+    # today's triple mirror: panels at 24 deg, virtual cameras ~62 deg off frontal; the mirror
+    # views see the cheeks three-quarter on
+    "triple24": RigConfig(),
+    # near-profile mirrors: panels at 40 deg, further out and forward, virtual cameras ~90 deg
+    # off frontal, so each mirror sees its cheek and ear from the side (edge-on for the lips).
+    # A flat frontal ruler would be edge-on there: the ruler is a rod of beads turned 35 deg.
+    # Tuned numerically (see docs/sim-rigs.md).
+    "profile90": RigConfig(
+        name="profile90", mirror_angle_deg=40.0, mirror_offset_mm=150.0, mirror_depth_mm=-60.0,
+        mirror_front_mm=140.0, mirror_back_mm=90.0, mirror_half_height_mm=130.0,
+        ruler_yaw_deg=35.0, ruler_plate_half_mm=(52.0, 1.0), ruler_beads=True),
+}
+DEFAULT_RIG = "triple24"
 
 
 @dataclass(frozen=True)
@@ -86,12 +129,14 @@ class SimConfig:
     frames: int = 150
     seed: int = 0
     distortion: bool = False
-    rig: RigConfig = field(default_factory=RigConfig)
+    rig: RigConfig = field(default_factory=lambda: RIG_PRESETS[DEFAULT_RIG])
     motion: MotionConfig = field(default_factory=MotionConfig)
     artefacts: ArtefactConfig = field(default_factory=ArtefactConfig)
     bag_jpeg_quality: int = 85            # JPEG quality of the bag's CompressedImage frames
 
 
+#: Capture presets (``facecap sim --preset NAME``): length and artefacts of a capture, on the
+#: default rig; ``--rig`` chooses the geometry independently.
 PRESETS = {
     # demo: 5 s at 30 fps, every artefact on moderately
     "default": SimConfig(),

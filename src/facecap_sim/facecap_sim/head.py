@@ -20,14 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import DEFAULT_PALETTE_BGR
 from .raycast import Ellipsoid, ellipsoid_point_normal, intersect_union
 
 SKIN_BGR = (0.55, 0.66, 0.86)          # skin tone (B, G, R in [0, 1])
 EAR_BGR = (0.50, 0.60, 0.82)
 
-# A small palette of saturated dot colours (BGR 0..255); colours repeat over the face as on a
-# real subject.
-PALETTE_BGR = ((30, 30, 220), (40, 190, 30), (220, 70, 30), (20, 210, 230), (200, 40, 200))
 
 # Model-frame ellipsoids: (name, centre, semi-axes, colour). Model frame = head frame before the
 # origin is moved to the ear-marker centroid.
@@ -142,8 +140,9 @@ def _front_surface(x: float, y: float, ellipsoids) -> tuple[float, int, np.ndarr
     return float(origin[2] + t[0]), int(which[0]), normal[0]
 
 
-def generic_head() -> HeadModel:
-    """Build the generic head and its 54 markers (paper section 3.1), in the head frame."""
+def generic_head(palette_bgr: tuple = DEFAULT_PALETTE_BGR) -> HeadModel:
+    """Build the generic head and its 54 markers (paper section 3.1), in the head frame; marker
+    i has colour ``palette_bgr[i % len(palette_bgr)]`` (BGR 0..255)."""
     names_e = tuple(e[0] for e in _ELLIPSOIDS)
     model = [Ellipsoid(np.array(c, float), np.eye(3), np.array(s, float), col)
              for _, c, s, col in _ELLIPSOIDS]
@@ -177,6 +176,6 @@ def generic_head() -> HeadModel:
     rigid = np.array([g == "ear" for g in groups])
     origin = pts[rigid].mean(axis=0)        # head frame origin: ear-marker centroid
     ellipsoids = tuple(e.moved(np.eye(3), -origin) for e in model)
-    colours = np.array([PALETTE_BGR[i % len(PALETTE_BGR)] for i in range(len(names))], np.uint8)
+    colours = np.array([palette_bgr[i % len(palette_bgr)] for i in range(len(names))], np.uint8)
     return HeadModel(ellipsoids, names_e, face, tuple(names), tuple(regions), tuple(groups),
                      pts - origin, np.array(nrm, float), colours, rigid, np.array(on))

@@ -23,9 +23,7 @@ from .raycast import Rectangle
 
 RULER_NAMES = ("ruler_left", "ruler_centre", "ruler_right")
 MIRROR_FRAME_MM = 4.0          # non-reflecting frame around each mirror's glass
-RULER_PLATE_HALF_MM = (58.0, 7.0)
 RULER_BGR = (0.85, 0.85, 0.80)
-RULER_DOT_BGR = ((30, 30, 220), (40, 190, 30), (220, 70, 30))
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
@@ -35,7 +33,8 @@ class Rig:
 
     camera: the intrinsics; mirrors: (mirror_left, mirror_right); head: :class:`HeadModel`;
     head_origin (3,) the head frame origin in the camera frame at frame 0; ruler_points (3, 3)
-    and ruler_normal (3,) the world-fixed ruler dots; ruler_plate the bar carrying them.
+    and ruler_normal (3,) the world-fixed ruler dots; ruler_plate the bar carrying them
+    (a thin rod when the dots are beads, ``cfg.ruler_beads``).
     """
 
     cfg: RigConfig
@@ -59,7 +58,17 @@ class Rig:
     @property
     def marker_colours(self) -> np.ndarray:
         """(N, 3) uint8 BGR."""
-        return np.vstack([self.head.colours, np.array(RULER_DOT_BGR, np.uint8)])
+        pal = self.cfg.marker_palette_bgr
+        ruler = [pal[i % len(pal)] for i in range(len(RULER_NAMES))]
+        return np.vstack([self.head.colours, np.array(ruler, np.uint8)])
+
+    @property
+    def beads(self) -> np.ndarray:
+        """(N,) bool: markers that are spheres (the ruler's, with ``cfg.ruler_beads``), whose
+        disc faces every (virtual) camera; the others are flat discs on their surface."""
+        out = np.zeros(self.n_markers, bool)
+        out[self.head.n:] = self.cfg.ruler_beads
+        return out
 
     @property
     def n_markers(self) -> int:
@@ -146,11 +155,15 @@ def build_rig(cfg: RigConfig = RigConfig(), distortion: bool = False) -> Rig:
                     origin[1], cfg.mirror_front_mm, cfg.mirror_back_mm,
                     cfg.mirror_half_height_mm)
         for name, side in ((VIEWS[1], -1), (VIEWS[2], +1)))
-    tilt = np.radians(cfg.ruler_tilt_deg)
-    normal = np.array([0.0, np.sin(tilt), -np.cos(tilt)])   # faces the camera, tilted up
-    ex = np.array([1.0, 0.0, 0.0])
+    tilt, yaw = np.radians(cfg.ruler_tilt_deg), np.radians(cfg.ruler_yaw_deg)
+    # faces the camera, tilted up; turned by the yaw about the vertical axis
+    normal = np.array([-np.sin(yaw) * np.cos(tilt), np.sin(tilt), -np.cos(yaw) * np.cos(tilt)])
+    ex = np.array([np.cos(yaw), 0.0, -np.sin(yaw)])         # along the bar
     ey = np.cross(normal, ex)                                 # so that ex x ey = normal
     centre = np.array(cfg.ruler_centre_mm, float)
-    plate = Rectangle(centre - 0.3 * normal, ex, ey, *RULER_PLATE_HALF_MM, RULER_BGR)
+    # printed dots lie 0.3 mm proud of the plate; a bead's centre is on the rod's axis
+    plate_centre = centre if cfg.ruler_beads else centre - 0.3 * normal
+    plate = Rectangle(plate_centre, ex, ey, *cfg.ruler_plate_half_mm, RULER_BGR)
     points = centre[None] + np.array([-1.0, 0.0, 1.0])[:, None] * cfg.ruler_spacing_mm * ex
-    return Rig(cfg, camera, mirrors, generic_head(), origin, plate, points, normal)
+    return Rig(cfg, camera, mirrors, generic_head(cfg.marker_palette_bgr), origin, plate,
+               points, normal)

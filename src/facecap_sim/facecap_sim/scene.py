@@ -32,7 +32,8 @@ class Scene:
 
     head: ellipsoids after the head pose; occluders: extra ellipsoids (may be empty);
     ruler_plate: the world-fixed bar; markers (N, 3) disc centres and normals (N, 3) unit
-    (head markers then ruler dots); R, t: the head pose (head frame -> camera frame).
+    (head markers then ruler dots); R, t: the head pose (head frame -> camera frame); beads
+    (N,) bool markers that are spheres (their disc faces each view, see :meth:`marker_discs`).
     """
 
     head: tuple
@@ -42,20 +43,28 @@ class Scene:
     normals: np.ndarray
     R: np.ndarray
     t: np.ndarray
+    beads: np.ndarray | None = None
 
     def reflected(self, mirror) -> "Scene":
         """The virtual scene seen in a mirror."""
         return Scene(tuple(e.reflected(mirror) for e in self.head),
                      tuple(e.reflected(mirror) for e in self.occluders),
                      self.ruler_plate.reflected(mirror), mirror.reflect(self.markers),
-                     self.normals @ mirror.H, self.R, self.t)
+                     self.normals @ mirror.H, self.R, self.t, self.beads)
 
     def marker_discs(self, view: int, mirrors) -> tuple[np.ndarray, np.ndarray]:
-        """Disc centres and normals (N, 3) as seen in ``view`` (virtual for a mirror view)."""
+        """Disc centres and normals (N, 3) as seen in ``view`` (virtual for a mirror view). A
+        bead (sphere) shows the view its silhouette: a disc facing that (virtual) camera."""
         if view == 0:
-            return self.markers, self.normals
-        m = mirrors[view - 1]
-        return m.reflect(self.markers), self.normals @ m.H
+            centres, normals = self.markers, self.normals
+        else:
+            m = mirrors[view - 1]
+            centres, normals = m.reflect(self.markers), self.normals @ m.H
+        if self.beads is not None and self.beads.any():
+            normals = normals.copy()
+            c = centres[self.beads]
+            normals[self.beads] = -c / np.linalg.norm(c, axis=1, keepdims=True)
+        return centres, normals
 
 
 @dataclass
@@ -156,4 +165,4 @@ def make_scene(rig, R: np.ndarray, t: np.ndarray, displacement: np.ndarray,
     markers = np.vstack([X @ R.T + t, rig.ruler_points])
     nrm = np.vstack([normals @ R.T, np.tile(rig.ruler_normal, (len(rig.ruler_points), 1))])
     return Scene(tuple(e.moved(R, t) for e in head.ellipsoids), tuple(occluders),
-                 rig.ruler_plate, markers, nrm, R, t)
+                 rig.ruler_plate, markers, nrm, R, t, rig.beads)

@@ -49,7 +49,7 @@ def run(args) -> int:
     out = Path(args.out)
     sim_dir = out / "sim"
     t0 = time.monotonic()
-    sim_args = ["sim", "--preset", args.preset, "--out", str(sim_dir)]
+    sim_args = ["sim", "--preset", args.preset, "--out", str(sim_dir), "--force"]  # its own dir
     if args.frames is not None:
         sim_args += ["--frames", str(args.frames)]
     if facecap(sim_args) != 0:

@@ -1,10 +1,13 @@
 """``facecap sim``: render a synthetic mirror capture (video, session file, ground truth, bag).
 
-    facecap sim --out DIR [--preset default|sample] [--frames N] [--fps F] [--seed S]
-                [--distortion] [--no-noise] [--no-interlace] [--no-jpeg] [--no-glare]
-                [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR] [--self-test]
+    facecap sim --out DIR [--preset default|sample] [--rig triple24|profile90] [--frames N]
+                [--fps F] [--seed S] [--distortion] [--no-noise] [--no-interlace] [--no-jpeg]
+                [--no-glare] [--no-occlusion] [--clean] [--bag PATH] [--frames-dir DIR]
+                [--self-test] [--force]
 
-See :mod:`facecap_sim` for the rig and :mod:`facecap_sim.capture` for the files.
+``--preset`` chooses the capture (length, artefacts), ``--rig`` the geometry
+(:data:`facecap_sim.config.RIG_PRESETS`). Existing output files are not overwritten without
+``--force``. See :mod:`facecap_sim` for the rig and :mod:`facecap_sim.capture` for the files.
 """
 from __future__ import annotations
 
@@ -13,8 +16,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from facecap_sim.capture import SimError, simulate
-from facecap_sim.config import PRESETS, SimConfig
+from facecap_sim.capture import SimError, output_files, simulate
+from facecap_sim.config import DEFAULT_RIG, PRESETS, RIG_PRESETS, SimConfig
 
 _ARTEFACTS = ("noise", "interlace", "jpeg", "glare", "occlusion")
 SELF_TEST_MOVING_FRAME = 40   # well into the facial and head motion (1.3 s at 30 fps)
@@ -31,6 +34,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=sorted(PRESETS), default="default",
                    help="default: 150-frame demo with all artefacts; sample: a short capture "
                         "for bags/sample.mcap")
+    p.add_argument("--rig", choices=sorted(RIG_PRESETS), default=DEFAULT_RIG,
+                   help="rig geometry: triple24 (mirrors at 24 deg, views ~62 deg off frontal) "
+                        "or profile90 (near-profile mirrors, views ~90 deg off frontal); "
+                        f"default {DEFAULT_RIG}")
     p.add_argument("--frames", type=int, help="number of frames (preset: 150 / 75)")
     p.add_argument("--fps", type=float, help="frame rate (default 30)")
     p.add_argument("--seed", type=int, help="random seed of motion and artefacts (default 0)")
@@ -44,13 +51,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--self-test", action="store_true",
                    help="after rendering, check that the dots of the first frame and of a frame "
                         "in motion lie within 0.5 px of the ground truth (exit 1 if not)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite output files that already exist (default: refuse)")
     p.set_defaults(func=run)
     return p
 
 
 def config_from_args(args) -> SimConfig:
     """The :class:`SimConfig` of the preset with the command-line overrides applied."""
-    cfg = PRESETS[args.preset]
+    cfg = replace(PRESETS[args.preset], rig=RIG_PRESETS[args.rig])
     if args.frames is not None:
         if args.frames < 1:
             raise SimError(f"--frames must be at least 1, got {args.frames}")
@@ -74,9 +83,17 @@ def run(args) -> int:
     if args.bag:
         from ..sim_bag import TruthBagWriter   # rclpy messages only when a bag is asked for
         sinks.append(TruthBagWriter(args.bag, cfg))
+    if not args.force:
+        files = output_files(args.out, cfg.frames, args.frames_dir)
+        files += [f for sink in sinks for f in sink.outputs]
+        existing = next((f for f in files if f.exists()), None)
+        if existing is not None:
+            raise SimError(f"{existing}: already exists; not overwriting it (use --force, or "
+                           f"another --out)")
     summary = simulate(cfg, args.out, frames_dir=args.frames_dir, sinks=sinks)
     extra = f", bag {args.bag}" if args.bag else ""
-    print(f"facecap sim: {summary['frames']} frames to {summary['out']}{extra} "
+    print(f"facecap sim: {summary['frames']} frames of rig {cfg.rig.name} to "
+          f"{summary['out']}{extra} "
           f"({summary['ms_per_frame']:.0f} ms/frame render)")
     return _self_test(cfg) if args.self_test else 0
 
