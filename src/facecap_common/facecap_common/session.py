@@ -13,7 +13,7 @@ import difflib
 import re
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -38,14 +38,30 @@ RATE_WORDS = ("realtime", "max")
 # ----------------------------------------------------------------------------- parameter sections
 @dataclass(frozen=True)
 class TrackerConfig:
-    """Adaptive Kalman marker tracking (paper section 3.2); pixels and frames."""
+    """Adaptive Kalman marker tracking (paper section 3.2; docs/tracking.md); pixels and frames."""
 
-    search_window_px: int = 15      #: half-size of the search window around the prediction
-    template_px: int = 7            #: half-size of a marker's RGB template
+    search_window_px: int = 15      #: largest half-size of the search window (cap of the gate)
+    template_px: int = 3            #: half-size of a marker's RGB template (7x7: dot + skin ring)
     sigma_base_px: float = 0.5      #: sigma_base, base measurement standard deviation
     alpha: float = 4.0              #: weight of the correlation cost in the measurement variance
-    velocity_sigma_px: float = 2.0  #: sigma_v, process noise of the velocity per frame
-    lost_cost: float = 0.6          #: cost above which a measurement counts as an occlusion
+    velocity_sigma_px: float = 2.0  #: sigma_v, change of the velocity over one frame (1 sigma)
+    lost_cost: float = 0.6          #: cost (eq. 3, 0 = perfect, 1 = unrelated) above which a
+    #:                                 measurement counts as an occlusion
+    gate_sigmas: float = 3.0        #: search window half-size in predicted position sigmas
+    min_search_px: int = 2          #: smallest half-size of the search window
+    predicted_frames: int = 10      #: frames a rejected marker is predicted before it is lost
+    neighbours: int = 6             #: nearest markers of the view whose motion a predicted
+    #:                                 marker follows
+    reacquire_px: float = 4.0       #: search window cap of a predicted or lost marker
+    reacquire_cost: float = 0.4     #: cost below which a predicted or lost marker is re-acquired
+    min_separation_px: float = 1.5  #: two markers of a view never measure the same dot
+    centroid_px: int = 2            #: half-size of the sub-pixel centroid window
+    snap_px: int = 4                #: initial clicks are snapped to a dot within this radius
+    adapt_cost: float = 0.3         #: templates adapt only after matches better than this
+    template_rate: float = 0.05     #: fraction of the current patch blended into the template
+    template_anchor: float = 0.01   #: fraction of the initial template blended back each time
+    interlace: int = 0              #: 0 progressive; 1 interlaced, tracked per frame; 2
+    #:                                 interlaced, the two fields tracked separately
 
 
 @dataclass(frozen=True)
@@ -54,6 +70,14 @@ class ReconstructionConfig:
 
     plane_frames: int = 30          #: frames at the start used to estimate the mirror planes
     max_residual_px: float = 3.0    #: reprojection residual above which a 3D point is dropped
+    method: str = "refined"         #: linear (the paper's eqs. 4-15) | refined (bundle adjustment)
+    mirrors_file: str = ""          #: a previous run's mirrors.yaml: its planes, not re-estimated
+    refine_intrinsics: bool = False  #: the bundle adjustment also refines fx, fy, cx, cy
+    neutral_frame: int = 0          #: frame whose face is the neutral one (head frame, section 4.2)
+    rigid_weights: bool = False     #: weight each rigid marker by 1 / residual^2 in the head pose
+
+    #: allowed values of the string fields
+    CHOICES: ClassVar[dict] = {"method": ("linear", "refined")}
 
 
 @dataclass(frozen=True)
@@ -419,6 +443,18 @@ class _Parser:
             if f.name not in p:
                 continue
             default = getattr(defaults, f.name)
+            key = f"{section}.{f.name}"
+            if isinstance(default, bool):
+                out[f.name] = self.boolean(p[f.name], key)
+                continue
+            if isinstance(default, str):
+                choices = getattr(cls, "CHOICES", {}).get(f.name)
+                value = p[f.name]
+                if not isinstance(value, str) or (choices and value not in choices):
+                    self.fail(key, f"expected {' or '.join(choices) if choices else 'a string'}"
+                                   f", got {value!r}")
+                out[f.name] = value
+                continue
             integer = isinstance(default, int) and not isinstance(default, bool)
             out[f.name] = self.number(p[f.name], f"{section}.{f.name}", integer=integer,
                                       minimum=0)

@@ -1,0 +1,273 @@
+"""The reconstructor stage core: ``Markers2D`` -> 3D markers, head pose, facial motion (paper
+section 4). No rclpy: the ``reconstructor`` node and ``facecap reconstruct`` / ``facecap
+process`` drive this same object.
+
+Per frame (``update``): measured 2D positions are undistorted, then
+
+- ``method: refined`` (default): each marker is triangulated across every view that sees it,
+  minimising its reprojection error with the planes fixed (:mod:`.triangulate`);
+- ``method: linear``: the paper's eqs. 14-15 per front/mirror pair, fused over the mirrors
+  (:mod:`.planes`).
+
+A point whose RMS reprojection residual exceeds ``max_residual_px`` is dropped (``rejected``); a
+marker seen in one view only gets no point (``single_view``). Then the head pose (Arun, section
+4.2) and the facial motion in the head frame (:mod:`.head_pose`). Only MEASURED positions are
+used: a PREDICTED one is the tracker's guess during an occlusion.
+
+Mirror planes: loaded from ``mirrors_file`` when the session names one, otherwise estimated from
+the first ``plane_frames`` frames (the linear estimate, then for ``refined`` the bundle
+adjustment of :mod:`.bundle`). Streaming and offline, one design: until the planes (and the
+neutral frame) are known, ``update`` returns a ``pending`` :class:`Reconstruction` and keeps the
+frame; when they become known the kept frames are reconstructed and handed out by
+:meth:`Reconstructor.drain` (in frame order, with their own stamps). :meth:`finish` ends a run:
+it estimates the planes from the frames seen if fewer than ``plane_frames`` came, and returns
+what was still kept. A node publishes ``drain()`` after each ``update``; the offline driver
+:func:`reconstruct_frames` collects everything in frame order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from facecap_common.camera import CameraIntrinsics
+from facecap_common.errors import FacecapError
+from facecap_common.session import VIEWS, ReconstructionConfig, Session
+from facecap_common.stages import (HeadPose, Markers2D, Markers3D, MarkerStatus, Mirror,
+                                   Reconstruction)
+
+from .bundle import bundle_adjust
+from .head_pose import HeadMotion
+from .mirror import MirrorPlane
+from .mirrors_file import load_mirrors
+from .planes import PlaneEstimationError, Ruler3D, estimate_planes_linear, linear_frame
+from .projection import project_views, undistort_normalised, view_transforms
+from .triangulate import MIN_VIEWS, triangulate
+
+
+class ReconstructionInputError(FacecapError):
+    """A Markers2D that does not fit the session (wrong number of views or markers)."""
+
+
+@dataclass
+class PlaneReport:
+    """How the planes came about: method (linear / refined / file), frames used, per mirror the
+    correspondences, and the bundle adjustment's residuals before / after (px)."""
+
+    method: str
+    frames: int
+    correspondences: dict
+    rms_before_px: list | None = None
+    rms_after_px: list | None = None
+    message: str = ""
+
+
+class Reconstructor:
+    """One capture's reconstruction; ``update(markers_2d) -> Reconstruction`` per frame."""
+
+    def __init__(self, session: Session, camera: CameraIntrinsics | None = None,
+                 config: ReconstructionConfig | None = None):
+        self.session = session
+        self.camera = camera or session.camera
+        self.cfg = config or session.reconstruction
+        self.n_markers = len(session.markers)
+        self.view_names = VIEWS
+        self.rulers = [Ruler3D(session.marker_index(r.markers[0]),
+                               session.marker_index(r.markers[1]), r.length_mm / 1000.0)
+                       for r in session.rulers]
+        self.head = HeadMotion(session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
+                               self.cfg.rigid_weights)
+        self.planes: tuple | None = None          # MirrorPlane per mirror view (None: absent)
+        self.mirrors: tuple = ()                  # stages.Mirror of the planes in use
+        self.report: PlaneReport | None = None
+        self._calib: list[Markers2D] = []
+        self._pending: list[Markers2D] = []
+        self._waiting_head: list[Reconstruction] = []
+        self._late: list[Reconstruction] = []
+        if self.cfg.mirrors_file:
+            self._use_mirrors(load_mirrors(session.resolve(self.cfg.mirrors_file)), "file")
+
+    # -- the stage ---------------------------------------------------------------------------
+    def update(self, m: Markers2D) -> Reconstruction:
+        """Reconstruct one frame (or keep it until the planes are known: ``pending``)."""
+        self._check(m)
+        done = []
+        if self.planes is None:
+            self._pending.append(m)
+            if len(self._calib) < self.cfg.plane_frames:
+                self._calib.append(m)
+            if len(self._calib) >= max(1, self.cfg.plane_frames):
+                try:
+                    self.estimate_planes()
+                except PlaneEstimationError:
+                    self._calib, self._pending = [], []     # a live caller tries the next ones
+                    raise
+                done = self._flush_pending()
+        else:
+            done = self._head_stage(self._reconstruct_3d(m))
+        mine = [r for r in done if r.frame == m.frame and r.stamp_ns == m.stamp_ns]
+        self._late.extend(r for r in done if not (r.frame == m.frame
+                                                   and r.stamp_ns == m.stamp_ns))
+        return mine[-1] if mine else self._pending_result(m)
+
+    def drain(self) -> list[Reconstruction]:
+        """Frames completed late (kept while the planes or the neutral frame were unknown)."""
+        out, self._late = self._late, []
+        return out
+
+    def finish(self) -> list[Reconstruction]:
+        """End of input: estimate the planes from what came if needed, and return every frame
+        still kept (frames never given a head frame keep ``head_pose`` None)."""
+        if self.planes is None and self._calib:
+            self.estimate_planes()
+        out = self.drain()
+        if self.planes is not None:
+            out += self._flush_pending()
+        out += [replace(r, pending=False) for r in self._waiting_head]
+        self._waiting_head = []
+        return out
+
+    # -- planes ------------------------------------------------------------------------------
+    def estimate_planes(self) -> None:
+        """Estimate the planes from the kept plane frames (linear, then refined if asked)."""
+        frames = self._calib
+        uv = np.stack([self._measured_uv(m) for m in frames])        # (F, V, N, 2)
+        xy = undistort_normalised(uv, self.camera)
+        est = estimate_planes_linear(xy, self.rulers, self.view_names)
+        planes = est.planes
+        counts = {VIEWS[k + 1]: n for k, n in enumerate(est.n_points) if n}
+        report = PlaneReport("linear", len(frames), counts)
+        if self.cfg.method == "refined":
+            A, b = view_transforms(planes)
+            X0 = np.stack([triangulate(xy[f], A, b, self._focal()).X for f in range(len(xy))])
+            ba = bundle_adjust(uv, self.camera, planes, X0, self.rulers,
+                               refine_intrinsics=self.cfg.refine_intrinsics)
+            planes, self.camera = ba.planes, ba.camera
+            report = PlaneReport("refined", len(frames), counts,
+                                 [_round(v) for v in ba.rms_before_px],
+                                 [_round(v) for v in ba.rms_after_px], ba.message)
+        residual = self._view_residuals(planes, frames)
+        mirrors = tuple(Mirror(VIEWS[k + 1], p.u, p.d, residual[k + 1])
+                        for k, p in enumerate(planes) if p is not None)
+        self.report = report
+        self._use_mirrors(mirrors, report.method)
+        self._calib = []
+
+    def _use_mirrors(self, mirrors, method: str) -> None:
+        planes = [None] * (len(VIEWS) - 1)
+        for m in mirrors:
+            planes[VIEWS.index(m.view) - 1] = MirrorPlane(m.u, m.d_m)
+        self.planes = tuple(planes)
+        self.mirrors = tuple(mirrors)
+        self._A, self._b = view_transforms(self.planes)
+        if self.report is None:
+            self.report = PlaneReport(method, 0, {})
+
+    def _view_residuals(self, planes, frames) -> np.ndarray:
+        """(V,) RMS reprojection residual (px) per view over ``frames`` with ``planes``."""
+        A, b = view_transforms(planes)
+        sq, count = np.zeros(len(VIEWS)), np.zeros(len(VIEWS))
+        for m in frames:
+            xy = undistort_normalised(self._measured_uv(m), self.camera)
+            tri = triangulate(xy, A, b, self._focal())
+            ok = np.isfinite(tri.X).all(1)
+            r = project_views(tri.X[ok], A, b) - xy[:, ok]
+            e2 = np.where(tri.used[:, ok], (r * r).sum(-1), 0.0)
+            sq += e2.sum(1)
+            count += tri.used[:, ok].sum(1)
+        with np.errstate(invalid="ignore"):
+            return self._focal() * np.sqrt(sq / count)
+
+    # -- per frame ---------------------------------------------------------------------------
+    def _reconstruct_3d(self, m: Markers2D) -> Reconstruction:
+        xy = undistort_normalised(self._measured_uv(m), self.camera)
+        seen = np.isfinite(xy).all(-1) & np.isfinite(self._A).all((1, 2))[:, None]
+        n_views = seen.sum(0)
+        if self.cfg.method == "linear":
+            X = linear_frame(self.planes, xy)
+            ok = np.isfinite(X).all(1)
+            used = seen & ok[None]
+            residual = np.full(self.n_markers, np.nan)
+            if ok.any():
+                r = project_views(X[ok], self._A, self._b) - xy[:, ok]
+                e2 = np.where(used[:, ok], (r * r).sum(-1), 0.0)
+                residual[ok] = self._focal() * np.sqrt(e2.sum(0) / used[:, ok].sum(0))
+            bits = (used.astype(np.uint16) << np.arange(len(used))[:, None]).sum(0)
+            views_used = bits.astype(np.uint8)
+        else:
+            tri = triangulate(xy, self._A, self._b, self._focal())
+            X, residual, views_used = tri.X, tri.residual_px, tri.views_used
+        rejected = np.isfinite(residual) & (residual > self.cfg.max_residual_px)
+        X = np.where(rejected[:, None], np.nan, X)
+        residual = np.where(np.isfinite(X).all(1), residual, np.nan)
+        views_used = np.where(np.isfinite(X).all(1), views_used, 0).astype(np.uint8)
+        m3 = Markers3D(m.frame, m.stamp_ns, X, residual, views_used)
+        return Reconstruction(m3, None, None, self.mirrors, rejected,
+                              (n_views > 0) & (n_views < MIN_VIEWS), pending=True)
+
+    def _head_stage(self, r: Reconstruction) -> list[Reconstruction]:
+        """Head pose and facial motion of r, and of frames kept for the neutral frame."""
+        if not self.head.try_reference(r.markers_3d):
+            self._waiting_head.append(r)
+            return []
+        out = []
+        for w in self._waiting_head + [r]:
+            pose, motion = self.head.update(w.markers_3d)
+            out.append(replace(w, head_pose=pose, facial_motion=motion, pending=False))
+        self._waiting_head = []
+        return out
+
+    def _flush_pending(self) -> list[Reconstruction]:
+        out = []
+        for m in self._pending:
+            out += self._head_stage(self._reconstruct_3d(m))
+        self._pending = []
+        return out
+
+    def _pending_result(self, m: Markers2D) -> Reconstruction:
+        nan = np.full((self.n_markers, 3), np.nan)
+        m3 = Markers3D(m.frame, m.stamp_ns, nan, np.full(self.n_markers, np.nan),
+                       np.zeros(self.n_markers, np.uint8))
+        return Reconstruction(m3, None, None, self.mirrors, pending=True)
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _check(self, m: Markers2D) -> None:
+        shape = np.shape(m.uv)
+        if shape != (len(VIEWS), self.n_markers, 2) or np.shape(m.status) != shape[:2]:
+            raise ReconstructionInputError(
+                f"markers_2d frame {m.frame}: {shape[:2] if len(shape) == 3 else shape} "
+                f"(views, markers), the session has ({len(VIEWS)}, {self.n_markers})")
+
+    def _measured_uv(self, m: Markers2D) -> np.ndarray:
+        """(V, N, 2) raw pixels of MEASURED positions in views the session has, NaN elsewhere."""
+        keep = (m.status == MarkerStatus.MEASURED)
+        keep &= np.array([v in self.session.views for v in VIEWS])[:, None]
+        return np.where(keep[..., None], m.uv, np.nan)
+
+    def _focal(self) -> float:
+        return float(0.5 * (self.camera.K[0, 0] + self.camera.K[1, 1]))
+
+
+def _round(v: float) -> float | None:
+    return None if not np.isfinite(v) else round(float(v), 4)
+
+
+def reconstruct_frames(session: Session, frames, camera: CameraIntrinsics | None = None,
+                       config: ReconstructionConfig | None = None
+                       ) -> tuple[list[Reconstruction], Reconstructor]:
+    """The stage over a whole capture (offline): every frame's :class:`Reconstruction` in frame
+    order, and the reconstructor (its ``mirrors`` and ``report``)."""
+    rec = Reconstructor(session, camera, config)
+    out = []
+    for m in frames:
+        r = rec.update(m)
+        if not r.pending:
+            out.append(r)
+        out += rec.drain()
+    out += rec.finish()
+    out.sort(key=lambda r: r.frame)
+    return out, rec
+
+
+__all__ = ["Reconstructor", "reconstruct_frames", "ReconstructionInputError",
+           "PlaneEstimationError", "PlaneReport", "HeadPose"]

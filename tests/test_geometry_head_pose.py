@@ -1,0 +1,121 @@
+"""Head motion removal (paper section 4.2): Arun's method and the head frame."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from facecap_common.stages import Markers3D
+from facecap_geometry.head_pose import HeadMotion, arun
+
+
+def _rot_deg(R1, R2):
+    return np.degrees(Rotation.from_matrix(R1.T @ R2).magnitude())
+
+
+def test_arun_recovers_a_rigid_motion_exactly_and_with_noise():
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-0.08, 0.08, (6, 3))
+    R = Rotation.from_euler("xyz", [10, -25, 5], degrees=True).as_matrix()
+    t = np.array([0.01, -0.02, 0.6])
+    Q = P @ R.T + t
+    R_est, t_est = arun(P, Q)
+    assert np.allclose(R_est, R, atol=1e-12) and np.allclose(t_est, t, atol=1e-12)
+    errs = []
+    for _ in range(50):
+        R_est, _ = arun(P, Q + rng.normal(0, 2e-4, Q.shape))
+        errs.append(_rot_deg(R_est, R))
+    assert np.sqrt(np.mean(np.square(errs))) < 0.3
+
+
+def test_arun_returns_a_proper_rotation_where_the_svd_gives_a_reflection():
+    """Coplanar points and a mirror-image target: the plain SVD solution U V^T is a reflection
+    (det -1); the corrected one is the best proper rotation."""
+    P = np.array([[0.05, 0, 0], [-0.05, 0, 0], [0, 0.04, 0], [0, -0.04, 0.0]])
+    Q = P * [1, 1, -1] + np.array([0, 0, 0.5])      # z flip: identical for coplanar points ...
+    Q[:, 0] *= -1                                   # ... then an x flip: a true reflection
+    R, t = arun(P, Q)
+    assert np.isclose(np.linalg.det(R), 1.0) and np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+    H = (P - P.mean(0)).T @ (Q - Q.mean(0))
+    U, _, Vt = np.linalg.svd(H)
+    assert np.linalg.det(Vt.T @ U.T) < 0          # the case really occurred
+
+
+def _frames(n, rigid_pts, face_pts, motions):
+    out = []
+    for f, (R, t) in enumerate(motions):
+        X = np.vstack([rigid_pts, face_pts]) @ R.T + t
+        out.append(Markers3D(f, 1000 + f, X, np.zeros(len(X)), np.full(len(X), 5, np.uint8)))
+    return out
+
+
+@pytest.fixture
+def scene():
+    rng = np.random.default_rng(1)
+    rigid = np.array([[0.077, -0.01, 0.0], [0.077, 0.03, 0.0], [-0.077, -0.01, 0.0],
+                      [-0.077, 0.03, 0.0]]) + [0, 0, 0.58]
+    face = rng.uniform(-0.05, 0.05, (8, 3)) + [0, 0.02, 0.5]
+    motions = [(Rotation.from_euler("yx", [3 * f, -f], degrees=True).as_matrix(),
+                np.array([0.002 * f, 0.0, 0.001 * f])) for f in range(6)]
+    return rigid, face, motions
+
+
+def test_head_frame_is_the_neutral_rigid_centroid_with_camera_axes(scene):
+    rigid, face, motions = scene
+    hm = HeadMotion(np.arange(4), 12)
+    frames = _frames(6, rigid, face, motions)
+    results = [hm.update(m) for m in frames]
+    origin = rigid.mean(0)
+    pose0, motion0 = results[0]
+    assert np.allclose(pose0.R, np.eye(3)) and np.allclose(pose0.t_m, origin)
+    for (R, t), (pose, motion) in zip(motions, results):
+        # x_cam = R_pose x_head + t_pose; the true motion moves the neutral points by (R, t)
+        assert _rot_deg(pose.R, R) < 1e-9
+        assert np.allclose(pose.t_m, R @ origin + t, atol=1e-12)
+        assert np.allclose(motion.xyz_m, np.vstack([rigid, face]) - origin, atol=1e-12)
+        assert np.allclose(motion.displacement_m, 0.0, atol=1e-12) and not pose.held
+
+
+def test_any_three_rigid_markers_give_the_pose_fewer_hold_it(scene):
+    rigid, face, motions = scene
+    hm = HeadMotion(np.arange(4), 12)
+    frames = _frames(6, rigid, face, motions)
+    hm.update(frames[0])
+    X = frames[1].xyz_m.copy()
+    X[0] = np.nan
+    pose, _ = hm.update(Markers3D(1, 1, X, frames[1].residual_px, frames[1].views_used))
+    assert not pose.held and pose.n_rigid == 3 and _rot_deg(pose.R, motions[1][0]) < 1e-9
+    X = frames[2].xyz_m.copy()
+    X[[0, 2]] = np.nan
+    held, motion = hm.update(Markers3D(2, 2, X, frames[2].residual_px, frames[2].views_used))
+    assert held.held and held.n_rigid == 2 and np.allclose(held.R, pose.R)
+    assert np.isfinite(motion.xyz_m[4:]).all()     # the face still has head-frame positions
+
+
+def test_neutral_frame_waits_for_three_rigid_markers(scene):
+    rigid, face, motions = scene
+    frames = _frames(6, rigid, face, motions)
+    hm = HeadMotion(np.arange(4), 12, neutral_frame=2)
+    assert hm.update(frames[0]) is None and hm.update(frames[1]) is None
+    X = frames[2].xyz_m.copy()
+    X[:2] = np.nan
+    assert hm.update(Markers3D(2, 2, X, frames[2].residual_px, frames[2].views_used)) is None
+    pose, motion = hm.update(frames[3])
+    assert np.allclose(pose.R, np.eye(3)) and np.allclose(motion.displacement_m, 0.0)
+    pose, _ = hm.update(frames[5])
+    R_rel = motions[5][0] @ motions[3][0].T
+    assert _rot_deg(pose.R, R_rel) < 1e-9
+
+
+def test_weighted_fit_discounts_a_bad_rigid_marker(scene):
+    rigid, face, motions = scene
+    frames = _frames(6, rigid, face, motions)
+    X = frames[3].xyz_m.copy()
+    X[1] += [0.003, 0.0, 0.0]
+    res = np.full(len(X), 0.2)
+    res[1] = 5.0
+    bad = Markers3D(3, 3, X, res, frames[3].views_used)
+    errs = []
+    for weighted in (False, True):
+        hm = HeadMotion(np.arange(4), 12, weighted=weighted)
+        hm.update(frames[0])
+        errs.append(_rot_deg(hm.update(bad)[0].R, motions[3][0]))
+    assert errs[1] < 0.2 * errs[0]

@@ -1,0 +1,121 @@
+"""The reconstructor stage core on the synthetic rig: pending frames, both methods, mirrors file,
+head pose, refused input."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from facecap_common.stages import Markers2D, MarkerStatus
+from facecap_geometry.mirrors_file import MirrorsFileError, load_mirrors, save_mirrors
+from facecap_geometry.reconstructor import (ReconstructionInputError, Reconstructor,
+                                            reconstruct_frames)
+
+from geometry_support import markers_2d, observations, rms_mm, session_for, simulator, truths
+
+FRAMES = list(range(16))
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return simulator()
+
+
+def _truth_pose(sim, frames):
+    T = truths(sim, tuple(frames))
+    return [t.R for t in T], [t.t / 1000.0 for t in T]
+
+
+@pytest.mark.parametrize("method", ["refined", "linear"])
+def test_exact_correspondences_give_exact_points_pose_and_motion(sim, method):
+    session = session_for(sim, plane_frames=8, method=method)
+    res, rec = reconstruct_frames(session, markers_2d(sim, FRAMES))
+    assert [r.frame for r in res] == FRAMES and not any(r.pending for r in res)
+    _, X = observations(sim, FRAMES)
+    got = np.stack([r.markers_3d.xyz_m for r in res])
+    assert rms_mm(got, X) < 1e-4
+    assert rec.report.method == method and len(rec.mirrors) == 2
+    Rs, ts = _truth_pose(sim, FRAMES)
+    for r, R, t in zip(res, Rs, ts):
+        assert np.degrees(Rotation.from_matrix(r.head_pose.R.T @ R).magnitude()) < 1e-5
+        assert np.abs(r.head_pose.t_m - t).max() < 1e-7
+    # facial motion in the head frame = the rig's facial displacement
+    T = truths(sim, tuple(FRAMES))
+    n_head = T[0].displacement.shape[0]
+    disp = np.stack([r.facial_motion.displacement_m[:n_head] for r in res]) * 1000.0
+    want = np.stack([t.displacement for t in T])
+    assert np.nanmax(np.abs(disp - want)) < 1e-3
+
+
+def test_noisy_correspondences_stay_within_a_millimetre_and_residuals_are_reported(sim):
+    session = session_for(sim, plane_frames=16)
+    res, _ = reconstruct_frames(session, markers_2d(sim, FRAMES, sigma_px=0.5, seed=2))
+    _, X = observations(sim, FRAMES)
+    got = np.stack([r.markers_3d.xyz_m for r in res])
+    assert rms_mm(got, X) < 1.5
+    assert np.isfinite(got).all(-1).mean() > 0.95
+    resid = np.concatenate([r.markers_3d.residual_px for r in res])
+    assert 0.1 < np.nanmedian(resid) < 0.8
+
+
+def test_frames_before_the_planes_are_pending_then_drained_in_order(sim):
+    session = session_for(sim, plane_frames=5)
+    rec = Reconstructor(session)
+    frames = markers_2d(sim, range(8))
+    first = [rec.update(m) for m in frames[:4]]
+    assert all(r.pending and np.isnan(r.markers_3d.xyz_m).all() for r in first)
+    assert rec.drain() == []
+    fifth = rec.update(frames[4])
+    assert not fifth.pending and fifth.frame == 4 and fifth.head_pose is not None
+    late = rec.drain()
+    assert [r.frame for r in late] == [0, 1, 2, 3] and not any(r.pending for r in late)
+    assert all(np.isfinite(r.markers_3d.xyz_m).all(1).sum() > 50 for r in late)
+    assert not rec.update(frames[5]).pending and rec.drain() == []
+
+
+def test_finish_estimates_from_a_short_capture(sim):
+    session = session_for(sim, plane_frames=50)
+    rec = Reconstructor(session)
+    assert all(rec.update(m).pending for m in markers_2d(sim, range(6)))
+    out = rec.finish()
+    assert [r.frame for r in out] == list(range(6)) and rec.report.frames == 6
+
+
+def test_mirrors_file_round_trips_and_skips_the_estimate(sim, tmp_path):
+    session = session_for(sim, plane_frames=8)
+    _, rec = reconstruct_frames(session, markers_2d(sim, range(8)))
+    path = tmp_path / "mirrors.yaml"
+    save_mirrors(path, rec.mirrors, rec.report.method, rec.report.frames)
+    loaded = load_mirrors(path)
+    for a, b in zip(loaded, rec.mirrors):
+        assert a.view == b.view and np.allclose(a.u, b.u, atol=1e-8)
+        assert abs(a.d_m - b.d_m) < 1e-8
+    reuse = Reconstructor(session, config=replace(session.reconstruction,
+                                                  mirrors_file=str(path)))
+    r = reuse.update(markers_2d(sim, [20])[0])
+    assert not r.pending and reuse.report.method == "file"
+    path.write_text("facecap_mirrors: 1\nmirrors:\n  mirror_left: {u: [1, 1, 0], d_mm: 3}\n")
+    with pytest.raises(MirrorsFileError, match=r"mirrors.mirror_left.u: expected a unit normal"):
+        load_mirrors(path)
+
+
+def test_single_view_and_rejected_markers_get_no_point(sim):
+    session = session_for(sim, plane_frames=4, max_residual_px=2.0)
+    rec = Reconstructor(session)
+    for m in markers_2d(sim, range(4)):
+        rec.update(m)
+    m = markers_2d(sim, [5])[0]
+    uv, status = m.uv.copy(), m.status.copy()
+    status[1:, 0] = MarkerStatus.LOST            # marker 0: front view only
+    status[1:, 1] = MarkerStatus.PREDICTED       # marker 1: predicted in the mirrors: not used
+    uv[0, 2] += [12.0, 0.0]                      # marker 2: a 12 px outlier in the front view
+    r = rec.update(Markers2D(m.frame, m.stamp_ns, uv, status, m.cost, m.sigma_px))
+    assert r.single_view[0] and r.single_view[1] and np.isnan(r.markers_3d.xyz_m[:3]).all()
+    assert r.rejected[2] and not r.rejected[3:].any()
+    assert r.markers_3d.views_used[0] == 0 and r.markers_3d.views_used[3] > 0
+
+
+def test_markers_2d_that_do_not_fit_the_session_are_refused(sim):
+    rec = Reconstructor(session_for(sim))
+    with pytest.raises(ReconstructionInputError, match=r"\(3, 57\)"):
+        rec.update(Markers2D.empty(10, frame=3))
