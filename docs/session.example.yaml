@@ -70,6 +70,11 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
 reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   plane_frames: 30            # frames at the start used to estimate the mirror planes
   max_residual_px: 3.0        # reprojection residual above which a 3D point is dropped
+  method: refined             # linear (the paper's eqs. 4-15) | refined (bundle adjustment)
+  mirrors_file: ""            # a previous run's mirrors.yaml: reuse its planes (rig not moved)
+  refine_intrinsics: false    # the bundle adjustment also refines fx, fy, cx, cy
+  neutral_frame: 0            # frame whose face is neutral (origin of the head frame)
+  rigid_weights: false        # weight rigid markers by 1 / residual^2 in the head pose
 
 animation:                    # paper section 5 (defaults shown)
   rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0)
