@@ -230,6 +230,13 @@ def test_verb_writes_every_file(tmp_path, capsys):
     assert gt["markers_3d_m"].shape == (3, n, 3) and gt["uv"].shape == (3, 3, n, 2)
     assert gt["visible"].shape == (3, 3, n) and gt["head_R"].shape == (3, 3, 3)
     assert gt["mirror_planes"].shape == (2, 4) and np.all(gt["mirror_planes"][:, 2] < 0)
+    from facecap_sim.capture import GROUND_TRUTH_ARRAYS
+    assert set(gt.files) == set(GROUND_TRUTH_ARRAYS), "every array documented, none missing"
+    assert str(gt["rig_name"]) == "triple24" and gt["view_angle_deg"].shape == (3, 3, n)
+    assert list(gt["actions"]) == ["jaw_open", "lip_round", "smile", "brow_raise"]
+    assert gt["facial_weights"].shape == (3, 4)
+    front = gt["view_angle_deg"][:, 0][gt["visible"][:, 0]]
+    assert 0 <= front.min() and front.max() < 90
     lines = (out / "markers_3d.csv").read_text().splitlines()
     assert lines[0] == "frame,stamp_ns,marker,x_mm,y_mm,z_mm" and len(lines) == 1 + 3 * n
     last = lines[-1].split(",")
@@ -251,6 +258,15 @@ def test_verb_writes_every_file(tmp_path, capsys):
     assert np.array_equal(~np.isnan(init[..., 0]), vis0)
     err = np.linalg.norm(init[vis0] - gt["uv"][0][vis0], axis=1)
     assert 0.1 < err.mean() < CLICK_PX and err.max() < CLICK_PX
+    # the bag carries its session (camera inline, the bag as source), also written beside it
+    from facecap_common.bag.session import session_from_bag
+    carried = session_from_bag(bag)
+    beside = load_session(tmp_path / "sim.session.yaml")
+    for s_ in (carried, beside):
+        assert s_.marker_names == session.marker_names and s_.camera_info_path is None
+        assert np.array_equal(s_.camera.K, session.camera.K)
+        assert np.array_equal(s_.initial_positions(), init, equal_nan=True)
+        assert s_.source.uri == str(bag)
     counts = BagReader(bag).message_counts()
     for topic in ("/facecap/image_raw/compressed", "/facecap/camera_info",
                   "/facecap/ground_truth/markers_3d", "/facecap/ground_truth/head_pose",
