@@ -21,7 +21,7 @@ import numpy as np
 from .session import VIEWS
 
 __all__ = ["VIEWS", "MarkerStatus", "Markers2D", "Markers3D", "HeadPose", "FacialMotion",
-           "Blendshapes", "Mirror", "Reconstruction"]
+           "Blendshapes", "FaceMesh", "Mirror", "Reconstruction"]
 
 
 class MarkerStatus(IntEnum):
@@ -153,6 +153,23 @@ class Blendshapes:
     stamp_ns: int
     names: tuple
     weights: np.ndarray
+
+
+@dataclass(frozen=True)
+class FaceMesh:
+    """The deformed face model of one frame (the animator's output, paper section 5.2).
+
+    vertices_m (V, 3) head frame, metres, in the model's vertex order (triangles are the
+    model's); eye_closure (2,) [left, right] eyelid closure in [0, 1] (0 open, 1 closed: the
+    blink process, usable as eyeBlinkLeft / eyeBlinkRight); jaw_angle_rad the jaw rotation about
+    the hinge axis of the jaw rule (0 at rest, positive opening).
+    """
+
+    frame: int
+    stamp_ns: int
+    vertices_m: np.ndarray
+    eye_closure: np.ndarray
+    jaw_angle_rad: float = 0.0
 
 
 @dataclass(frozen=True)
