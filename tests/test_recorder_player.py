@@ -173,7 +173,8 @@ def test_cli_play_truncated_recording(bag, tmp_path, processes):
     assert rc == 2
     assert err.strip().splitlines() == [
         f"player: error: bag '{cut}': truncated: no MCAP footer at the end (the recording was "
-        f"not closed cleanly)"]
+        f"not closed cleanly); recover its complete chunks with: facecap bag recover {cut} "
+        f"-o FIXED.mcap"]
 
 
 def test_recorder_refuses_unwritable_output(tmp_path, processes):

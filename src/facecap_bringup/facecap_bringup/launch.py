@@ -3,9 +3,18 @@
 Each node runs as ``python -m <module> --ros-args --params-file <yaml>`` in its own process group,
 with parameters written as a standard ``ros__parameters`` file so a user can rerun any node by
 hand with the same file. The graph gets its own ``ROS_DOMAIN_ID`` unless one is set.
+
+No orphans: every node is started with ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (:func:`die_with_parent`),
+so the kernel sends it SIGTERM (a clean shutdown: the recorder closes its bag) when the launcher
+dies, however it dies (SIGKILL included); :meth:`Graph.close` (and the context manager) stops
+the nodes with SIGINT, then SIGKILL, when the launcher ends normally. The death signal is tied
+to the launcher *thread* that started the node: start nodes from the thread that lives as long
+as the graph (the main thread).
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import signal
 import subprocess
@@ -23,6 +32,27 @@ from facecap_common.errors import FacecapError
 PRIVATE_DOMAIN_BASE = 101
 PRIVATE_DOMAIN_SPAN = 100
 MAX_DOMAIN_ID = 232
+# linux/prctl.h
+PR_SET_PDEATHSIG = 1
+# What a node gets when its launcher dies: SIGTERM shuts rclpy down cleanly (bags are closed).
+PARENT_DEATH_SIGNAL = signal.SIGTERM
+
+# libc is loaded before any fork: the function run between fork and exec must not import.
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True) \
+    if sys.platform.startswith("linux") else None
+
+
+def die_with_parent(parent_pid: int, sig: int = PARENT_DEATH_SIGNAL):
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child receives ``sig`` when the
+    thread that started it exits (its launcher dies, SIGKILL included). Linux only (elsewhere a
+    no-op). If the launcher is already gone by the time the child runs, the child signals itself."""
+    def preexec() -> None:
+        if _LIBC is None:
+            return
+        _LIBC.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if os.getppid() != parent_pid:   # the launcher died between fork and prctl
+            os.kill(os.getpid(), sig)
+    return preexec
 
 
 @dataclass
@@ -60,7 +90,7 @@ class Graph:
         cmd = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
                "-r", f"__ns:={spec.namespace}", "--params-file", str(params)]
         p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
+                             start_new_session=True, preexec_fn=die_with_parent(os.getpid()))
         self.procs[spec.name] = p
         return p
 

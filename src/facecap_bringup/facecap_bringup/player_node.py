@@ -50,14 +50,16 @@ WORKER_JOIN_TIMEOUT_S = 2.0
 
 @dataclasses.dataclass
 class PlayerParams:
-    bag: str = param("", "path of the .mcap bag to replay")
-    rate: float = param(1.0, "replay speed factor; 0 = as fast as possible")
+    bag: str = param("", "path of the .mcap bag to replay (required)")
+    rate: float = param(1.0, "replay speed factor; 0 = as fast as possible", minimum=0)
     loop: bool = param(False, "replay again from the start at the end")
-    topics: list = dataclasses.field(default_factory=list,
-                                     metadata={"description": "topics to replay; empty: all"})
-    start_offset: float = param(0.0, "seconds into the bag to start from")
-    wait_for_subscribers: int = param(1, "subscribers every replayed topic needs before starting")
-    wait_timeout: float = param(10.0, "seconds to wait for subscribers, then replay anyway")
+    topics: list = param([], "topics to replay; empty: all")
+    start_offset: float = param(0.0, "seconds into the bag to start from (less than the bag's "
+                                     "duration)", minimum=0)
+    wait_for_subscribers: int = param(1, "subscribers every replayed topic needs before "
+                                         "starting (0: start at once)", minimum=0)
+    wait_timeout: float = param(10.0, "seconds to wait for subscribers, then replay anyway",
+                                minimum=0)
 
 
 class PlayerNode(Node):
@@ -67,12 +69,11 @@ class PlayerNode(Node):
         p = declare_parameters(self, PlayerParams())
         if not p.bag:
             raise FacecapError("parameter 'bag' is required (-p bag:=capture.mcap)")
-        if p.rate < 0:
-            raise FacecapError(f"parameter 'rate' must be >= 0, got {p.rate}")
-        if p.start_offset < 0:
-            raise FacecapError(f"parameter 'start_offset' must be >= 0, got {p.start_offset}")
         self.params = p
         self.reader = BagReader(p.bag)
+        if p.start_offset > 0 and p.start_offset * 1e9 > self.reader.duration_ns:
+            raise FacecapError(f"parameter 'start_offset': {p.start_offset:g} s is past the end "
+                               f"of the bag (valid: 0..{self.reader.duration:.2f} s)")
         available = self.reader.topics()
         topics = resolve_topics(self, p.topics)
         if topics:
@@ -188,7 +189,8 @@ class PlayerNode(Node):
 
 def run(args=None, parameters: dict | None = None) -> int:
     """Run the node in this process (``parameters`` override the declared defaults)."""
-    return run_node(lambda: PlayerNode(parameters), args, name="player")
+    return run_node(lambda: PlayerNode(parameters), args, name="player",
+                    parameters=(PlayerParams,), description=__doc__.split("\n\n")[0])
 
 
 def main(args=None):

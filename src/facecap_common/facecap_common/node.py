@@ -10,20 +10,35 @@ the node, spins it and shuts down cleanly. A :class:`~facecap_common.errors.Face
 while the node is built (bad parameter, missing device or file) is printed as ONE line
 ``<name>: error: <message>`` on stderr with exit code 2, never a traceback.
 
+Every node executable answers ``--help`` (or ``-h``) with its usage and parameters and exits 0
+before anything starts (no ROS, no files): pass the node's parameter dataclasses,
+``run_node(FrameSourceNode, args, name="frame_source", parameters=(SessionParam,
+FrameSourceParams))``; the text is built from the fields' defaults and :func:`param` metadata
+(description, valid range). Any other argument outside ``--ros-args`` is refused with exit 2
+(parameters are ``--ros-args -p name:=value``), and a ``-p`` parameter the node did not declare
+gets a warning naming the closest declared one.
+
+Parameters declared with :func:`declare_parameters` are validated like the session file: the
+type, finite numbers, and the range or choices given to :func:`param` (``minimum``, ``maximum``,
+``choices``); a bad value is refused with ONE line naming the parameter and the valid range.
+
 A node that can finish on its own (frame_source at the end of a file) exposes ``self.done``, an
 ``rclpy.task.Future``: its worker sets a result (the exit code) or an exception, and
 :func:`run_node` stops spinning. An exception that is a ``FacecapError`` is printed as one line
-with exit code 1.
+with exit code 1, or 2 when it is bad input (``SourceError``, ``SessionError``: e.g. a corrupt
+image in the middle of a folder), like every input error found at start.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import math
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from .dds import ensure_dds_profile
-from .errors import FacecapError
+from .errors import FacecapError, SessionError, SourceError
 
 EXIT_OK = 0
 EXIT_RUNTIME_ERROR = 1
@@ -45,8 +60,24 @@ def print_error(name: str, message) -> None:
     print(f"{name}: error: {text}", file=sys.stderr, flush=True)
 
 
-def run_node(node_factory: Callable[[], Any], args=None, *, name: str) -> int:
-    """Run one node in this process until it finishes or is interrupted; returns the exit code."""
+def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
+             parameters: Iterable[type] = (), description: str | None = None) -> int:
+    """Run one node in this process until it finishes or is interrupted; returns the exit code.
+
+    ``args``: the command line including the program name (``sys.argv`` when ``None``), as
+    ``rclpy.init`` takes it. ``parameters``: the node's parameter
+    dataclasses, for ``--help``; ``description``: the help's first paragraph (default: the first
+    paragraph of the factory's module docstring).
+    """
+    argv = list(sys.argv if args is None else args)   # argv[0]: the program, as for rcl
+    user_args = _non_ros_args(argv[1:])
+    if any(a in ("-h", "--help") for a in user_args):
+        print(usage(name, parameters, description or _module_summary(node_factory)))
+        return EXIT_OK
+    if user_args:
+        print_error(name, f"unexpected argument {user_args[0]!r}: parameters are given as "
+                          f"--ros-args -p NAME:=VALUE (see {name} --help)")
+        return EXIT_USAGE_ERROR
     try:
         ensure_dds_profile()
     except FacecapError as e:
@@ -70,6 +101,7 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str) -> int:
         except FacecapError as e:
             print_error(name, e)
             return EXIT_USAGE_ERROR
+        warn_unknown_parameters(node)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         done = getattr(node, "done", None)
@@ -78,6 +110,9 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str) -> int:
         if done is None or not done.done():
             return EXIT_OK  # context shut down (SIGINT / SIGTERM)
         error = done.exception()
+        if isinstance(error, (SessionError, SourceError)):
+            print_error(name, error)   # bad input found while running (a corrupt image)
+            return EXIT_USAGE_ERROR
         if isinstance(error, FacecapError):
             print_error(name, error)
             return EXIT_RUNTIME_ERROR
@@ -92,7 +127,88 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str) -> int:
             executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_TIMEOUT_S)
         if node is not None:
             node.destroy_node()
+            done = getattr(node, "done", None)
+            if done is not None and done.done():
+                # A worker that failed while the context was shutting down (e.g. "publisher's
+                # context is invalid" after SIGINT at rate max) sets an exception nobody needs:
+                # fetch it so that rclpy does not print "exception was never retrieved".
+                done.exception()
         rclpy.try_shutdown()
+
+
+def _non_ros_args(argv: list[str]) -> list[str]:
+    """The arguments outside ``--ros-args ... [--]`` blocks (rcl's own syntax)."""
+    out, in_ros = [], False
+    for a in argv:
+        if a == "--ros-args":
+            in_ros = True
+        elif in_ros and a == "--":
+            in_ros = False
+        elif not in_ros:
+            out.append(a)
+    return out
+
+
+def _module_summary(factory) -> str:
+    module = sys.modules.get(getattr(factory, "__module__", ""), None)
+    doc = (getattr(module, "__doc__", None) or "").strip()
+    return doc.split("\n\n")[0]
+
+
+def usage(name: str, parameters: Iterable[type], description: str = "") -> str:
+    """The ``--help`` text of a node: synopsis, description and one entry per parameter."""
+    lines = [f"usage: {name} [--help] [--ros-args [-p NAME:=VALUE]... [--params-file FILE] "
+             f"[-r __ns:=NAMESPACE] [-r __node:=NAME]]", ""]
+    if description:
+        lines += [description, ""]
+    params = [f for cls in parameters for f in dataclasses.fields(cls)]
+    if params:
+        lines.append("parameters (-p NAME:=VALUE, or a ros__parameters YAML file):")
+        for f in params:
+            default = _field_default(f)
+            kind = {bool: "bool", int: "int", float: "float", str: "string",
+                    list: "string list"}.get(type(default), type(default).__name__)
+            shown = "''" if default == "" else ("[]" if default == [] else
+                                                str(default).lower() if isinstance(default, bool)
+                                                else str(default))
+            valid = _valid_range(f.metadata)
+            lines.append(f"  {f.name} ({kind}, default {shown}{', ' + valid if valid else ''})")
+            text = " ".join(f.metadata.get("description", "").split())
+            lines += _wrap(text, "      ")
+    else:
+        lines.append("parameters: none")
+    return "\n".join(lines)
+
+
+def _wrap(text: str, indent: str, width: int = 99) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width=width, initial_indent=indent, subsequent_indent=indent)
+
+
+def _field_default(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return None
+
+
+def warn_unknown_parameters(node) -> list[str]:
+    """Log a warning for every parameter given to ``node`` (``-p``, a params file or
+    ``parameter_overrides``) that it did not declare, naming the closest declared one. Returns
+    the unknown names."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    existing = getattr(node, "_parameters", {})
+    declared = [n for n in existing if n not in _ROS_OWN_PARAMETERS]
+    unknown = [n for n in overrides if n not in existing and not n.startswith("qos_overrides.")]
+    for n in unknown:
+        hint = difflib.get_close_matches(n, declared, n=1)
+        node.get_logger().warning(
+            f"parameter '{n}' is not a parameter of this node; ignored"
+            + (f" (did you mean '{hint[0]}'?)" if hint else
+               f" (known: {', '.join(declared)})"))
+    return unknown
 
 
 def wait_for_acks(publishers, timeout: float, stop=None) -> bool:
@@ -135,15 +251,70 @@ def resolve_topics(node, names, parameter: str = "topics") -> list[str]:
 
 
 # ------------------------------------------------------------------------------ parameters
-def param(default, description: str):
-    """A field of a parameter dataclass: its default and the description the node declares."""
-    return dataclasses.field(default=default, metadata={"description": description})
+# Parameters rclpy declares on every node by itself (not worth listing to a user).
+_ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+def param(default, description: str, *, minimum=None, maximum=None, choices=None,
+          exclusive_minimum: bool = False):
+    """A field of a parameter dataclass: its default, the description the node declares and,
+    optionally, its valid range (``minimum``/``maximum`` inclusive, ``exclusive_minimum`` makes
+    the minimum a strict bound) or ``choices`` (the allowed values), which
+    :func:`declare_parameters` enforces and ``--help`` shows."""
+    metadata = {"description": description}
+    if minimum is not None:
+        metadata["minimum"] = minimum
+        metadata["exclusive_minimum"] = exclusive_minimum
+    if maximum is not None:
+        metadata["maximum"] = maximum
+    if choices is not None:
+        metadata["choices"] = tuple(choices)
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def _valid_range(metadata) -> str:
+    """``"valid: >= 0"``, ``"valid: 1..100"``, ``"one of: lz4, zstd, none"`` or ``""``."""
+    if "choices" in metadata:
+        return "one of: " + ", ".join(str(c) for c in metadata["choices"])
+    lo, hi = metadata.get("minimum"), metadata.get("maximum")
+    if lo is not None and hi is not None:
+        return f"valid: {lo:g}..{hi:g}"
+    if lo is not None:
+        return f"valid: {'>' if metadata.get('exclusive_minimum') else '>='} {lo:g}"
+    if hi is not None:
+        return f"valid: <= {hi:g}"
+    return ""
+
+
+def check_parameter(name: str, value, metadata) -> None:
+    """:class:`FacecapError` naming the parameter and its valid range when ``value`` (already
+    coerced) is not finite, out of range or not one of the choices."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise FacecapError(f"parameter '{name}': expected a finite number, got {value!r}"
+                           + (f" ({_valid_range(metadata)})" if _valid_range(metadata) else ""))
+    choices = metadata.get("choices")
+    if choices is not None:
+        probe = value.lower() if isinstance(value, str) else value
+        if probe not in choices:
+            raise FacecapError(f"parameter '{name}': {value!r} is not one of "
+                               f"{', '.join(str(c) for c in choices)}")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    lo, hi = metadata.get("minimum"), metadata.get("maximum")
+    strict = metadata.get("exclusive_minimum", False)
+    if (lo is not None and (value <= lo if strict else value < lo)) or \
+            (hi is not None and value > hi):
+        raise FacecapError(f"parameter '{name}': {value:g} is out of range "
+                           f"({_valid_range(metadata)})")
 
 
 def declare_parameters(node, defaults):
     """Declare one ROS parameter per field of the dataclass instance ``defaults``.
 
-    Field values are the defaults, ``metadata["description"]`` the description. Values are taken
+    Field values are the defaults, ``metadata["description"]`` the description, and the range
+    or choices of :func:`param` are checked (:func:`check_parameter`). Values are taken
     as given on the command line and coerced to the default's type (an int where a float is
     expected, a number where a string is: ``-p rate:=30``; a list default takes a list of strings
     or one string of comma/space separated items); a value of the wrong type raises
@@ -158,6 +329,7 @@ def declare_parameters(node, defaults):
                                    dynamic_typing=True)
         value = node.declare_parameter(f.name, default, desc).value
         values[f.name] = coerce_parameter(f.name, value, default)
+        check_parameter(f.name, values[f.name], f.metadata)
     return dataclasses.replace(defaults, **values)
 
 

@@ -76,24 +76,27 @@ class FrameSourceParams:
                                   "max (as fast as the slowest reliable subscriber "
                                   "acknowledges each frame), or a rate in Hz.")
     loop: bool = param(False, "Start again at start_frame at the end of a file, folder or bag.")
-    start_frame: int = param(0, "First frame of a file, folder or bag.")
-    max_frames: int = param(0, "Stop after this many frames (0: all).")
-    width: int = param(0, "Device frame width to request (0: the device's default).")
-    height: int = param(0, "Device frame height to request (0: the device's default).")
+    start_frame: int = param(0, "First frame of a file, folder or bag.", minimum=0)
+    max_frames: int = param(0, "Stop after this many frames (0: all).", minimum=0)
+    width: int = param(0, "Device frame width to request (0: the device's default).", minimum=0)
+    height: int = param(0, "Device frame height to request (0: the device's default).",
+                        minimum=0)
     fps: float = param(0.0, "Device frame rate to request; nominal rate of an image folder "
-                            "(0: device default / 30 Hz).")
+                            "(0: device default / 30 Hz).", minimum=0)
     fourcc: str = param("", "Device pixel format to request, e.g. MJPG or YUYV (empty: default).")
     camera_info_url: str = param("", "camera_info YAML (path or file:// URL). Default: the "
                                      "session's camera, else the camera_info recorded in a bag; "
                                      "without any no camera_info is sent.")
     frame_id: str = param(topics.CAMERA_FRAME, "frame_id of image_raw and camera_info.")
     publish_compressed: bool = param(False, "Also publish image_raw/compressed (jpeg).")
-    jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).")
+    jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).",
+                             minimum=1, maximum=100)
     wait_for_subscribers: int = param(0, "Hold the first frame until the image topics "
                                          "(image_raw and image_raw/compressed together) have "
-                                         "this many subscribers (0: do not wait).")
+                                         "this many subscribers (0: do not wait).", minimum=0)
     wait_for_subscribers_timeout: float = param(30.0, "Seconds to wait for those subscribers "
-                                                      "before giving up with an error.")
+                                                      "before giving up with an error.",
+                                                minimum=0)
 
 
 class FrameSourceNode(Node):
@@ -298,7 +301,9 @@ def _load_camera_info(url: str) -> CameraIntrinsics:
 
 
 def main(args=None):
-    sys.exit(run_node(FrameSourceNode, args, name=NODE_NAME))
+    sys.exit(run_node(FrameSourceNode, args, name=NODE_NAME,
+                      parameters=(SessionParam, FrameSourceParams),
+                      description=__doc__.split("\n\n")[0]))
 
 
 if __name__ == "__main__":

@@ -503,6 +503,10 @@ def open_source(uri, *, width: int = 0, height: int = 0, fps: float = 0.0, fourc
             raise SourceError(f"{path}: no such file or folder")
         else:
             src = VideoFileSource(path, start_frame=start_frame, loop=loop, fps=fps)
+        ignored = [k for k, v in (("width", width), ("height", height), ("fourcc", fourcc)) if v]
+        if ignored:
+            src.notes.append(f"{src.name}: {', '.join(ignored)} apply to a camera device only; "
+                             f"ignored")
     return src.open()
 
 

@@ -22,12 +22,16 @@ from facecap_common.session import load_session
 from facecap_common.topics import CAMERA_INFO, IMAGE_COMPRESSED, NAMESPACE
 from facecap_common.wire.header import stamp_ns
 
+from facecap_common.outputs import prepare_output_dir
+
 from ..launch import Graph, NodeSpec, private_domain_id
 
 # After frame_source has ended (its frames acknowledged), time for the recorder to take the last
 # ones from its reader queue before SIGINT closes the bag.
 RECORDER_DRAIN_S = 1.0
 IMAGE_TOPIC = f"{NAMESPACE}/{IMAGE_COMPRESSED}"
+# What a demo writes in --out (refused when present, unless --force).
+DEMO_OUTPUTS = ("capture.mcap", "facecap.rrd", "summary.json", "sim")
 INFO_TOPIC = f"{NAMESPACE}/{CAMERA_INFO}"
 
 
@@ -39,6 +43,8 @@ def add_parser(sub) -> None:
     p.add_argument("--frames", type=int, default=None, help="override the preset's frame count")
     p.add_argument("--timeout", type=float, default=120.0,
                    help="seconds the playback may take before the demo gives up")
+    p.add_argument("--force", action="store_true",
+                   help="replace the outputs of an earlier demo in --out")
     p.set_defaults(func=run)
 
 
@@ -46,10 +52,11 @@ def run(args) -> int:
     from ..cli import main as facecap
 
     domain_id = private_domain_id()  # a bad ROS_DOMAIN_ID fails before anything is rendered
-    out = Path(args.out)
+    out = prepare_output_dir(args.out, DEMO_OUTPUTS, args.force)
     sim_dir = out / "sim"
     t0 = time.monotonic()
-    sim_args = ["sim", "--preset", args.preset, "--out", str(sim_dir), "--force"]  # its own dir
+    # the demo's own folder, checked above
+    sim_args = ["sim", "--preset", args.preset, "--out", str(sim_dir), "--force"]
     if args.frames is not None:
         sim_args += ["--frames", str(args.frames)]
     if facecap(sim_args) != 0:
@@ -61,11 +68,11 @@ def run(args) -> int:
     n_frames = int(truth["stamps_ns"].shape[0])
 
     bag_path = out / "capture.mcap"
-    bag_path.unlink(missing_ok=True)
     t1 = time.monotonic()
     with Graph(out / "run", domain_id=domain_id) as graph:
         graph.start(NodeSpec("recorder", "facecap_bringup.recorder_node",
-                             {"output": str(bag_path), "topics": [IMAGE_TOPIC, INFO_TOPIC]}))
+                             {"output": str(bag_path), "overwrite": bool(args.force),
+                              "topics": [IMAGE_TOPIC, INFO_TOPIC]}))
         graph.start(NodeSpec("frame_source", "facecap_tracker.frame_source_node",
                              {"session": str(session_path), "rate": "realtime",
                               "publish_compressed": True, "wait_for_subscribers": 1}))

@@ -30,4 +30,4 @@ def run(args) -> int:
               "wait_timeout": args.wait_timeout}
     if args.topics:
         params["topics"] = list(args.topics)
-    return player_node.run(None, params)
+    return player_node.run(["facecap play"], params)
