@@ -77,5 +77,10 @@ reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   rigid_weights: false        # weight rigid markers by 1 / residual^2 in the head pose
 
 animation:                    # paper section 5 (defaults shown)
-  rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0)
-  blink_period_s: 2.5         # mean interval of the random eyelid blinks
+  rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0), r in millimetres (eq. 17)
+  blink_period_s: 2.5         # mean interval of the random eyelid blinks (0: never blink)
+  blink_duration_s: 0.25      # one blink, closing and opening the lids
+  blink_seed: 0               # seed of the random blink process
+  blend_band_mm: 12.0         # width of the blend at region boundaries (along the mesh)
+  missing_decay_s: 0.3        # a marker lost this frame eases from its last displacement to
+                              # the one its region's other markers imply (time constant)

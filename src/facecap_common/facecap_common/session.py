@@ -84,8 +84,13 @@ class ReconstructionConfig:
 class AnimationConfig:
     """RBF face-mesh animation (paper section 5)."""
 
-    rbf_scale_mm: float = 64.0      #: r0 of phi(r) = exp(-r / r0)
-    blink_period_s: float = 2.5     #: mean interval of the random eyelid blinks
+    rbf_scale_mm: float = 64.0      #: r0 of phi(r) = exp(-r / r0), r in millimetres (eq. 17)
+    blink_period_s: float = 2.5     #: mean interval of the random eyelid blinks (0: never)
+    blink_duration_s: float = 0.25  #: one blink, closing and opening the lids
+    blink_seed: int = 0             #: seed of the random blink process
+    blend_band_mm: float = 12.0     #: width of the blend at region boundaries (along the mesh)
+    missing_decay_s: float = 0.3    #: a marker missing this frame eases from its last displacement
+    #:                                 to the one its region's other markers imply (time constant)
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,14 @@
 
 Topics (relative, default namespace ``/facecap``): ``image_raw`` (sensor_msgs/Image bgr8),
 ``camera_info`` (every frame, same stamp), optionally ``image_raw/compressed`` (jpeg), and
-``/diagnostics`` at 1 Hz. Header stamps: the acquisition time for a device, the publish time for a
-file, folder or bag (so downstream latency can be measured from the stamp).
+``/diagnostics`` at 1 Hz. Header stamps: the acquisition time for a device; for a bag, each
+frame's recorded header stamp (as ``ros2 bag play`` does), so outputs line up with the bag's
+ground truth by stamp, or with ``restamp:=true`` the publish time (for latency runs); the publish
+time for a video file or an image folder, which record no stamps.
+
+Session: the ``session`` parameter, else, when the source is a bag that carries one (an
+attachment, :mod:`facecap_common.bag.session`; ``facecap sim --bag`` and ``bags/sample.mcap``
+do), the bag's own session: its camera and source settings are the defaults.
 
 A worker thread reads, paces (absolute deadlines, :class:`~facecap_tracker.sources.Pacer`) and
 publishes; the executor only serves discovery, parameters and the diagnostics timer. At the end of
@@ -64,14 +70,17 @@ END_ACK_TIMEOUT_S = 5.0
 
 @dataclass(frozen=True)
 class SessionParam:
+    """Declared first: they choose the session whose values are the defaults of the rest."""
+
     session: str = param("", "Session YAML; its `source` and `camera` sections give the defaults "
-                             "of the parameters below. Optional.")
+                             "of the parameters below. Optional: a bag source that carries a "
+                             "session uses its own.")
+    source: str = param("", "Frame source: /dev/videoN or an index, a video file, an image "
+                            "folder or an .mcap bag (default: the session's source.uri).")
 
 
 @dataclass(frozen=True)
 class FrameSourceParams:
-    source: str = param("", "Frame source: /dev/videoN or an index, a video file, an image "
-                            "folder or an .mcap bag (default: the session's source.uri).")
     rate: str = param("realtime", "realtime (the source's fps, or the recorded stamps of a bag), "
                                   "max (as fast as the slowest reliable subscriber "
                                   "acknowledges each frame), or a rate in Hz.")
@@ -88,6 +97,10 @@ class FrameSourceParams:
                                      "session's camera, else the camera_info recorded in a bag; "
                                      "without any no camera_info is sent.")
     frame_id: str = param(topics.CAMERA_FRAME, "frame_id of image_raw and camera_info.")
+    restamp: bool = param(False, "Stamp a bag's frames with the publish time instead of their "
+                                 "recorded header stamps (latency runs; a looping bag repeats "
+                                 "its stamps otherwise). Devices always keep the acquisition "
+                                 "time, files and folders always get the publish time.")
     publish_compressed: bool = param(False, "Also publish image_raw/compressed (jpeg).")
     jpeg_quality: int = param(90, "JPEG quality of image_raw/compressed (1-100).",
                              minimum=1, maximum=100)
@@ -103,9 +116,13 @@ class FrameSourceNode(Node):
     def __init__(self):
         super().__init__(NODE_NAME, namespace=topics.NAMESPACE)
         self.done = Future()
-        session_path = declare_parameters(self, SessionParam()).session
-        defaults, camera = _session_defaults(session_path)
+        first = declare_parameters(self, SessionParam())
+        session = _session(first.session, first.source)
+        if session is not None and not first.session:
+            self.get_logger().info(f"{first.source}: using the session the bag carries")
+        defaults, camera = _session_defaults(session)
         p = self.params = declare_parameters(self, defaults)
+        self.source_uri = first.source or (session.source.uri if session is not None else "")
         self.rate = _checked(parse_rate, p.rate)
         if p.max_frames < 0:
             raise FacecapError(f"parameter 'max_frames': must be >= 0, got {p.max_frames}")
@@ -114,7 +131,7 @@ class FrameSourceNode(Node):
         if p.camera_info_url:
             camera = _load_camera_info(p.camera_info_url)
 
-        self.src = open_source(p.source, width=p.width, height=p.height, fps=p.fps,
+        self.src = open_source(self.source_uri, width=p.width, height=p.height, fps=p.fps,
                                fourcc=p.fourcc, start_frame=p.start_frame, loop=p.loop)
         for note in self.src.notes:
             self.get_logger().warning(note)
@@ -199,7 +216,8 @@ class FrameSourceNode(Node):
             pacer.wait(frame)
             if self._stop.is_set():
                 break
-            stamp = frame.stamp_ns if src.live and frame.stamp_ns else clock.now().nanoseconds
+            keep = frame.stamp_ns and (src.live or not p.restamp)   # recorded or acquired
+            stamp = frame.stamp_ns if keep else clock.now().nanoseconds
             hdr = header(stamp, p.frame_id)
             image_msg.header = hdr
             self.pub_image.publish(image_msg)
@@ -280,15 +298,24 @@ def _checked(fn, value, name: str = "rate"):
         raise FacecapError(f"parameter '{name}': {problem}") from None
 
 
-def _session_defaults(session_path: str):
-    """Parameter defaults (and the camera) from the session file, if one is given."""
+def _session(session_path: str, source: str):
+    """The session file if one is given, else the session a bag source carries, else None."""
+    if session_path:
+        from facecap_common.session import load_session
+        return load_session(session_path)
+    if source.lower().endswith(".mcap") and Path(source).expanduser().is_file():
+        from facecap_common.bag.session import session_from_bag
+        return session_from_bag(Path(source).expanduser())
+    return None
+
+
+def _session_defaults(s):
+    """Parameter defaults (and the camera) from the session, if there is one."""
     defaults = FrameSourceParams()
-    if not session_path:
+    if s is None:
         return defaults, None
-    from facecap_common.session import load_session
-    s = load_session(session_path)
-    return replace(defaults, source=s.source.uri or "", rate=str(s.source.rate),
-                   loop=s.source.loop, start_frame=s.source.start_frame,
+    return replace(defaults, rate=str(s.source.rate), loop=s.source.loop,
+                   start_frame=s.source.start_frame,
                    frame_id=s.camera_frame_id or topics.CAMERA_FRAME), s.camera
 
 
