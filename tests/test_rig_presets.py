@@ -164,7 +164,8 @@ def test_verb_refuses_to_overwrite_without_force(tmp_path, capsys):
     mine.write_text("my own session\n")
     assert main(["sim", "--out", str(tmp_path), "--frames", "1", "--clean"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and str(mine) in err and "--force" in err, err
+    assert "\n" not in err and "session.yaml" in err and str(tmp_path) in err, err
+    assert "--force" in err, err
     assert mine.read_text() == "my own session\n"
     assert not (tmp_path / "capture.mkv").exists()
     # a bag that would be overwritten counts too, also outside --out

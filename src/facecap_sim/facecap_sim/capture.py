@@ -234,15 +234,14 @@ def session_text(session: dict, header: str = "") -> str:
     return header + yaml.safe_dump(session, sort_keys=False, default_flow_style=None, width=100)
 
 
-def output_files(out_dir, frames: int = 0, frames_dir=None) -> list[Path]:
-    """The files :func:`simulate` writes in ``out_dir`` (and the PNGs of ``frames`` frames in
-    ``frames_dir``), to refuse overwriting a user's files."""
-    out = Path(out_dir)
-    files = [out / n for n in (VIDEO_NAME, "session.yaml", "camera_info.yaml",
-                               "ground_truth.npz", "markers_3d.csv")]
-    if frames_dir is not None:
-        files += [Path(frames_dir) / f"frame_{i:06d}.png" for i in range(frames)]
-    return files
+#: The files :func:`simulate` writes in its output folder (checked before a run overwrites any).
+OUTPUT_NAMES = (VIDEO_NAME, "session.yaml", "camera_info.yaml", "ground_truth.npz",
+                "markers_3d.csv")
+
+
+def frame_png_name(frame: int) -> str:
+    """Name of frame ``frame``'s PNG in the optional frames folder."""
+    return f"frame_{frame:06d}.png"
 
 
 def save_npz_deterministic(path: Path, arrays: dict) -> None:
@@ -293,7 +292,7 @@ def simulate(cfg: SimConfig, out_dir, frames_dir=None, sinks=(), log=None) -> di
             stamp = sim.stamp_ns(i)
             writer.write(img)
             if frames_dir is not None:
-                png = frames_dir / f"frame_{i:06d}.png"
+                png = frames_dir / frame_png_name(i)
                 if not cv2.imwrite(str(png), img):
                     raise SimError(f"{png}: cannot write frame")
             for sink in sinks:

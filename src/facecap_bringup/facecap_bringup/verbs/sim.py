@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from facecap_sim.capture import SimError, output_files, simulate
+from facecap_sim.capture import OUTPUT_NAMES, SimError, frame_png_name, simulate
 from facecap_sim.config import DEFAULT_RIG, PRESETS, RIG_PRESETS, SimConfig
 
 _ARTEFACTS = ("noise", "interlace", "jpeg", "glare", "occlusion")
@@ -83,19 +83,29 @@ def run(args) -> int:
     if args.bag:
         from ..sim_bag import TruthBagWriter   # rclpy messages only when a bag is asked for
         sinks.append(TruthBagWriter(args.bag, cfg))
-    if not args.force:
-        files = output_files(args.out, cfg.frames, args.frames_dir)
-        files += [f for sink in sinks for f in sink.outputs]
-        existing = next((f for f in files if f.exists()), None)
-        if existing is not None:
-            raise SimError(f"{existing}: already exists; not overwriting it (use --force, or "
-                           f"another --out)")
+    _check_outputs(args, cfg, sinks)
     summary = simulate(cfg, args.out, frames_dir=args.frames_dir, sinks=sinks)
     extra = f", bag {args.bag}" if args.bag else ""
     print(f"facecap sim: {summary['frames']} frames of rig {cfg.rig.name} to "
           f"{summary['out']}{extra} "
           f"({summary['ms_per_frame']:.0f} ms/frame render)")
     return _self_test(cfg) if args.self_test else 0
+
+
+def _check_outputs(args, cfg: SimConfig, sinks) -> None:
+    """Refuse (one line, exit 2) before rendering when a file the run would write exists,
+    unless ``--force`` (:mod:`facecap_common.outputs`)."""
+    from pathlib import Path
+
+    from facecap_common.outputs import check_output, prepare_output_dir
+
+    prepare_output_dir(args.out, OUTPUT_NAMES, args.force)
+    if args.frames_dir is not None and Path(args.frames_dir).is_dir():
+        prepare_output_dir(args.frames_dir, [frame_png_name(i) for i in range(cfg.frames)],
+                           args.force)
+    for sink in sinks:
+        for path in sink.outputs:
+            check_output(path, args.force, what="bag" if path.suffix == ".mcap" else "session")
 
 
 def _self_test(cfg: SimConfig) -> int:
