@@ -1,4 +1,5 @@
-"""bags/sample.mcap: small, self-consistent, and replayable through the graph (issue 2 item 6)."""
+"""bags/sample.mcap: small, self-consistent, carrying its session, and replayable through the graph
+with its recorded stamps (issue 2 item 6, issue 5 section 1)."""
 from __future__ import annotations
 
 import cv2
@@ -12,6 +13,8 @@ from facecap_common.topics import (CAMERA_INFO, GT_HEAD_POSE, GT_MARKERS_2D, GT_
                                    IMAGE_COMPRESSED, IMAGE_RAW, NAMESPACE)
 
 SAMPLE = REPO / "bags" / "sample.mcap"
+SAMPLE_SESSION = REPO / "bags" / "sample.session.yaml"
+CLICK_PX = 4.0     # the session's initial positions vs the truth (simulated click error)
 T = {name: f"{NAMESPACE}/{name}" for name in (IMAGE_COMPRESSED, CAMERA_INFO, GT_MARKERS_2D,
                                               GT_MARKERS_3D, GT_HEAD_POSE)}
 
@@ -55,6 +58,79 @@ def test_sample_ground_truth_projects_onto_its_own_images(sample):
         dot_contrast = np.linalg.norm(at_dot - skin, axis=1)
         skin_contrast = np.linalg.norm(skin2 - skin, axis=1)
         assert np.median(dot_contrast) > np.median(skin_contrast) + 40
+
+
+def test_sample_carries_its_session_and_has_it_beside(sample):
+    """The bag's session.yaml attachment and bags/sample.session.yaml are the same
+    self-contained session (camera inline, the bag as source), consistent with the bag."""
+    from facecap_common.bag.session import session_from_bag
+    from facecap_common.session import load_session
+    from facecap_common.wire.camera_info import camera_info_from_msg
+    from facecap_common.wire.markers import markers_2d_from_msg
+
+    carried, beside = session_from_bag(SAMPLE), load_session(SAMPLE_SESSION)
+    assert carried is not None
+    assert carried.source.uri == str(SAMPLE) and beside.source.uri == str(SAMPLE)
+    assert carried.camera_info_path is None and beside.camera_info_path is None
+    a, b = carried.to_dict(), beside.to_dict()
+    assert {k: v for k, v in a.items() if k != "name"} == {k: v for k, v in b.items()
+                                                             if k != "name"}
+    cam = camera_info_from_msg(sample[T[CAMERA_INFO]][0][0])
+    assert np.allclose(carried.camera.K, cam.K) and np.allclose(carried.camera.D, cam.D)
+    m2 = markers_2d_from_msg(sample[T[GT_MARKERS_2D]][0][0], len(carried.markers))
+    init = carried.initial_positions()
+    assert np.array_equal(~np.isnan(init[..., 0]), m2.measured)
+    assert np.linalg.norm(init[m2.measured] - m2.uv[m2.measured], axis=1).max() < CLICK_PX
+
+
+def _replay(processes, ros_node, *params, frames=None, timeout=40):
+    """Run frame_source on the sample with ``params``; (images, camera_infos, stderr)."""
+    from sensor_msgs.msg import CameraInfo, Image
+
+    images, infos = [], []
+    ros_node.create_subscription(Image, f"{NAMESPACE}/{IMAGE_RAW}", images.append, IMAGE_QOS)
+    ros_node.create_subscription(CameraInfo, f"{NAMESPACE}/{CAMERA_INFO}", infos.append,
+                                 LATCHED_QOS)
+    args = [console_script("frame_source"), "--ros-args", "-p", f"source:={SAMPLE}",
+            "-p", "wait_for_subscribers:=1"]
+    for p_ in params:
+        args += ["-p", p_]
+    p = processes.start(*args)
+    assert ros_node.spin_until(lambda: len(images) >= frames and p.poll() is not None,
+                               timeout=timeout)
+    rc, _, err = processes.stop(p)
+    assert rc == 0, err
+    return images, infos, err
+
+
+def test_replay_keeps_the_recorded_stamps(processes, ros_node, sample):
+    """By default a replayed frame carries its recorded header stamp: equal to the stamp of the
+    bag's ground truth of that frame, so outputs line up with the truth by stamp."""
+    from facecap_common.wire.header import stamp_ns
+
+    n = 10
+    images, infos, _ = _replay(processes, ros_node, "rate:=max", f"max_frames:={n}", frames=n)
+    assert len(images) == n
+    truth = [stamp_ns(m.header) for m, _ in sample[T[GT_MARKERS_3D]][:n]]
+    assert [stamp_ns(m.header) for m in images] == truth
+    assert stamp_ns(infos[-1].header) == truth[-1]
+
+
+def test_restamp_gives_publish_time_stamps(processes, ros_node, sample):
+    import time
+
+    from facecap_common.wire.header import stamp_ns
+
+    n = 5
+    t0 = time.time_ns()
+    images, _, _ = _replay(processes, ros_node, "rate:=max", f"max_frames:={n}",
+                           "restamp:=true", frames=n)
+    t1 = time.time_ns()
+    stamps = [stamp_ns(m.header) for m in images]
+    assert len(stamps) == n and all(t0 < s < t1 for s in stamps), (t0, stamps, t1)
+    assert stamps == sorted(stamps)
+    recorded = {stamp_ns(m.header) for m, _ in sample[T[IMAGE_COMPRESSED]]}
+    assert not recorded & set(stamps)
 
 
 def test_frame_source_replays_the_sample_bag(processes, ros_node, sample):
