@@ -7,7 +7,8 @@ switchable camera artefacts. Units in the core are millimetres in the camera opt
 (x right, y down, z forward); files facing ROS are in metres.
 
 Modules, one concept each:
-    config     RigConfig / MotionConfig / ArtefactConfig and the presets
+    config     RigConfig / MotionConfig / ArtefactConfig, the rig presets (RIG_PRESETS:
+               triple24, profile90; docs/sim-rigs.md) and the capture presets
     head       generic head (ellipsoids) and its marker set
     mirrors    planar mirror geometry and the Householder reflection (paper eq. 12)
     rig        the assembled rig: camera, mirrors, ruler, view regions
@@ -17,5 +18,6 @@ Modules, one concept each:
     truth      per-frame ground truth (3D, pose, 2D per view, visibility)
     artefacts  noise, interlace, JPEG, glare, occluder
     capture    orchestration and the output files (video, session, truth, CSV)
-    bag        the MCAP bag (the only module importing rclpy messages)
+    selftest   rendered dot centroids vs the projected truth (facecap sim --self-test)
+(The MCAP bag sink, which needs ROS messages, is facecap_bringup.sim_bag.)
 """
