@@ -81,6 +81,6 @@ animation:                    # paper section 5 (defaults shown)
   blink_period_s: 2.5         # mean interval of the random eyelid blinks (0: never blink)
   blink_duration_s: 0.25      # one blink, closing and opening the lids
   blink_seed: 0               # seed of the random blink process
-  blend_band_mm: 12.0         # width of the blend at region boundaries (along the mesh)
+  blend_band_mm: 20.0         # width of the blend at region boundaries (along the mesh)
   missing_decay_s: 0.3        # a marker lost this frame eases from its last displacement to
                               # the one its region's other markers imply (time constant)

@@ -88,7 +88,7 @@ class AnimationConfig:
     blink_period_s: float = 2.5     #: mean interval of the random eyelid blinks (0: never)
     blink_duration_s: float = 0.25  #: one blink, closing and opening the lids
     blink_seed: int = 0             #: seed of the random blink process
-    blend_band_mm: float = 12.0     #: width of the blend at region boundaries (along the mesh)
+    blend_band_mm: float = 20.0     #: width of the blend at region boundaries (along the mesh)
     missing_decay_s: float = 0.3    #: a marker missing this frame eases from its last displacement
     #:                                 to the one its region's other markers imply (time constant)
 
