@@ -71,6 +71,10 @@ ALONG_SIGMA_MIN_PX = 2.5
 PROPOSAL_GATE = 3.0
 #: Assignment / k-model refits after the RANSAC initialisation.
 REFINE_ITERATIONS = 3
+#: Confidence of a proposal that only its epipolar line supports (the along-line k-model does not
+#: fit it): at most this, so a default review threshold of LINE_ONLY_CONFIDENCE keeps it out of a
+#: written session and the user confirms it.
+LINE_ONLY_CONFIDENCE = 0.5
 #: Fewest consistent pairs for a proposal at all (a quadratic k-model has 6 coefficients).
 MIN_PAIRS = 8
 
@@ -141,11 +145,15 @@ def _colour_cost(dots: Dots, view: str, markers: np.ndarray) -> np.ndarray:
 
 def _posterior(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, gate: float,
                sigma: float) -> np.ndarray:
-    """Confidence of each assigned (row, col): its likelihood exp(-c^2 / 2 sigma^2) over the sum
-    of the row's candidates' and of 'no dot' (a cost at the gate)."""
+    """Confidence of each assigned (row, col) of ``cost`` (n, M): with likelihoods
+    exp(-c^2 / 2 sigma^2) and 'nothing' at the gate's cost, the probability that the marker's dot
+    is this one (against its other candidate dots) times the probability that the dot is this
+    marker's (against the other markers that could claim it): a dot two markers compete for is
+    not confidently either's."""
     lik = np.exp(-0.5 * (np.minimum(cost, 10 * gate) / sigma) ** 2)
     none = np.exp(-0.5 * (gate / sigma) ** 2)
-    return lik[rows, cols] / (lik[rows].sum(axis=1) + none)
+    mine = lik[rows, cols]
+    return mine / (lik[rows].sum(axis=1) + none) * mine / (lik[:, cols].sum(axis=0) + none)
 
 
 def _assign(cost: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
@@ -389,6 +397,23 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         out.proposed[v, idx] = True
         cand = np.where(free[None], cost, _FORBIDDEN)
         out.confidence[v, idx] = _posterior(cand, ti, tj, PROPOSAL_GATE, 1.0)
+        # markers the k-model cannot follow (the world-fixed ruler, the nose's relief): a free
+        # dot of the marker's colour alone on its epipolar line, and claimed by no other line,
+        # is still proposed, with a confidence capped at LINE_ONLY_CONFIDENCE
+        left = target.copy()
+        left[ti] = False
+        open_dot = free.copy()
+        open_dot[tj] = False
+        open_dot[cols] = False
+        line = allowed & (perp < EPIPOLAR_TOL_PX) & left[:, None] & open_dot[None]
+        line &= (line.sum(axis=1) == 1)[:, None] & (line.sum(axis=0) == 1)[None]
+        li, lj = np.nonzero(line)
+        idx = fi[li]
+        out.uv[v, idx] = vd.uv[lj]
+        out.dot[v, idx] = lj
+        out.proposed[v, idx] = True
+        out.confidence[v, idx] = LINE_ONLY_CONFIDENCE * np.exp(
+            -0.5 * (perp[li, lj] / EPIPOLAR_TOL_PX) ** 2)
         if replace_given:
             out.given[v] = given
             moved = np.linalg.norm(out.uv[v] - given, axis=1)
