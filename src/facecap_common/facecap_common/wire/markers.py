@@ -16,13 +16,18 @@ convert a :class:`~facecap_common.stages.Markers2D`.
     x, y, z  float32
     marker   uint16
     residual float32  reconstruction residual in pixels (0 for ground truth)
+``/facecap/facial_motion`` adds the marker's neutral position (head frame, paper section 4.2):
+    nx, ny, nz float32  metres
+and has x, y, z NaN for a marker missing this frame (the cloud is then not dense).
+:func:`facial_motion_to_msg` / :func:`facial_motion_from_msg` convert a
+:class:`~facecap_common.stages.FacialMotion`.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
-from ..stages import MarkerStatus, Markers2D
+from ..stages import FacialMotion, MarkerStatus, Markers2D
 from .header import header, stamp_ns
 from .pointcloud import PointCloudLayoutError, cloud_to_points, points_to_cloud
 
@@ -30,6 +35,8 @@ MARKERS_2D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("marker", "<u2"), ("vi
                              ("status", "u1"), ("cost", "<f4"), ("sigma", "<f4")])
 MARKERS_3D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("marker", "<u2"),
                              ("residual", "<f4")])
+FACIAL_MOTION_DTYPE = np.dtype(MARKERS_3D_DTYPE.descr + [("nx", "<f4"), ("ny", "<f4"),
+                                                         ("nz", "<f4")])
 
 
 def markers_2d_array(n: int) -> np.ndarray:
@@ -135,3 +142,34 @@ def markers_3d_to_msg(points: np.ndarray, header):
 
 def markers_3d_from_msg(msg) -> np.ndarray:
     return cloud_to_points(msg, MARKERS_3D_DTYPE)
+
+
+def facial_motion_to_msg(m: FacialMotion, frame_id: str):
+    """The ``facial_motion`` PointCloud2 of a :class:`FacialMotion` (head frame), stamped with
+    its stamp; one point per marker, x, y, z NaN where missing."""
+    xyz, neutral = np.asarray(m.xyz_m, float), np.asarray(m.neutral_m, float)
+    points = np.zeros(len(xyz), FACIAL_MOTION_DTYPE)
+    points["x"], points["y"], points["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    points["nx"], points["ny"], points["nz"] = neutral[:, 0], neutral[:, 1], neutral[:, 2]
+    points["marker"] = np.arange(len(xyz))
+    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
+    msg.is_dense = bool(np.isfinite(xyz).all())
+    return msg
+
+
+def facial_motion_from_msg(msg, n_markers: int | None = None, frame: int = 0) -> FacialMotion:
+    """The :class:`FacialMotion` of a ``facial_motion`` message; raises
+    :class:`PointCloudLayoutError` (one line) when it does not fit (a field missing, marker
+    indices not 0..N-1 once each, N not the session's ``n_markers``)."""
+    p = cloud_to_points(msg, FACIAL_MOTION_DTYPE)
+    n = len(p) if n_markers is None else n_markers
+    if len(p) != n:
+        raise PointCloudLayoutError(f"facial_motion has {len(p)} markers, expected {n}")
+    marker = p["marker"].astype(int)
+    if len(np.unique(marker)) != n or (n and (marker.min() < 0 or marker.max() >= n)):
+        raise PointCloudLayoutError(f"facial_motion marker indices must be 0..{n - 1} once each")
+    xyz = np.full((n, 3), np.nan)
+    neutral = np.full((n, 3), np.nan)
+    xyz[marker] = np.stack([p["x"], p["y"], p["z"]], 1)
+    neutral[marker] = np.stack([p["nx"], p["ny"], p["nz"]], 1)
+    return FacialMotion(frame, stamp_ns(msg.header), xyz, neutral)
