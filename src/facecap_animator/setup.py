@@ -19,6 +19,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "animator = facecap_animator.animator_node:main",
             "vmc_sender = facecap_animator.vmc_sender_node:main",
             "livelink_sender = facecap_animator.livelink_sender_node:main",
             "face_joints = facecap_animator.face_joints_node:main",
