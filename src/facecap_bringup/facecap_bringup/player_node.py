@@ -119,7 +119,7 @@ class PlayerNode(Node):
             if not self.done.done():
                 self.done.set_exception(e)
         except Exception as e:  # after shutdown rclpy raises from publish; end quietly then
-            if not self._stop.is_set() and not self.done.done():
+            if not self._stop.is_set() and self.context.ok() and not self.done.done():
                 self.done.set_exception(BagError(f"replay failed: {type(e).__name__}: {e}"))
 
     def _wait_for_subscribers(self) -> None:

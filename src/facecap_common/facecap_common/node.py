@@ -61,17 +61,20 @@ def print_error(name: str, message) -> None:
 
 
 def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
-             parameters: Iterable[type] = (), description: str | None = None) -> int:
+             parameters: Iterable[type] | None = None, description: str | None = None) -> int:
     """Run one node in this process until it finishes or is interrupted; returns the exit code.
 
     ``args``: the command line including the program name (``sys.argv`` when ``None``), as
-    ``rclpy.init`` takes it. ``parameters``: the node's parameter
-    dataclasses, for ``--help``; ``description``: the help's first paragraph (default: the first
-    paragraph of the factory's module docstring).
+    ``rclpy.init`` takes it. ``parameters``: the node's parameter dataclasses, for ``--help``
+    (default: the dataclasses of the factory's module whose fields were all made with
+    :func:`param`); ``description``: the help's first paragraph (default: the first paragraph
+    of the factory's module docstring).
     """
     argv = list(sys.argv if args is None else args)   # argv[0]: the program, as for rcl
     user_args = _non_ros_args(argv[1:])
     if any(a in ("-h", "--help") for a in user_args):
+        if parameters is None:
+            parameters = _module_parameter_classes(node_factory)
         print(usage(name, parameters, description or _module_summary(node_factory)))
         return EXIT_OK
     if user_args:
@@ -90,7 +93,11 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
     try:
         rclpy.init(args=args)
     except Exception as e:  # e.g. malformed --ros-args: rcl reports it as one RCLError
-        print_error(name, f"cannot initialise ROS: {e}")
+        if type(e).__name__ == "UnknownROSArgsError":
+            print_error(name, f"unknown ROS arguments {str(e).strip('[]')} (parameters are "
+                              f"--ros-args -p NAME:=VALUE; see {name} --help)")
+        else:
+            print_error(name, f"cannot initialise ROS: {e}")
         return EXIT_USAGE_ERROR
 
     node = None
@@ -147,6 +154,18 @@ def _non_ros_args(argv: list[str]) -> list[str]:
         elif not in_ros:
             out.append(a)
     return out
+
+
+def _module_parameter_classes(factory) -> list[type]:
+    """The parameter dataclasses defined in the factory's module (fields made with param())."""
+    module = sys.modules.get(getattr(factory, "__module__", ""), None)
+    found = []
+    for obj in vars(module).values() if module is not None else ():
+        if isinstance(obj, type) and dataclasses.is_dataclass(obj) and \
+                obj.__module__ == module.__name__ and dataclasses.fields(obj) and \
+                all("description" in f.metadata for f in dataclasses.fields(obj)):
+            found.append(obj)
+    return found
 
 
 def _module_summary(factory) -> str:

@@ -173,7 +173,7 @@ class FrameSourceNode(Node):
         except FacecapError as e:
             self._finish(error=e)
         except Exception as e:  # noqa: BLE001 - after shutdown rclpy raises from publish()
-            self._finish(error=None if self._stop.is_set() else e)
+            self._finish(error=None if self._stop.is_set() or not self.context.ok() else e)
         else:
             self._finish()
 

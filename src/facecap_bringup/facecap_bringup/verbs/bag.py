@@ -43,7 +43,8 @@ def run_recover(args) -> int:
 
     r = recover(args.bag, args.output, force=args.force)
     span = (r.end_ns - r.start_ns) / 1e9 if r.messages else 0.0
-    state = "complete" if r.complete else f"cut short: {r.stopped_at}"
+    state = ("complete" if r.complete else r.stopped_at if r.stopped_at else
+             "no summary; it ends after its last complete chunk")
     topics = ", ".join(f"{t} {n}" for t, n in r.per_topic.items())
     print(f"facecap bag recover: {r.messages} messages ({span:.2f} s; {topics}) from "
           f"{args.bag} ({state}) to {args.output}")

@@ -23,7 +23,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from ..errors import BagError
-from .reader import _READ_ERRORS, MAGIC, BagReader, _first_line
+from .reader import MAGIC, BagReader, _first_line
 from .writer import LIBRARY, PROFILE
 
 # Recovered bags are zstd compressed (smallest; recovery is offline) in chunks of this size.
@@ -41,7 +41,9 @@ class ScanResult:
     metadata: int = 0
     attachments: int = 0
     complete: bool = False                  #: the file ended with a footer
-    stopped_at: str | None = None           #: why reading stopped early (cut short, damaged)
+    stopped_at: str | None = None           #: why reading stopped early (cut short, damaged);
+    #: ``None`` also when the file ends right after a complete record (a writer killed after a
+    #: flush, or cut back to one after a write error)
     start_ns: int | None = None
     end_ns: int | None = None
 
@@ -49,25 +51,29 @@ class ScanResult:
 def _records(path: Path, result: ScanResult):
     """The records of the data section, in file order; sets ``result.complete`` or
     ``result.stopped_at``."""
+    end_of_last = 0   # file offset just after the last complete record (or chunk)
+    size = 0
     try:
         with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
             if f.read(len(MAGIC)) != MAGIC:
                 raise BagError(f"bag '{path}': not an MCAP file (bad magic bytes at the start)")
             f.seek(0)
             reader = StreamReader(f, validate_crcs=True)
             for record in reader.records:
+                end_of_last = f.tell()
                 if isinstance(record, (DataEnd, Footer)):
                     result.complete = True
                     return
                 yield record
+            end_of_last = f.tell()
     except OSError as e:
         raise BagError(f"bag '{path}': cannot read ({e.strerror or e})") from None
-    except _READ_ERRORS as e:
-        result.stopped_at = _first_line(e)
-    except Exception as e:  # noqa: BLE001 - mcap raises its own EndOfFile and friends
+    except Exception as e:  # noqa: BLE001 - mcap raises EndOfFile, McapError, struct.error...
         result.stopped_at = _first_line(e)
     if result.stopped_at and "EndOfFile" in result.stopped_at:
-        result.stopped_at = "the file ends in the middle of a record (truncated)"
+        result.stopped_at = (None if end_of_last == size else
+                             f"the file is cut short {size - end_of_last} bytes into a record")
 
 
 def scan(path) -> ScanResult:

@@ -63,6 +63,40 @@ def _check_compression(c: Compression) -> CompressionType:
     return CompressionType.NONE
 
 
+class _FileSink:
+    """An unbuffered output file whose ``write`` writes everything or raises.
+
+    The mcap Writer buffers a chunk in memory and writes it in one call, so a Python buffer
+    adds nothing but data that a failed write leaves behind (and that closing would try to write
+    again); a plain unbuffered file may write short without an error at a size limit.
+    """
+
+    def __init__(self, path: str):
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
+        self._fd = os.open(path, flags, 0o644)
+        self.name = path
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        while view:
+            view = view[os.write(self._fd, view):]
+        return len(data)
+
+    def tell(self) -> int:
+        return os.lseek(self._fd, 0, os.SEEK_CUR)
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            fd, self._fd = self._fd, -1
+            os.close(fd)
+
+
 @dataclass
 class _Channel:
     id: int
@@ -106,7 +140,7 @@ class BagWriter:
         if isinstance(self.output, (str, os.PathLike)):
             self.name = os.fspath(self.output)
             try:
-                self._stream = open(self.name, "wb")
+                self._stream = _FileSink(self.name)
             except OSError as e:
                 raise BagError(f"cannot write bag '{self.name}': {e.strerror}") from None
             self._owns_stream = True
@@ -148,6 +182,12 @@ class BagWriter:
         channel.sequence += 1
         self.message_count += 1
         self._unflushed_bytes += len(data)
+        if self._owns_stream and self._stream.tell() != self._flushed_offset:
+            # the Writer ended a full chunk (messages of a chunk in progress stay in memory):
+            # hand it to the OS now, so that it survives a kill or a later write error
+            self._guarded(self._stream.flush)
+            self._flushed_offset = self._stream.tell()
+            self._unflushed_bytes = 0
 
     def flush(self) -> None:
         """End the chunk in progress and hand everything written so far to the OS (not fsync:
@@ -246,18 +286,10 @@ class BagWriter:
             raise BagError(f"cannot finish bag '{self.name}': {e}") from None
 
     def _abandon(self) -> None:
-        """Close a stream after a write error without writing more (data still buffered in the
-        stream is dropped: the file was cut back to the last flush)."""
-        if not self._owns_stream:
-            return
-        try:
-            os.close(self._stream.fileno())
-        except OSError:
-            pass
-        try:
+        """Close the file after a write error without writing more (it was cut back to the last
+        flush)."""
+        if self._owns_stream:
             self._stream.close()
-        except (OSError, ValueError):
-            pass
 
     def __enter__(self) -> "BagWriter":
         return self
