@@ -15,6 +15,7 @@ glare; the occlusion is later in the take). Tolerances:
 """
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -120,6 +121,12 @@ def test_dots_shapes_and_json():
         assert np.all((vd.score >= 0) & (vd.score <= 1)) and np.all(vd.area > 0)
         j = vd.to_json()
         assert len(j) == m and set(j[0]) == {"uv", "colour", "rgb", "area", "score"}
+    doc = json.loads(json.dumps(cap.dots.to_json()))
+    assert set(doc["views"]) == set(VIEWS) and len(doc["palette"]) == len(cap.dots.palette_rgb)
+    lab = json.loads(json.dumps(label_dots(cap.dots, cap.session).to_json(cap.session)))
+    assert len(lab) == len(cap.session.markers)
+    front = lab[0]["views"]["front"]
+    assert front["dot"] >= 0 and len(front["uv"]) == 2 and 0 <= front["confidence"] <= 1
     again = detect_dots(cap.image, cap.session)
     np.testing.assert_array_equal(again["front"].uv, cap.dots["front"].uv)
 

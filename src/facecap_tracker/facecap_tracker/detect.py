@@ -111,6 +111,29 @@ class Labelling:
         taken[d[d >= 0]] = True
         return np.flatnonzero(~taken)
 
+    def to_json(self, session: Session) -> list[dict]:
+        """Per marker (session order) a JSON-ready mapping: name and, per view with a position,
+        {uv, dot, given, moved_px, confidence, proposed} (None where missing)."""
+        def num(x):
+            return None if not np.isfinite(x) else round(float(x), 4)
+
+        out = []
+        for i, m in enumerate(session.markers):
+            views = {}
+            for v, view in enumerate(VIEWS):
+                if self.dot[v, i] < 0 and not np.isfinite(self.given[v, i, 0]):
+                    continue
+                views[view] = {
+                    "uv": None if self.dot[v, i] < 0 else [num(c) for c in self.uv[v, i]],
+                    "dot": int(self.dot[v, i]),
+                    "given": None if not np.isfinite(self.given[v, i, 0])
+                    else [num(c) for c in self.given[v, i]],
+                    "moved_px": num(self.moved_px[v, i]),
+                    "confidence": num(self.confidence[v, i]),
+                    "proposed": bool(self.proposed[v, i])}
+            out.append({"name": m.name, "views": views})
+        return out
+
     def summary(self, dots: Dots) -> dict:
         """Per view: dots found, markers labelled, proposed, unmatched markers and dots, the
         largest correction (px)."""

@@ -55,6 +55,9 @@ MAX_RESIDUAL = 0.35
 #: Smallest contrast |p - b| (digital numbers, 8-bit) of a seed pixel: six sigma of the sensor
 #: noise of a typical webcam (~2.5 DN), so noise alone never seeds a blob.
 MIN_CONTRAST_DN = 15.0
+#: Pixels closer to their surround than this (DN) are not fitted at all (they weigh nothing in
+#: a centroid: a rim pixel of a 100 DN dot at 4 DN is 4 % covered); ~1.5 sigma of sensor noise.
+RIM_CONTRAST_DN = 4.0
 #: sin^2 of the smallest angle between a marker colour and the surround for the fit to be
 #: conditioned: a blue dot on a blue-grey wall is not measurable there (sin 15 deg).
 MIN_SIN2 = 0.067
@@ -134,6 +137,14 @@ class Dots:
     def counts(self) -> dict:
         return {v: len(d) for v, d in self.views.items()}
 
+    def to_json(self) -> dict:
+        """The dots as a JSON-ready mapping (for the browser set-up page): palette (K lists of
+        RGB), marker_colour (N), diameter_px, views {name: [dot, ...]}."""
+        return {"palette": self.palette_rgb.tolist(),
+                "marker_colour": self.marker_colour.tolist(),
+                "diameter_px": float(self.diameter_px),
+                "views": {v: d.to_json() for v, d in self.views.items()}}
+
 
 # -------------------------------------------------------------------------------- palette
 def session_palette(session: Session) -> tuple[np.ndarray, np.ndarray]:
@@ -195,21 +206,32 @@ def _detect_view(image: np.ndarray, polygon: np.ndarray, palette: np.ndarray, ke
     crop = image[y0:y1, x0:x1]
     inside = np.zeros(crop.shape[:2], np.uint8)
     cv2.fillPoly(inside, [np.round(polygon - (x0, y0)).astype(np.int32)], 1)
-    # everything below in RGB, float32, shape (H, W, 3)
+    # RGB float32; the fit only where the pixel differs from its surround at all
     p = crop[..., ::-1].astype(np.float32)
     b = cv2.medianBlur(crop, kernel)[..., ::-1].astype(np.float32)
-    cov, res, contrast = _unmix(p, b, palette.astype(np.float32))     # (K, H, W) x2, (H, W)
-    ok = (cov >= MIN_COVERAGE) & (cov <= MAX_COVERAGE) & (res <= MAX_RESIDUAL) \
-        & (contrast >= MIN_CONTRAST_DN)[None] & inside.astype(bool)[None]
-    # each pixel to the colour that explains it best
-    best = np.argmin(np.where(ok, res, np.inf), axis=0)
-    seed = np.any(ok, axis=0)
+    contrast = np.sqrt(np.sum((p - b) ** 2, axis=2))
+    at = np.flatnonzero((contrast >= RIM_CONTRAST_DN) & inside.astype(bool))
+    if not len(at):
+        return ViewDots.empty()
+    cov_s, res_s = _unmix(p.reshape(-1, 3)[at], b.reshape(-1, 3)[at],
+                          palette.astype(np.float32))                # (K, n) each
+    ok = (cov_s >= MIN_COVERAGE) & (cov_s <= MAX_COVERAGE) & (res_s <= MAX_RESIDUAL) \
+        & (contrast.ravel()[at] >= MIN_CONTRAST_DN)[None]
+    best = np.argmin(np.where(ok, res_s, np.inf), axis=0)           # the colour that fits best
+    seed = ok.any(axis=0)
+    shape = crop.shape[:2]
     out = []
     for k in range(len(palette)):              # a handful of palette colours, not markers
-        mask = (seed & (best == k)).astype(np.uint8)
-        if not mask.any():
+        mine = at[seed & (best == k)]
+        if not len(mine):
             continue
-        out.append(_blobs(mask, cov[k], res[k], p, k, max_area, max_extent))
+        mask = np.zeros(shape, np.uint8)
+        mask.ravel()[mine] = 1
+        cov = np.full(shape, np.nan, np.float32)
+        cov.ravel()[at] = cov_s[k]
+        res = np.full(shape, np.nan, np.float32)
+        res.ravel()[at] = res_s[k]
+        out.append(_blobs(mask, cov, res, p, k, max_area, max_extent))
     if not out:
         return ViewDots.empty()
     uv = np.concatenate([o[0] for o in out]) + (x0, y0)
@@ -223,29 +245,27 @@ def _detect_view(image: np.ndarray, polygon: np.ndarray, palette: np.ndarray, ke
 
 def _unmix(p: np.ndarray, b: np.ndarray, palette: np.ndarray):
     """Per palette colour c (K, 3) and pixel: the least-squares fit p = x c + z b of the pixel
-    p (H, W, 3) from the colour and the surround b (H, W, 3). Returns the coverage a = 1 - z and
-    the relative residual |p - x c - z b| / |p - b|, both (K, H, W) float32 (NaN where the fit
-    is ill-conditioned), and the contrast |p - b| (H, W)."""
-    cc = np.einsum("kc,kc->k", palette, palette)[:, None, None]
-    cb = np.einsum("kc,hwc->khw", palette, b)
-    cp = np.einsum("kc,hwc->khw", palette, p)
-    bb = np.einsum("hwc,hwc->hw", b, b)[None]
-    bp = np.einsum("hwc,hwc->hw", b, p)[None]
-    pp = np.einsum("hwc,hwc->hw", p, p)[None]
+    colours p (n, 3) from the colour and the surround b (n, 3). Returns the coverage a = 1 - z and
+    the relative residual |p - x c - z b| / |p - b|, both (K, n) float32, NaN where the fit is
+    ill-conditioned or the shading s = x / a implausible."""
+    cc = np.sum(palette * palette, axis=1)[:, None]                  # (K, 1)
+    cb = palette @ b.T                                               # (K, n)
+    cp = palette @ p.T
+    bb = np.sum(b * b, axis=1)[None]                                 # (1, n)
+    bp = np.sum(b * p, axis=1)[None]
+    pp = np.sum(p * p, axis=1)[None]
     det = cc * bb - cb * cb
-    good = det > MIN_SIN2 * cc * bb
     with np.errstate(divide="ignore", invalid="ignore"):
         x = (bb * cp - cb * bp) / det
         z = (cc * bp - cb * cp) / det
         a = 1.0 - z
-        res2 = np.maximum(pp - x * cp - z * bp, 0.0)
-        contrast = np.linalg.norm(p - b, axis=2)
-        res = np.sqrt(res2) / contrast[None]
+        res = np.sqrt(np.maximum(pp - x * cp - z * bp, 0.0)) \
+            / np.sqrt(np.sum((p - b) ** 2, axis=1))[None]
         shade = x / a
-    bad = ~good | (shade < SHADE_RANGE[0]) | (shade > SHADE_RANGE[1]) | ~np.isfinite(res)
-    a = np.where(bad, np.nan, a).astype(np.float32)
-    res = np.where(bad, np.nan, res).astype(np.float32)
-    return a, res, contrast
+    bad = ~(det > MIN_SIN2 * cc * bb) | ~(shade >= SHADE_RANGE[0]) \
+        | ~(shade <= SHADE_RANGE[1]) | ~np.isfinite(res)
+    return np.where(bad, np.nan, a).astype(np.float32), \
+        np.where(bad, np.nan, res).astype(np.float32)
 
 
 def _blobs(mask: np.ndarray, cov: np.ndarray, res: np.ndarray, p: np.ndarray, k: int,
