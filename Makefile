@@ -11,7 +11,9 @@ DEPS     := requirements/requirements.txt requirements/constraints.txt \
             $(foreach p,$(PACKAGES),src/$(p)/setup.py)
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test bench sample clean
+GLTF_VALIDATOR := tools/gltf-validator/node_modules/gltf-validator/package.json
+
+.PHONY: venv demo test bench sample clean gltf-validator
 
 venv: $(STAMP)
 
@@ -28,8 +30,15 @@ $(STAMP): $(DEPS)
 demo: $(STAMP)
 	$(VENV)/bin/facecap demo --out out
 
-test: $(STAMP)
+test: $(STAMP) $(GLTF_VALIDATOR)
 	$(PY) -m pytest tests $(PYTEST_ARGS)
+
+# The Khronos glTF validator (npm, pinned by its package-lock.json) for tests/test_gltf_validator.py
+gltf-validator: $(GLTF_VALIDATOR)
+
+$(GLTF_VALIDATOR): tools/gltf-validator/package.json tools/gltf-validator/package-lock.json
+	npm ci --prefix tools/gltf-validator --no-audit --no-fund
+	touch $@
 
 bench: $(STAMP)
 	$(PY) bench/frame_hop.py
