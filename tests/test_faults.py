@@ -19,11 +19,9 @@ Guarantees tested here are documented in docs/robustness.md.
 from __future__ import annotations
 
 import ast
-import copy
 import os
 import re
 import resource
-import shutil
 import signal
 import subprocess
 import sys
@@ -56,6 +54,11 @@ def session_file(tmp: Path, mutate=None, text: str | None = None, name="s.yaml")
             mutate(data)
         text = yaml.safe_dump(data, sort_keys=False)
     path.write_text(text)
+    return path
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
     return path
 
 
@@ -158,14 +161,15 @@ CASES = [
          r"none\.yaml: session file not found"),
     Case("session-directory", "facecap", ["check-session", "{tmp}"], 2, r"is a directory"),
     Case("session-binary", "facecap", CHECK, 2, r"not a text \(UTF-8\) file",
-         setup=lambda tmp: {"s": (tmp / "s.yaml", (tmp / "s.yaml").write_bytes(b"\xff\xfe\x00"))[0]}),
+         setup=lambda tmp: {"s": _write(tmp / "s.yaml", b"\xff\xfe\x00")}),
     Case("session-empty", "facecap", CHECK, 2, r"file is empty", setup=S(text="")),
-    Case("session-syntax", "facecap", CHECK, 2, r"not valid YAML \(line 2", setup=S(text="a: 1\n b: [\n")),
+    Case("session-syntax", "facecap", CHECK, 2, r"not valid YAML \(line 2",
+         setup=S(text="a: 1\n b: [\n")),
     Case("session-alias-bomb", "facecap", CHECK, 2, r"alias bomb",
          setup=S(text=laughs() + "name: *l8\n")),
     Case("session-recursive-alias", "facecap", CHECK, 2, r"recursive alias \*r",
          setup=_text_edit("name: example-rig", "name: &r [*r]")),
-    Case("session-deep-nesting", "facecap", CHECK, 2, r"nested deeper than",
+    Case("session-deep-nesting", "facecap", CHECK, 2, r"nested deeper than|maximum nesting",
          setup=S(text="name: " + "[" * 100_000 + "]" * 100_000)),
     Case("session-duplicate-key", "facecap", CHECK, 2, r"duplicate key 'fx' \(first on line",
          setup=_text_edit("  fx: 800.0\n", "  fx: 800.0\n  fx: 801.0\n")),
@@ -173,7 +177,8 @@ CASES = [
          setup=S(text="name: '" + "x" * (5 << 20) + "'\n")),
     Case("session-name-not-string", "facecap", CHECK, 2, r"name: expected a non-empty string",
          setup=S(_set("name", {"a": 1}))),
-    Case("session-unknown-key", "facecap", CHECK, 2, r"trackr: unknown key \(did you mean 'tracker'",
+    Case("session-unknown-key", "facecap", CHECK, 2,
+         r"trackr: unknown key \(did you mean 'tracker'",
          setup=S(lambda d: d.update(trackr={}))),
     Case("session-version", "facecap", CHECK, 2, r"unsupported format version",
          setup=S(_set("facecap_session", 9))),
@@ -189,10 +194,9 @@ CASES = [
     Case("source-missing-file", "frame_source", ["-p", "source:={tmp}/none.mkv"], 2,
          r"none\.mkv: no such file or folder"),
     Case("source-zero-byte-video", "frame_source", ["-p", "source:={v}"], 2, r"file is empty",
-         setup=lambda tmp: {"v": (tmp / "v.mkv", (tmp / "v.mkv").write_bytes(b""))[0]}),
+         setup=lambda tmp: {"v": _write(tmp / "v.mkv", b"")}),
     Case("source-garbage-video", "frame_source", ["-p", "source:={v}"], 2, r"not a decodable video",
-         setup=lambda tmp: {"v": (tmp / "v.mkv",
-                                  (tmp / "v.mkv").write_bytes(os.urandom(20_000)))[0]}),
+         setup=lambda tmp: {"v": _write(tmp / "v.mkv", os.urandom(20_000))}),
     Case("source-empty-folder", "frame_source", ["-p", "source:={d}"], 2, r"no images",
          setup=lambda tmp: {"d": (tmp / "empty", (tmp / "empty").mkdir())[0]}),
     Case("source-bad-image-mid-folder", "frame_source", ["-p", "source:={d}", "-p", "rate:=max"],
@@ -467,7 +471,6 @@ def test_sigkill_of_a_launcher_leaves_no_orphans_and_a_closed_bag(tmp_path, proc
     out = tmp_path / "rec.mcap"
     launcher = processes.start(sys.executable, "-c", GRAPH_SCRIPT, tmp_path / "run", out, SAMPLE)
     assert launcher.stdout.readline().strip() == "started"
-    nodes: set[int] = set()
     _poll(lambda: out.exists() and scan(out).messages >= 10, 60, "10 recorded frames")
     nodes = _kill_launcher_and_wait_for_nodes(launcher, 2)
     assert len(nodes) == 2
@@ -502,8 +505,8 @@ def _record_sample(processes, tmp_path, extra=(), loop=True, rate="30.0", preexe
 
 def test_sigkill_of_recorder_loses_at_most_the_last_flush(tmp_path, processes):
     from facecap_common.bag import BagReader
-    from facecap_common.bag.recover import recover, scan
     from facecap_bringup.recorder_node import FLUSH_PERIOD_S
+    from facecap_common.bag.recover import scan
 
     rec, src, out, _ = _record_sample(processes, tmp_path)
     _poll(lambda: out.exists() and scan(out).messages >= 40, 60, "40 recorded frames")
@@ -524,7 +527,6 @@ def test_sigkill_of_recorder_loses_at_most_the_last_flush(tmp_path, processes):
     # a flush period, plus the chunk flushed just before the kill being still in the page cache
     # counts as written; the margin covers scheduling on a loaded 2-core machine
     assert lost_s < FLUSH_PERIOD_S + 0.5, f"{lost_s:.2f} s lost"
-    assert recover  # the function behind the verb
 
 
 def test_full_disk_ends_with_one_line_and_a_valid_bag(tmp_path, processes):

@@ -92,7 +92,23 @@ def test_recursive_alias_is_refused(tmp_path, example):
 def test_deep_nesting_is_one_line(tmp_path):
     path = tmp_path / "deep.yaml"
     path.write_text("facecap_session: 1\nname: " + "[" * 100_000 + "]" * 100_000 + "\n")
-    refused(path, f"nested deeper than {MAX_NESTING}")
+    msg = refused(path)
+    # libyaml's own limit (1000 levels) may speak before the loader's MAX_NESTING
+    assert f"nested deeper than {MAX_NESTING}" in msg or "maximum nesting depth" in msg, msg
+
+
+def test_nesting_past_the_limit_is_refused_by_either_loader(tmp_path):
+    from facecap_common.yamlfile import LimitedSafeLoader, YamlLimitError
+    text = "x: " + "[" * (MAX_NESTING + 1) + "]" * (MAX_NESTING + 1)
+    with pytest.raises(SessionError, match=f"nested deeper than {MAX_NESTING}"):
+        read_yaml(_write(tmp_path / "n.yaml", text), "file")
+    with pytest.raises(YamlLimitError, match=f"nested deeper than {MAX_NESTING}"):
+        yaml.load(text, Loader=LimitedSafeLoader)  # noqa: S506 - the pure-Python fallback
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
 
 
 def test_nesting_within_the_limit_loads(tmp_path):
@@ -182,3 +198,14 @@ def test_limits_leave_memory_bounded_in_this_process(tmp_path):
         read_yaml(path, "parameter file")
     grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
     assert grown_mb < 200
+
+
+@pytest.mark.parametrize("text,problem", [
+    (laughs() + "x: *l8\n", "alias bomb"),
+    ("name: &r [*r]\n", "recursive alias"),
+    ("a: 1\nb: {fx: 1, fx: 2}\n", "duplicate key 'fx'"),
+])
+def test_pure_python_fallback_has_the_same_limits(text, problem):
+    from facecap_common.yamlfile import LimitedSafeLoader, YamlLimitError
+    with pytest.raises(YamlLimitError, match=problem):
+        yaml.load(text, Loader=LimitedSafeLoader)  # noqa: S506 - SafeConstructor with limits

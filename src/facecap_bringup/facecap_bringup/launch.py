@@ -4,12 +4,12 @@ Each node runs as ``python -m <module> --ros-args --params-file <yaml>`` in its 
 with parameters written as a standard ``ros__parameters`` file so a user can rerun any node by
 hand with the same file. The graph gets its own ``ROS_DOMAIN_ID`` unless one is set.
 
-No orphans: every node is started with ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (:func:`die_with_parent`),
-so the kernel sends it SIGTERM (a clean shutdown: the recorder closes its bag) when the launcher
-dies, however it dies (SIGKILL included); :meth:`Graph.close` (and the context manager) stops
-the nodes with SIGINT, then SIGKILL, when the launcher ends normally. The death signal is tied
-to the launcher *thread* that started the node: start nodes from the thread that lives as long
-as the graph (the main thread).
+No orphans: every node is started with ``prctl(PR_SET_PDEATHSIG, SIGTERM)``
+(:func:`die_with_parent`), so the kernel sends it SIGTERM (a clean shutdown: the recorder closes
+its bag) when the launcher dies, however it dies (SIGKILL included); :meth:`Graph.close` (and
+the context manager) stops the nodes with SIGINT, then SIGKILL, when the launcher ends normally.
+The death signal is tied to the launcher *thread* that started the node: start nodes from the
+thread that lives as long as the graph (the main thread).
 """
 from __future__ import annotations
 

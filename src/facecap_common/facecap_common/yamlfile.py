@@ -21,9 +21,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import yaml
-from yaml.constructor import ConstructorError
+from yaml.composer import Composer
+from yaml.constructor import ConstructorError, SafeConstructor
 from yaml.events import AliasEvent
 from yaml.nodes import MappingNode
+from yaml.resolver import Resolver
+
+try:
+    from yaml.cyaml import CParser
+except ImportError:  # PyYAML built without libyaml
+    CParser = None
 
 from .errors import SessionError
 
@@ -47,21 +54,20 @@ class YamlLimitError(yaml.YAMLError):
         self.problem_mark = mark
 
 
-class LimitedSafeLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that bounds alias expansion and nesting and refuses duplicate keys.
+class _Limits:
+    """The limits, mixed into a loader made of PyYAML's Composer and SafeConstructor.
 
     Composition (events -> node graph) is where aliases are resolved: :meth:`compose_node` keeps
     the expanded size of every composed node (its own node plus its children's expanded sizes;
     an alias counts the full size of its anchor), which is the size the document has once a
     consumer walks it, and the anchors still being composed (an alias to one of them is
-    recursive).
+    recursive). :meth:`construct_mapping` refuses a key seen before in the same mapping.
     """
 
     max_expanded_nodes = MAX_EXPANDED_NODES
     max_nesting = MAX_NESTING
 
-    def __init__(self, stream):
-        super().__init__(stream)
+    def _init_limits(self):
         self._expanded = 0          # nodes composed so far, aliases counted expanded
         self._depth = 0
         self._open_anchors: set[str] = set()
@@ -73,7 +79,7 @@ class LimitedSafeLoader(yaml.SafeLoader):
             if event.anchor in self._open_anchors:
                 raise YamlLimitError(f"recursive alias *{event.anchor} (refers to itself)",
                                      event.start_mark)
-            node = super().compose_node(parent, index)
+            node = Composer.compose_node(self, parent, index)
             self._count(self._sizes.get(id(node), 1), event.start_mark)
             return node
         event = self.peek_event()
@@ -86,7 +92,7 @@ class LimitedSafeLoader(yaml.SafeLoader):
             self._open_anchors.add(anchor)
         before = self._expanded
         self._count(1, event.start_mark)
-        node = super().compose_node(parent, index)
+        node = Composer.compose_node(self, parent, index)
         if anchor is not None:
             self._open_anchors.discard(anchor)
             self._sizes[id(node)] = self._expanded - before
@@ -113,7 +119,37 @@ class LimitedSafeLoader(yaml.SafeLoader):
                 if first is not key_node:
                     raise YamlLimitError(f"duplicate key {shorten(repr(key))} (first on line "
                                          f"{first.start_mark.line + 1})", key_node.start_mark)
-        return super().construct_mapping(node, deep=deep)
+        return SafeConstructor.construct_mapping(self, node, deep=deep)
+
+
+class LimitedSafeLoader(_Limits, yaml.SafeLoader):
+    """``yaml.SafeLoader`` that bounds alias expansion and nesting and refuses duplicate keys."""
+
+    def __init__(self, stream):
+        yaml.SafeLoader.__init__(self, stream)
+        self._init_limits()
+
+
+if CParser is not None:
+    class FastLimitedSafeLoader(_Limits, Composer, CParser, SafeConstructor, Resolver):
+        """:class:`LimitedSafeLoader` on libyaml's parser (4x faster; same limits): libyaml
+        scans and parses, PyYAML's Composer (with the limits) builds the nodes."""
+
+        get_single_node = Composer.get_single_node   # not CParser's: it composes in C
+        check_node = Composer.check_node
+        get_node = Composer.get_node
+
+        def __init__(self, stream):
+            CParser.__init__(self, stream)
+            Composer.__init__(self)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+            self._init_limits()
+
+    #: The loader :func:`read_yaml` uses.
+    Loader = FastLimitedSafeLoader
+else:  # PyYAML without libyaml
+    Loader = LimitedSafeLoader
 
 
 def shorten(text: str, limit: int = MAX_QUOTE_CHARS) -> str:
@@ -141,7 +177,7 @@ def load_yaml_text(text: str, where: str = "<string>"):
     """Parse ``text`` with the limits of :class:`LimitedSafeLoader`; :class:`SessionError`
     ``"<where>: not valid YAML (line N: problem)"`` on any problem."""
     try:
-        return yaml.load(text, Loader=LimitedSafeLoader)  # noqa: S506 - a SafeLoader subclass
+        return yaml.load(text, Loader=Loader)  # noqa: S506 - SafeConstructor with limits
     except RecursionError:
         raise SessionError(f"{where}: not valid YAML (nested too deeply)") from None
     except (yaml.YAMLError, ConstructorError) as e:

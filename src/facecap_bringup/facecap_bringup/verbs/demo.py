@@ -18,11 +18,10 @@ import numpy as np
 
 from facecap_common.bag import BagReader
 from facecap_common.errors import FacecapError
+from facecap_common.outputs import prepare_output_dir
 from facecap_common.session import load_session
 from facecap_common.topics import CAMERA_INFO, IMAGE_COMPRESSED, NAMESPACE
 from facecap_common.wire.header import stamp_ns
-
-from facecap_common.outputs import prepare_output_dir
 
 from ..launch import Graph, NodeSpec, private_domain_id
 
