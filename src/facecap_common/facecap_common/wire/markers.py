@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
-from ..stages import FacialMotion, MarkerStatus, Markers2D
+from ..stages import FacialMotion, MarkerStatus, Markers2D, Markers3D
 from .header import header, stamp_ns
 from .pointcloud import PointCloudLayoutError, cloud_to_points, points_to_cloud
 
@@ -173,3 +173,32 @@ def facial_motion_from_msg(msg, n_markers: int | None = None, frame: int = 0) ->
     xyz[marker] = np.stack([p["x"], p["y"], p["z"]], 1)
     neutral[marker] = np.stack([p["nx"], p["ny"], p["nz"]], 1)
     return FacialMotion(frame, stamp_ns(msg.header), xyz, neutral)
+
+
+def markers_3d_stage_to_msg(m: Markers3D, frame_id: str):
+    """The ``markers_3d`` PointCloud2 of a :class:`Markers3D` (camera optical frame), stamped
+    with its stamp; one point per marker, x, y, z NaN where the marker has no point, residual
+    its reprojection residual in pixels."""
+    xyz = np.asarray(m.xyz_m, float)
+    points = markers_3d_from_positions(xyz)
+    points["residual"] = np.asarray(m.residual_px, float)
+    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
+    msg.is_dense = bool(np.isfinite(xyz).all())
+    return msg
+
+
+def markers_3d_stage_from_msg(msg, n_markers: int | None = None, frame: int = 0) -> Markers3D:
+    """The :class:`Markers3D` of a ``markers_3d`` message (``views_used`` is not on the wire:
+    0); raises :class:`PointCloudLayoutError` when a marker index is out of range."""
+    p = markers_3d_from_msg(msg)
+    n = len(p) if n_markers is None else n_markers
+    marker = p["marker"].astype(int)
+    if len(marker) and (marker.min() < 0 or marker.max() >= n):
+        raise PointCloudLayoutError(f"markers_3d marker index {int(marker.max())} out of range "
+                                    f"(the session has {n} markers)")
+    xyz = np.full((n, 3), np.nan)
+    residual = np.full(n, np.nan)
+    xyz[marker] = np.stack([p["x"], p["y"], p["z"]], 1)
+    residual[marker] = p["residual"]
+    return Markers3D(frame, stamp_ns(msg.header), xyz, residual, np.zeros(n, np.uint8))
+

@@ -1,0 +1,249 @@
+"""``reconstructor``: 2D markers of every view in, 3D markers, head pose and facial motion out
+(paper section 4).
+
+Subscribes ``markers_2d`` (the tracker's PointCloud2) and ``camera_info``; publishes
+``markers_3d`` (camera optical frame, metres, each marker's reprojection residual), ``head_pose``
+(geometry_msgs/PoseStamped, the head frame in the camera frame), ``facial_motion`` (head frame),
+``mirrors`` (visualization_msgs/MarkerArray, latched, once the planes are known), ``/tf``
+(``facecap_camera_optical -> facecap_head``, when the tf2_msgs wheel is installed) and a
+``/diagnostics`` status (rate, points per frame, dropped for their residual, seen in one view,
+median residual, held head poses, plane state).
+
+The node only converts messages: :class:`~facecap_geometry.reconstructor.Reconstructor` (the
+object ``facecap reconstruct`` / ``facecap process`` run) does the work, in the subscription
+callback (well under a millisecond per frame). The one-off plane estimate after the first
+``plane_frames`` frames takes about a second: the subscription's queue
+(:data:`MARKERS_QUEUE_DEPTH`) holds the frames arriving meanwhile, and the frames received before
+the planes are published once they are known (``publish_backfill``), with their own stamps. A
+malformed or inconsistent message is refused with one logged error per cause (counted in
+/diagnostics) and the node keeps running.
+
+    reconstructor --ros-args -p session:=session.yaml [-p mirrors_file:=mirrors.yaml]
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import CameraInfo, PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from facecap_common import qos, topics
+from facecap_common.errors import FacecapError
+from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.session import load_session
+from facecap_common.wire.camera_info import camera_info_from_msg
+from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
+from facecap_common.wire.header import header
+from facecap_common.wire.markers import (facial_motion_to_msg, markers_2d_from_msg,
+                                         markers_3d_stage_to_msg)
+from facecap_common.wire.mirrors import mirrors_to_msg
+from facecap_common.wire.pose import pose_to_msg
+from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
+
+from .reconstructor import Reconstructor
+
+NODE_NAME = "reconstructor"
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
+DIAGNOSTICS_DEPTH = 10
+# markers_2d queue: the plane estimate (~1 s, once) must not lose the frames arriving meanwhile
+# (100 frames: 3 s at 30 Hz).
+MARKERS_QUEUE_DEPTH = 100
+# Output queues: the backfill publishes up to plane_frames messages at once.
+OUTPUT_DEPTH = 100
+# camera_info differing from the session's by more than this (pixels in K) is "another camera".
+CAMERA_TOLERANCE_PX = 1e-3
+
+
+@dataclass(frozen=True)
+class ReconstructorParams:
+    session: str = param("", "Session YAML (required): markers, rigid set, rulers, views and "
+                             "the reconstruction section.")
+    mirrors_file: str = param("", "A previous run's mirrors.yaml (overrides the session's "
+                                  "reconstruction.mirrors_file): no plane estimate.")
+    publish_backfill: bool = param(True, "Publish the frames received before the planes were "
+                                         "known once they are (with their own stamps).")
+    use_camera_info: bool = param(True, "Take the intrinsics from camera_info when it arrives "
+                                        "before the first markers_2d (else the session's).")
+    diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
+                                      minimum=0.0, exclusive_minimum=True)
+
+
+class ReconstructorNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME, namespace=topics.NAMESPACE)
+        p = self.params = declare_parameters(self, ReconstructorParams())
+        if not p.session:
+            raise FacecapError("parameter 'session': a session file is required "
+                               "(-p session:=session.yaml)")
+        self.session = load_session(p.session)
+        self.config = self.session.reconstruction
+        if p.mirrors_file:
+            self.config = replace(self.config, mirrors_file=p.mirrors_file)
+        self.rec = Reconstructor(self.session, config=self.config)
+        self.frame_id = self.session.camera_frame_id
+        self.pub_3d = self.create_publisher(PointCloud2, topics.MARKERS_3D, OUTPUT_DEPTH)
+        self.pub_pose = self.create_publisher(PoseStamped, topics.HEAD_POSE, OUTPUT_DEPTH)
+        self.pub_motion = self.create_publisher(PointCloud2, topics.FACIAL_MOTION, OUTPUT_DEPTH)
+        self.pub_mirrors = self.create_publisher(MarkerArray, topics.MIRRORS, qos.LATCHED_QOS)
+        self.pub_tf = None
+        if tf_available():
+            from tf2_msgs.msg import TFMessage
+            self.pub_tf = self.create_publisher(TFMessage, "/tf", OUTPUT_DEPTH)
+        else:
+            self.get_logger().warning("tf2_msgs is not installed: /tf is not published "
+                                      "(head_pose carries the same transform)")
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              DIAGNOSTICS_DEPTH)
+        depth = QoSProfile(depth=MARKERS_QUEUE_DEPTH, reliability=qos.DATA_QOS.reliability,
+                           durability=qos.DATA_QOS.durability, history=qos.DATA_QOS.history)
+        self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, self._on_markers,
+                                            depth)
+        self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO,
+                                                 self._on_camera_info, qos.LATCHED_QOS)
+        self.frames = 0                   # markers_2d messages accepted (the frame index)
+        self.published = 0
+        self.refused = 0
+        self._refusals_logged: set[str] = set()
+        self._mirrors_sent = None
+        self._window = (time.monotonic(), 0)
+        self._sums = {"points": 0, "rejected": 0, "single_view": 0, "held": 0, "frames": 0}
+        self._residuals: list[float] = []
+        self._camera_checked = False
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
+        if self.rec.planes is not None:
+            self._publish_mirrors()
+        self.get_logger().info(
+            f"{self.session.name}: reconstructing {len(self.session.markers)} markers from "
+            f"{self.sub.topic_name} ({self.config.method}; planes "
+            f"{'from ' + self.config.mirrors_file if self.config.mirrors_file else 'estimated from the first %d frames' % self.config.plane_frames})")
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            cam = camera_info_from_msg(msg)
+        except Exception as e:  # noqa: BLE001 - a malformed message must not stop the node
+            self._refuse("camera_info", f"{self.sub_info.topic_name}: refused: {e}")
+            return
+        current = self.rec.camera
+        same = (cam.width, cam.height) == (current.width, current.height) \
+            and np.allclose(cam.K, current.K, atol=CAMERA_TOLERANCE_PX) \
+            and np.allclose(np.resize(cam.D, 5), np.resize(current.D, 5), atol=1e-9)
+        if same or self._camera_checked:
+            if not same:
+                self._refuse("camera_info changed", f"{self.sub_info.topic_name}: the "
+                             f"intrinsics changed after reconstruction started; ignored")
+            return
+        self._camera_checked = True
+        if self.params.use_camera_info and self.frames == 0:
+            self.get_logger().info(f"{self.sub_info.topic_name}: using its intrinsics "
+                                   f"(fx {cam.K[0, 0]:.1f}) instead of the session's")
+            self.rec = Reconstructor(self.session, camera=cam, config=self.config)
+        elif not same:
+            self.get_logger().warning(f"{self.sub_info.topic_name}: differs from the session's "
+                                      f"camera; keeping the session's")
+
+    def _on_markers(self, msg: PointCloud2) -> None:
+        if msg.header.frame_id and msg.header.frame_id != self.frame_id:
+            self._refuse(f"frame_id {msg.header.frame_id}",
+                         f"{self.sub.topic_name}: frame_id '{msg.header.frame_id}' is not the "
+                         f"session's camera frame '{self.frame_id}': refused")
+            return
+        try:
+            m2d = markers_2d_from_msg(msg, len(self.session.markers), frame=self.frames)
+        except ValueError as e:           # PointCloudLayoutError: wrong fields / indices
+            self._refuse(f"layout {type(e).__name__}: {str(e)[:40]}",
+                         f"{self.sub.topic_name}: message refused: {e}")
+            return
+        self.frames += 1
+        self._camera_checked = True
+        try:
+            result = self.rec.update(m2d)
+        except FacecapError as e:         # e.g. no ruler visible in the plane frames
+            self._refuse(f"stage {type(e).__name__}", f"reconstruction: {e} (will try again "
+                                                      f"with the next frames)")
+            return
+        ready = [] if result.pending else [result]
+        late = self.rec.drain()
+        if self.params.publish_backfill:
+            ready = sorted(late + ready, key=lambda r: r.frame)
+        if self.rec.planes is not None and self._mirrors_sent is not self.rec.mirrors:
+            self._publish_mirrors()
+        for r in ready:
+            self._publish(r)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _publish(self, r) -> None:
+        self.pub_3d.publish(markers_3d_stage_to_msg(r.markers_3d, self.frame_id))
+        pose = r.head_pose
+        if pose is not None and np.isfinite(pose.R).all():
+            hdr = header(r.stamp_ns, self.frame_id)
+            self.pub_pose.publish(pose_to_msg(pose.R, pose.t_m, hdr))
+            if self.pub_tf is not None:
+                self.pub_tf.publish(tf_message([transform_stamped(pose.R, pose.t_m, hdr,
+                                                                  topics.HEAD_FRAME)]))
+        if r.facial_motion is not None:
+            self.pub_motion.publish(facial_motion_to_msg(r.facial_motion, topics.HEAD_FRAME))
+        self.published += 1
+        s = self._sums
+        s["frames"] += 1
+        s["points"] += int(r.markers_3d.valid.sum())
+        s["rejected"] += int(r.rejected.sum()) if r.rejected is not None else 0
+        s["single_view"] += int(r.single_view.sum()) if r.single_view is not None else 0
+        s["held"] += int(pose is not None and pose.held)
+        res = r.markers_3d.residual_px
+        self._residuals.extend(res[np.isfinite(res)].tolist())
+
+    def _publish_mirrors(self) -> None:
+        self._mirrors_sent = self.rec.mirrors
+        hint = self.rec.head.origin
+        self.pub_mirrors.publish(mirrors_to_msg(self.rec.mirrors, header(
+            self.get_clock().now().nanoseconds, self.frame_id), centre_hint=hint))
+        planes = "; ".join(f"{m.view} u=({m.u[0]:.4f}, {m.u[1]:.4f}, {m.u[2]:.4f}) "
+                           f"d={1000 * m.d_m:.1f} mm, {m.residual_px:.2f} px"
+                           for m in self.rec.mirrors)
+        self.get_logger().info(f"mirror planes ({self.rec.report.method}): {planes}")
+
+    def _refuse(self, cause: str, problem: str) -> None:
+        self.refused += 1
+        if cause not in self._refusals_logged:   # one logged error per cause
+            self._refusals_logged.add(cause)
+            self.get_logger().error(problem + " (further ones are counted in /diagnostics)")
+
+    def _publish_diagnostics(self) -> None:
+        t_prev, n_prev = self._window
+        now = time.monotonic()
+        self._window = (now, self.published)
+        rate = (self.published - n_prev) / (now - t_prev) if now > t_prev else 0.0
+        s, self._sums = self._sums, dict.fromkeys(self._sums, 0)
+        res, self._residuals = self._residuals, []
+        per = max(s["frames"], 1)
+        median = f"{np.median(res):.3f}" if res else "nan"
+        planes = "pending" if self.rec.planes is None else self.rec.report.method
+        values = {"frames_received": self.frames, "frames_published": self.published,
+                  "rate_hz": f"{rate:.2f}", "messages_refused": self.refused,
+                  "points_per_frame": f"{s['points'] / per:.1f}",
+                  "dropped_residual_per_frame": f"{s['rejected'] / per:.2f}",
+                  "single_view_per_frame": f"{s['single_view'] / per:.2f}",
+                  "residual_px_median": median, "head_pose_held": s["held"],
+                  "planes": planes, "max_residual_px": self.config.max_residual_px}
+        level = WARN if self.refused or s["held"] or s["rejected"] else OK
+        self.pub_diag.publish(status_to_msg(
+            f"{self.get_fully_qualified_name()}: reconstruction",
+            f"{rate:.1f} Hz, {s['points'] / per:.0f} points per frame, planes {planes}",
+            values, self.get_clock().now().nanoseconds, level=level,
+            hardware_id=self.session.name))
+
+
+def main(args=None):
+    sys.exit(run_node(ReconstructorNode, args, name=NODE_NAME))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,114 @@
+"""The reconstructor node as its own process: ground-truth markers_2d of a rig capture in,
+markers_3d / head_pose / facial_motion / mirrors out, checked against the truth by stamp;
+malformed messages refused while the node keeps running."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import console_script
+from facecap_common.stages import Mirror
+from facecap_common.wire.header import header
+from facecap_sim.capture import session_dict
+
+from geometry_support import markers_2d, observations, simulator
+
+N_FRAMES = 16
+PLANE_FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    sim = simulator()
+    d = tmp_path_factory.mktemp("rig")
+    sim.rig.camera.save(d / "camera_info.yaml")
+    s = session_dict(sim, sim.truth(0), "camera_info.yaml")
+    s["reconstruction"] = {"plane_frames": PLANE_FRAMES}
+    (d / "session.yaml").write_text(yaml.safe_dump(s, sort_keys=False))
+    return sim, d / "session.yaml"
+
+
+def test_wire_layouts_round_trip():
+    from facecap_common.stages import Markers3D
+    from facecap_common.wire.markers import markers_3d_stage_from_msg, markers_3d_stage_to_msg
+    from facecap_common.wire.mirrors import mirrors_from_msg, mirrors_to_msg
+
+    X = np.array([[0.1, 0.2, 0.5], [np.nan] * 3, [0.0, -0.1, 0.6]])
+    m = Markers3D(0, 123, X, np.array([0.3, np.nan, 0.1]), np.zeros(3, np.uint8))
+    back = markers_3d_stage_from_msg(markers_3d_stage_to_msg(m, "cam"), 3)
+    assert back.stamp_ns == 123 and np.allclose(back.xyz_m, X, equal_nan=True, atol=1e-7)
+    u = np.array([0.9135, 0.0, -0.4067])
+    mirrors = (Mirror("mirror_left", u / np.linalg.norm(u), -0.3228),
+               Mirror("mirror_right", [-u[0], 0.0, u[2]] / np.linalg.norm(u), -0.3228))
+    got = mirrors_from_msg(mirrors_to_msg(mirrors, header(1, "cam"), centre_hint=[0, 0, 0.58]))
+    for a, b in zip(got, mirrors):
+        assert a.view == b.view and np.allclose(a.u, b.u) and np.isclose(a.d_m, b.d_m)
+
+
+def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, processes,
+                                                                   ros_node):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+    from visualization_msgs.msg import MarkerArray
+
+    from facecap_common.wire.markers import markers_2d_to_msg, markers_3d_stage_from_msg
+    from facecap_common.wire.mirrors import mirrors_from_msg
+    from facecap_common.wire.pointcloud import points_to_cloud
+    from facecap_common.wire.pose import pose_from_msg
+
+    sim, session = capture
+    proc = processes.start(console_script("reconstructor"), "--ros-args", "-p",
+                           f"session:={session}")
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    got = {"3d": {}, "pose": {}, "motion": 0, "mirrors": None}
+    n = sim.rig.n_markers
+    subs = [ros_node.create_subscription(
+        PointCloud2, "/facecap/markers_3d",
+        lambda m: got["3d"].__setitem__(markers_3d_stage_from_msg(m, n).stamp_ns,
+                                        markers_3d_stage_from_msg(m, n)), reliable)]
+    subs.append(ros_node.create_subscription(
+        PoseStamped, "/facecap/head_pose",
+        lambda m: got["pose"].__setitem__(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                          pose_from_msg(m)), reliable))
+    subs.append(ros_node.create_subscription(
+        PointCloud2, "/facecap/facial_motion",
+        lambda m: got.__setitem__("motion", got["motion"] + 1), reliable))
+    ros_node.create_subscription(
+        MarkerArray, "/facecap/mirrors", lambda m: got.__setitem__("mirrors", m),
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    pub = ros_node.create_publisher(PointCloud2, "/facecap/markers_2d", reliable)
+    # every output matched before the first input: nothing published is lost to discovery
+    assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0 and all(
+        s.get_publisher_count() > 0 for s in subs), 30), processes.stop(proc)
+    # malformed: a cloud without the markers_2d fields, and one from another camera frame
+    bad = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4")])
+    pub.publish(points_to_cloud(bad, header(5, "facecap_camera_optical")))
+    frames = markers_2d(sim, range(N_FRAMES), sigma_px=0.3, seed=5)
+    pub.publish(markers_2d_to_msg(frames[0], "some_other_camera"))
+    for m in frames:
+        pub.publish(markers_2d_to_msg(m, "facecap_camera_optical"))
+    ok = ros_node.spin_until(lambda: len(got["3d"]) >= N_FRAMES and got["mirrors"] is not None
+                             and len(got["pose"]) >= N_FRAMES and got["motion"] >= N_FRAMES,
+                             60)
+    assert proc.poll() is None, "the node must keep running after refusing messages"
+    rc, out, err = processes.stop(proc)
+    assert ok, err[-2000:]
+    assert "field 'marker' is missing" in err and "some_other_camera" in err
+    _, truth = observations(sim, range(N_FRAMES))
+    errs = []
+    for f, m in enumerate(frames):
+        X = got["3d"][m.stamp_ns].xyz_m
+        errs.append(np.linalg.norm(X - truth[f], axis=1))
+    errs = np.concatenate(errs)
+    assert np.isfinite(errs).mean() > 0.95
+    assert 1000 * np.sqrt(np.nanmean(errs ** 2)) < 1.5
+    missing = [f for f, m in enumerate(frames) if m.stamp_ns not in got["pose"]]
+    assert not missing and got["motion"] == N_FRAMES, (missing, got["motion"])
+    R0, t0 = got["pose"][frames[0].stamp_ns]
+    assert np.allclose(R0, np.eye(3), atol=1e-6)
+    mirrors = mirrors_from_msg(got["mirrors"])
+    assert [m.view for m in mirrors] == ["mirror_left", "mirror_right"]
+    assert abs(1000 * mirrors[0].d_m - sim.rig.mirrors[0].d) < 3.0
