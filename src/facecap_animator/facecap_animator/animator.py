@@ -25,6 +25,7 @@ starts at its estimate.
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from facecap_common.errors import FacecapError
 from facecap_common.session import FACE_REGIONS, AnimationConfig
@@ -99,7 +100,9 @@ class Animator:
         n_moving = self.n_feature + self.n_jaw
         W = rbf.W[:, :n_moving].copy()
         W[fixed] = 0.0                   # eq. 17 already gives 0 there; drop the round-off
-        self.W = np.ascontiguousarray(W)                         # (V, n_moving): the per-frame map
+        # (V, n_moving), the per-frame map; sparse: a vertex sees only its region's (and its
+        # blend band's) control points, ~13 % of the entries, and the still area none
+        self.W = csr_matrix(W)
         self.W_full = rbf.W                                      # incl. the fixed points' columns
         self._fixed_ctrl = np.arange(n_moving, len(ctrl))
         # marker displacements: head frame of the subject -> model frame (scale and rotation)

@@ -73,7 +73,10 @@ class RBFInterpolator:
         # the columns of A^-1 that multiply the displacements (the rest multiply zeros)
         rhs = np.zeros((n + m, n))
         rhs[:n] = np.eye(n)
-        self._coef = np.linalg.solve(A, rhs)                  # (n + m, n)
+        try:
+            self._coef = np.linalg.solve(A, rhs)              # (n + m, n)
+        except np.linalg.LinAlgError:     # coincident control points: least-squares fit
+            self._coef = np.linalg.lstsq(A, rhs, rcond=None)[0]
 
     @property
     def affine_rank(self) -> int:
