@@ -47,6 +47,9 @@ ARTEFACT_MIN_LABELLED = {"front": 0.85, "mirror_left": 0.55, "mirror_right": 0.5
 PROPOSAL_MIN_RECOVERED = 0.9
 PROPOSAL_MAX_WRONG_SHARE = 0.05
 
+#: Score that splits real dots from silhouette fragments (ViewDots.score).
+SCORE_SPLIT = 0.3
+
 RIGS = sorted(RIG_PRESETS)
 
 
@@ -103,6 +106,9 @@ def test_clean_frame_every_visible_dot_within_0p3_px(rig):
             f"{rig} {view}: {bad.sum()} of {vis.sum()} visible dots not within " \
             f"{CLEAN_TOL_PX} px (worst {err[~edge_on].max():.3f})"
         assert np.median(err) < 0.05
+        face = err[~edge_on]
+        print(f"{rig} clean {view}: {vis.sum()} visible, error p50 {np.median(face):.3f} "
+              f"p95 {np.percentile(face, 95):.3f} max {face.max():.3f} px; {len(vd)} dots")
         if edge_on.any():
             print(f"{rig} {view}: {edge_on.sum()} edge-on dots, errors {np.round(err[edge_on], 2)}")
             assert np.mean(err[edge_on] < EDGE_ON_TOL_PX) >= 0.5
@@ -155,6 +161,28 @@ def test_glare_is_not_a_dot(rig):
     assert np.all(real), f"{rig}: {np.sum(~real)} dots reported on the glare"
 
 
+@pytest.mark.parametrize("rig", RIGS)
+@pytest.mark.parametrize("artefacts", [False, True], ids=["clean", "artefacts"])
+def test_score_separates_dots_from_silhouette_fragments(rig, artefacts):
+    """Blobs away from every marker (JPEG colour fringes and thin structures on silhouettes)
+    mostly score below SCORE_SPLIT, real dots mostly above (measured, pooled over the views:
+    real 0.89-1.0, fragments 0.54-1.0 per view)."""
+    cap = capture(rig, artefacts)
+    real, fragment = [], []
+    for v, view in enumerate(VIEWS):
+        vd = cap.dots[view]
+        truth = cap.truth.uv[v][cap.truth.visible[v]]
+        near = np.linalg.norm(vd.uv[:, None] - truth[None], axis=2).min(axis=1) < 1.5
+        real.append(vd.score[near])
+        fragment.append(vd.score[~near])
+    real, fragment = np.concatenate(real), np.concatenate(fragment)
+    print(f"{rig} {'artefacts' if artefacts else 'clean'}: {len(real)} dots, "
+          f"{np.mean(real >= SCORE_SPLIT):.2f} score >= {SCORE_SPLIT}; {len(fragment)} other "
+          f"blobs, {np.mean(fragment < SCORE_SPLIT):.2f} below")
+    assert np.mean(real >= SCORE_SPLIT) >= 0.85
+    assert np.mean(fragment < SCORE_SPLIT) >= 0.65
+
+
 # ------------------------------------------------------------------------------- labelling
 @pytest.mark.parametrize("rig", RIGS)
 def test_labelling_clean_frame_snaps_every_marker_without_swaps(rig):
@@ -188,6 +216,9 @@ def test_labelling_artefact_frame(rig):
         assert np.all(nearest_truth(cap, v, lab.uv[v, labelled]) == labelled), \
             f"{rig} {view}: a marker took another marker's dot"
         err = np.linalg.norm(lab.uv[v, labelled] - cap.truth.uv[v, labelled], axis=1)
+        print(f"{rig} artefacts {view}: labelled {share:.2f} of {vis.sum()} visible, error "
+              f"p50 {np.median(err):.2f} p90 {np.percentile(err, 90):.2f} max {err.max():.2f} "
+              f"px; {len(cap.dots[view])} dots, no swap")
         assert np.mean(err < ARTEFACT_TOL_PX) >= ARTEFACT_SHARE_WITHIN_TOL, \
             f"{rig} {view}: {np.mean(err < ARTEFACT_TOL_PX):.2f} within {ARTEFACT_TOL_PX} px"
         # a marker whose dot JPEG erased is reported, not snapped to something else

@@ -75,6 +75,12 @@ REFINE_ITERATIONS = 3
 #: fit it): at most this, so a default review threshold of LINE_ONLY_CONFIDENCE keeps it out of a
 #: written session and the user confirms it.
 LINE_ONLY_CONFIDENCE = 0.5
+#: Dots scoring less are never proposed (``ViewDots.score``). 0 by default: the score's
+#: closure term also lowers real dots on a silhouette (an ear's rim, a cheek seen edge-on in a
+#: near-profile mirror), and the epipolar and k-model gates already reject most fragments
+#: (measured: 0.1 loses 3 of 24 markers of the profile90 mirror_left view and saves 1 wrong
+#: proposal of 52 on bags/sample.mcap).
+PROPOSAL_MIN_SCORE = 0.0
 #: Fewest consistent pairs for a proposal at all (a quadratic k-model has 6 coefficients).
 MIN_PAIRS = 8
 
@@ -346,11 +352,13 @@ def fit_mirror(p: np.ndarray, m: np.ndarray, epipole: np.ndarray | None = None):
 
 
 def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
-                    replace_given: bool = False) -> tuple[Labelling, dict]:
+                    replace_given: bool = False,
+                    min_score: float = PROPOSAL_MIN_SCORE) -> tuple[Labelling, dict]:
     """Propose mirror-view positions for markers labelled in the front view but not in a mirror.
 
     ``replace_given``: ignore the positions given in the mirror views (propose every marker),
-    e.g. to check a hand-made layout. Returns the labelling with the proposals added (proposed
+    e.g. to check a hand-made layout; ``min_score``: dots scoring less are never proposed (see
+    :class:`~.dots.ViewDots`). Returns the labelling with the proposals added (proposed
     True, confidence the posterior over the candidate dots) and, per mirror view, the
     :class:`MirrorFit` used (or None where no consistent layout was found)."""
     f = VIEWS.index("front")
@@ -376,16 +384,17 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         m = _undistort(session, vd.uv)
         pcol = dots.marker_colour[fi]
         known = out.dot[v, fi] >= 0                                 # labelled in both views
+        usable = vd.score >= min_score                              # not a silhouette fragment
         if known.sum() >= MIN_PAIRS:
             e, support = _refine_epipole(p[known], m[out.dot[v, fi[known]]]), 1.0
         else:
-            e, support = _ransac_epipole(p, pcol, m, vd.colour, rng)
+            e, support = _ransac_epipole(p, pcol, m[usable], vd.colour[usable], rng)
         if e is None:
             fits[view] = None
             continue
         # initial pairs: each front marker's nearest same-colour dot to its epipolar line
         perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
-        same = pcol[:, None] == vd.colour[None]
+        same = (pcol[:, None] == vd.colour[None]) & usable[None]
         allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
         d = np.where(allowed, perp, np.inf)
         rows, cols = _assign(d, EPIPOLAR_TOL_PX)

@@ -77,6 +77,11 @@ DOT_SIZE_RANGE = 2.0
 #: would erase thin structures (an ear seen edge-on) that then read as dots.
 BACKGROUND_PER_DOT = 2.0
 MIN_BACKGROUND_KERNEL = 5
+#: Net-to-total gradient ratio over a window holding a blob (see :func:`_closure`): up to the
+#: first value the blob is a closed dot (the rig's isolated dots: < 0.3), from the second on it
+#: is an edge (no dot on the rig reaches 0.6; silhouette fragments: 0.35-0.55). Between, the
+#: score falls linearly: a dot on a silhouette (an ear's rim) keeps a lower score.
+EDGE_RATIO = (0.3, 0.6)
 #: Smallest fill ratio (area / bounding box) of a dot blob: a disc fills pi/4, an oblique ellipse
 #: along a diagonal ~0.4; a streak of an edge or a ring fills less.
 MIN_FILL = 0.3
@@ -90,7 +95,8 @@ class ViewDots:
     uv (M, 2) float64 sub-pixel centres (raw image pixels); colour (M,) int index into
     :attr:`Dots.palette_rgb`; rgb (M, 3) uint8 measured colour (the most covered pixel); area
     (M,) float64 summed coverage in pixels (the dot's image area); score (M,) float64 in [0, 1]
-    (how well the blob fits a dot of its colour: peak coverage times colour fit).
+    (how well the blob fits a dot: peak coverage x colour fit x closure, see :func:`_closure`;
+    silhouette fragments mostly score < 0.3).
     """
 
     uv: np.ndarray
@@ -188,13 +194,13 @@ def detect_dots(image_bgr: np.ndarray, session: Session) -> Dots:
 
 
 def _detect_views(image, session, palette, diameter) -> dict:
-    limits = dot_limits(diameter)
-    return {v: _detect_view(image, session.views[v], palette, *limits)
+    return {v: _detect_view(image, session.views[v], palette, diameter)
             for v in VIEWS if v in session.views}
 
 
-def _detect_view(image: np.ndarray, polygon: np.ndarray, palette: np.ndarray, kernel: int,
-                 max_area: float, max_extent: int) -> ViewDots:
+def _detect_view(image: np.ndarray, polygon: np.ndarray, palette: np.ndarray,
+                 diameter: float) -> ViewDots:
+    kernel, max_area, max_extent = dot_limits(diameter)
     h, w = image.shape[:2]
     pad = kernel // 2 + 1
     x0 = max(int(np.floor(polygon[:, 0].min())) - pad, 0)
@@ -234,11 +240,12 @@ def _detect_view(image: np.ndarray, polygon: np.ndarray, palette: np.ndarray, ke
         out.append(_blobs(mask, cov, res, p, k, max_area, max_extent))
     if not out:
         return ViewDots.empty()
-    uv = np.concatenate([o[0] for o in out]) + (x0, y0)
+    uv = np.concatenate([o[0] for o in out])
     cols = np.concatenate([o[1] for o in out])
     rgb = np.concatenate([o[2] for o in out])
     area = np.concatenate([o[3] for o in out])
-    score = np.concatenate([o[4] for o in out])
+    score = np.concatenate([o[4] for o in out]) * _closure(p, uv, diameter)
+    uv = uv + (x0, y0)
     order = np.lexsort((uv[:, 0], uv[:, 1]))     # deterministic: top to bottom
     return ViewDots(uv[order], cols[order], rgb[order], area[order], score[order])
 
@@ -266,6 +273,30 @@ def _unmix(p: np.ndarray, b: np.ndarray, palette: np.ndarray):
         | ~(shade <= SHADE_RANGE[1]) | ~np.isfinite(res)
     return np.where(bad, np.nan, a).astype(np.float32), \
         np.where(bad, np.nan, res).astype(np.float32)
+
+
+def _closure(p: np.ndarray, uv: np.ndarray, diameter: float) -> np.ndarray:
+    """(M,) in [0, 1]: how closed each blob at uv (M, 2) (crop pixels) of the image p (H, W, 3)
+    is. Around a dot the image gradients cancel (a closed blob: what darkens on one side
+    brightens on the other), so the net gradient over a window just holding it is a small
+    fraction of the summed gradient magnitudes; on a silhouette, where JPEG colour fringes and
+    thin structures mimic dots, the edge's gradient does not cancel. The ratio maps to a factor
+    1 below EDGE_RATIO[0] (every isolated dot on the rig), 0 above EDGE_RATIO[1]."""
+    if not len(uv):
+        return np.zeros(0)
+    r = int(np.ceil(diameter / 2.0)) + 1
+    gx = cv2.Sobel(p, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(p, cv2.CV_32F, 0, 1, ksize=3)
+    h, w = p.shape[:2]
+    d = np.arange(-r, r + 1)
+    c = np.round(uv).astype(int)
+    ys = np.clip(c[:, 1, None, None] + d[None, :, None], 0, h - 1)
+    xs = np.clip(c[:, 0, None, None] + d[None, None, :], 0, w - 1)
+    X, Y = gx[ys, xs], gy[ys, xs]                                    # (M, 2r+1, 2r+1, 3)
+    net = np.sqrt(np.sum(X.sum(axis=(1, 2)) ** 2 + Y.sum(axis=(1, 2)) ** 2, axis=1))
+    total = np.sqrt(X ** 2 + Y ** 2).sum(axis=3).sum(axis=(1, 2))
+    ratio = net / np.maximum(total, 1e-6)
+    return np.clip((EDGE_RATIO[1] - ratio) / (EDGE_RATIO[1] - EDGE_RATIO[0]), 0.0, 1.0)
 
 
 def _blobs(mask: np.ndarray, cov: np.ndarray, res: np.ndarray, p: np.ndarray, k: int,
