@@ -23,10 +23,12 @@ markers only)::
     min_w ||B w - d||^2 + lambda ||w||^2 + mu ||w - w_prev||^2   s.t.  0 <= w <= 1
 
 (lengths in millimetres, so lambda and mu are in mm^2 per unit weight^2). A marker without a
-position this frame (occluded: NaN) gives no measurement: its rows hold the displacement the
-previous weights predict for it (``B w_prev``), so a shape only it observes keeps its weight
-instead of jumping or decaying, while the other shapes follow the markers seen. The normal matrix
-H = B^T B + (lambda + mu) I is therefore the same every frame (computed once); the bounded
+position this frame (occluded: NaN) gives no measurement: for up to ``hold_frames`` frames its
+rows hold the displacement the previous weights predict for it (``B w_prev``), so a shape only it
+observes keeps its weight instead of jumping or decaying while the other shapes follow the
+markers seen; a marker unseen for longer drops out of the system until it is seen again. The
+normal matrix H = B_k^T B_k + (lambda + mu) I of the kept rows therefore changes only when a
+marker is lost for good or comes back (cached per pattern); the bounded
 problem is solved by a primal active-set method (Nocedal & Wright, Numerical Optimization,
 algorithm 16.3, for box constraints) warm-started from the previous frame's weights, which takes a
 few small linear solves per frame (scipy's ``lsq_linear`` is the fallback should it not converge).
@@ -57,6 +59,11 @@ LAMBDA_MM2 = 0.03
 MU_MM2 = 1.0
 #: sparsity: a linear cost per unit weight (mm^2); 0 keeps the solution unbiased.
 SPARSITY_MM2 = 0.0
+#: How long (frames) an unseen marker is held at its predicted displacement before it drops
+#: out: longer than a hand passing in front of the lips (the rig's finger: 8 frames).
+HOLD_FRAMES = 15
+#: Marker patterns (which ones are held or dropped) whose normal matrix is kept.
+H_CACHE_SIZE = 16
 #: A shape is observable for a marker set when it moves some marker by at least this.
 OBSERVABLE_MM = 0.5
 #: Primal-dual active-set iterations before switching to the primal method.
@@ -74,6 +81,7 @@ class BlendshapeConfig:
     lambda_mm2: float = LAMBDA_MM2
     mu_mm2: float = MU_MM2
     sparsity_mm2: float = SPARSITY_MM2
+    hold_frames: int = HOLD_FRAMES
     observable_mm: float = OBSERVABLE_MM
 
 
@@ -443,6 +451,7 @@ class BlendshapeSolver:
         self._l1 = np.full(self.n_shapes, config.sparsity_mm2)
         self._cache: dict[bytes, tuple] = {}    # per set of free shapes (blink given or not)
         self.weights = np.zeros(self.n_shapes)
+        self._unseen = np.zeros(int(self.attached.sum()), int)   # frames since last seen
         self.stats = SolverStats()
 
     @classmethod
@@ -453,27 +462,35 @@ class BlendshapeSolver:
 
     def reset(self) -> None:
         self.weights = np.zeros(self.n_shapes)
+        self._unseen[:] = 0
 
-    def _system(self, variables: np.ndarray):
-        """(rows (3N_attached, K_var), H (K_var, K_var)) for the free shapes ``variables``."""
-        key = variables.tobytes()
+    def _system(self, variables: np.ndarray, kept: np.ndarray):
+        """(rows (3 N_kept, K_var), H (K_var, K_var)) for the free shapes ``variables`` and the
+        attached markers ``kept`` (seen or held), cached per pattern."""
+        key = variables.tobytes() + kept.tobytes()
         hit = self._cache.get(key)
         if hit is None:
-            Ba = self._Ba[:, variables]
+            Bk = self._Ba.reshape(-1, 3, self.n_shapes)[kept][:, :, variables]
+            Bk = Bk.reshape(-1, int(variables.sum()))
             c = self.config
-            hit = self._cache[key] = (Ba, Ba.T @ Ba + (c.lambda_mm2 + c.mu_mm2)
-                                      * np.eye(Ba.shape[1]))
+            if len(self._cache) >= H_CACHE_SIZE:
+                self._cache.pop(next(iter(self._cache)))
+            hit = self._cache[key] = (Bk, Bk.T @ Bk + (c.lambda_mm2 + c.mu_mm2)
+                                      * np.eye(Bk.shape[1]))
         return hit
 
     def solve(self, displacement_m: np.ndarray, blink=None) -> np.ndarray:
         """(K,) weights of one frame's displacement (N, 3) metres (NaN rows: no position).
 
-        A marker without a position this frame (occluded, lost) gives no measurement: its rows
-        hold the displacement the previous frame's weights predict for it, so the shapes only it
-        observes keep their weights instead of jumping, and the others follow the markers seen.
+        A marker without a position (occluded, lost) gives no measurement: for up to
+        ``config.hold_frames`` frames its rows hold the displacement the previous weights predict
+        for it, so a short occlusion moves no weight; after that it drops out of the system
+        until it is seen again (a marker the rig never shows must not hold the face back).
         """
         d = np.asarray(displacement_m, float)[self.attached] / MM           # (N_a, 3) mm
         seen = np.isfinite(d).all(axis=1)
+        self._unseen = np.where(seen, 0, self._unseen + 1)
+        kept = seen | (self._unseen <= self.config.hold_frames)
         variables = self.observable.copy()
         fixed = np.zeros(self.n_shapes)
         if blink is not None and len(self._blink):
@@ -486,11 +503,13 @@ class BlendshapeSolver:
             if not seen.all():
                 predicted = (self._Ba @ self.weights).reshape(-1, 3)
                 d = np.where(seen[:, None], d, predicted)
+            d = d[kept]
             target = d.reshape(-1)
             if blink is not None and len(self._blink):
-                target = target - self._Ba[:, self._blink] @ fixed[self._blink]
-            Ba, H = self._system(variables)
-            g = Ba.T @ target + self.config.mu_mm2 * self.weights[variables] \
+                Bb = self._Ba.reshape(-1, 3, self.n_shapes)[kept][:, :, self._blink]
+                target = target - Bb.reshape(-1, len(self._blink)) @ fixed[self._blink]
+            Bk, H = self._system(variables, kept)
+            g = Bk.T @ target + self.config.mu_mm2 * self.weights[variables] \
                 - self._l1[variables]
             x, it = solve_box_qp(H, g, self.weights[variables])
             if it < 0:
@@ -500,7 +519,7 @@ class BlendshapeSolver:
                 self.stats.iterations += it
             self.stats.last_iterations = it
             w[variables] = x
-            r = (Ba @ x - target).reshape(-1, 3)[seen]
+            r = (Bk @ x - target).reshape(-1, 3)[seen[kept]]
             self.stats.residual_mm = float(np.sqrt(np.mean(r * r)))
         else:
             w[variables] = self.weights[variables]       # nothing seen: hold
