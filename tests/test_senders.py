@@ -371,3 +371,49 @@ def test_face_joints(processes, ros_node):
     assert [g[3] for g in got] == [STAMP0_NS + k * FRAME_NS for k in range(n)]
     rc, _, err = processes.stop(proc)
     assert rc == 0, err
+
+
+# ------------------------------------------------------------------------------ solver node
+def test_blendshape_solver_node(processes, ros_node, tmp_path):
+    """Rig facial motion in (head frame, metres, ruler markers NaN), ARKit weights out."""
+    import yaml
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    from facecap_animator.arkit import ARKIT_NAMES, INDEX
+    from facecap_common import qos, topics
+    from facecap_common.stages import FacialMotion
+    from facecap_common.wire.blendshapes import blendshapes_from_msg
+    from facecap_common.wire.markers import facial_motion_to_msg
+    from facecap_sim.capture import Simulator, session_dict
+    from facecap_sim.config import PRESETS
+
+    sim = Simulator(PRESETS["default"])
+    session = tmp_path / "session.yaml"
+    session.write_text(yaml.safe_dump(session_dict(sim, sim.truth(0), None)))
+    head, n_session = sim.rig.head, len(sim.rig.marker_names)
+    neutral = np.full((n_session, 3), np.nan)
+    neutral[:head.n] = head.neutral * 1e-3
+    got = []
+    ros_node.create_subscription(JointState, f"/facecap/{topics.BLENDSHAPES}",
+                                 lambda m: got.append(blendshapes_from_msg(m)), qos.DATA_QOS)
+    pub = ros_node.create_publisher(PointCloud2, f"/facecap/{topics.FACIAL_MOTION}",
+                                    qos.DATA_QOS)
+    proc = start(processes, "blendshape_solver", session=session)
+    assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, TIMEOUT_S)
+    frames = 45
+    truth = []
+    for i in range(frames):
+        xyz = neutral.copy()
+        xyz[:head.n] += sim.motion.displacement(i / sim.fps) * 1e-3
+        truth.append(sim.motion.weights(i / sim.fps))
+        pub.publish(facial_motion_to_msg(FacialMotion(i, sim.stamp_ns(i), xyz, neutral),
+                                         topics.HEAD_FRAME))
+        assert ros_node.spin_until(lambda: len(got) > i, TIMEOUT_S), f"frame {i} not solved"
+    assert [b.stamp_ns for b in got] == [sim.stamp_ns(i) for i in range(frames)]
+    assert all(b.names == ARKIT_NAMES for b in got)
+    w = np.array([b.weights for b in got])
+    assert w.min() >= 0.0 and w.max() <= 1.0
+    jaw = np.corrcoef(w[:, INDEX["jawOpen"]], np.array(truth)[:, 0])[0, 1]
+    assert jaw > 0.9
+    rc, _, err = processes.stop(proc)
+    assert rc == 0, err
