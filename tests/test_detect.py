@@ -277,6 +277,13 @@ def test_proposal_recovers_mirror_labels(rig):
         assert recovered >= PROPOSAL_MIN_RECOVERED
         assert wrong <= PROPOSAL_MAX_WRONG_SHARE
         assert np.all((lab.confidence[v, proposed] >= 0) & (lab.confidence[v, proposed] <= 1))
+        # the model predicts where a marker's mirror image is (the page shows where to look)
+        both = np.flatnonzero(vis & np.isfinite(lab.uv[0, :, 0]))
+        miss = np.linalg.norm(fit.predict(session, lab.uv[0, both]) - cap.truth.uv[v, both],
+                              axis=1)
+        print(f"{rig} {view}: predicted mirror position error median {np.median(miss):.2f} "
+              f"p90 {np.percentile(miss, 90):.2f} px; support {fit.support:.2f}")
+        assert np.median(miss) < 2.0 and 0.3 < fit.support <= 1.0
 
 
 def test_proposal_keeps_given_mirror_positions():

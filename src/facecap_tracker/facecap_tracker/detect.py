@@ -17,7 +17,7 @@ Beyond the paper (section 3.2, step 1: the user designates each marker h_i(0) in
   epipolar pencil; for mirrors beside the head e is far to the side, which is why vertical
   order is nearly preserved and horizontal order reversed). e is found by RANSAC over pairs of
   same-coloured front markers and mirror dots; k varies smoothly over the face (it follows the
-  depth) and is fitted as a quadratic in the front position; each marker then takes the mirror
+  depth) and is fitted as a cubic in the front position; each marker then takes the mirror
   dot of its colour nearest its predicted position (perpendicular distance to its epipolar line
   and along-line distance to the fitted k), again by a gated global assignment.
 
@@ -63,7 +63,7 @@ K_RANGE = (0.3, 1.6)
 #: probability < 1e-10.
 RANSAC_HYPOTHESES = 3000
 RANSAC_SEED = 0x6d6972               # deterministic ("mir")
-#: Smallest along-line scale (px) of the k-model's prediction: the quadratic cannot follow the
+#: Smallest along-line scale (px) of the k-model's prediction: the cubic cannot follow the
 #: nose's and lips' relief better than a few pixels.
 ALONG_SIGMA_MIN_PX = 2.5
 #: Normalised cost (sigma units, perpendicular and along-line combined) beyond which a mirror dot
@@ -81,8 +81,8 @@ LINE_ONLY_CONFIDENCE = 0.5
 #: (measured: 0.1 loses 3 of 24 markers of the profile90 mirror_left view and saves 1 wrong
 #: proposal of 52 on bags/sample.mcap).
 PROPOSAL_MIN_SCORE = 0.0
-#: Fewest consistent pairs for a proposal at all (a quadratic k-model has 6 coefficients).
-MIN_PAIRS = 8
+#: Fewest consistent pairs for a proposal at all (the cubic k-model has 10 coefficients).
+MIN_PAIRS = 12
 
 
 @dataclass(frozen=True)
@@ -238,15 +238,34 @@ def label_dots(dots: Dots, session: Session, positions: np.ndarray | None = None
 # -------------------------------------------------------------------------------- proposals
 @dataclass(frozen=True)
 class MirrorFit:
-    """The epipolar model of one mirror view: epipole (3,) homogeneous (undistorted pixels),
-    k-model coefficients (6,), along-line sigma (px), pairs used and the share of front markers
-    consistent with the epipole (a quality figure)."""
+    """The epipolar model of one mirror view (undistorted pixels).
+
+    epipole (3,) homogeneous; the k-model k(p) = [1, x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3] . k_coef with
+    (x, y) = (p - k_centre) / k_scale; along_sigma_px its along-line scale; pairs: the
+    correspondences it was fitted to; support: share of the front markers with a same-coloured
+    mirror dot on their epipolar line (a quality figure: ~0.6-0.7 on the rig's clean frame, the
+    share of markers a mirror sees)."""
 
     epipole: np.ndarray
     k_coef: np.ndarray
+    k_centre: np.ndarray
+    k_scale: float
     along_sigma_px: float
     pairs: int
     support: float
+
+    def predict(self, session: Session, front_uv: np.ndarray) -> np.ndarray:
+        """Predicted raw mirror positions (M, 2) of markers at raw front positions (M, 2):
+        m = e + k(p) (p - e), distortion removed and re-applied (e.g. to show where to look
+        for a marker's mirror image)."""
+        p = _undistort(session, front_uv)
+        k = _k_design(p, self.k_centre, self.k_scale) @ self.k_coef
+        e = self.epipole
+        if abs(e[2]) > 1e-12:
+            m = e[:2] / e[2] + k[:, None] * (p - e[:2] / e[2])
+        else:                                       # epipole at infinity: parallel lines
+            m = p + (k[:, None] - 1.0) * e[:2]
+        return _distort(session, m)
 
 
 def _undistort(session: Session, uv: np.ndarray) -> np.ndarray:
@@ -256,6 +275,18 @@ def _undistort(session: Session, uv: np.ndarray) -> np.ndarray:
     if not len(uv) or not np.any(cam.D):
         return uv.copy()
     return cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.D, P=cam.K).reshape(-1, 2)
+
+
+def _distort(session: Session, uv: np.ndarray) -> np.ndarray:
+    """Raw pixel positions (M, 2) of undistorted ones (M, 2): the inverse of :func:`_undistort`."""
+    cam = session.camera
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    if not len(uv) or not np.any(cam.D):
+        return uv.copy()
+    xy = (uv - cam.K[:2, 2]) / np.diag(cam.K)[:2]
+    pts = np.hstack([xy, np.ones((len(xy), 1))])
+    out, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, cam.D)
+    return out.reshape(-1, 2)
 
 
 def _h(uv: np.ndarray) -> np.ndarray:
@@ -282,9 +313,10 @@ def _line_geometry(e: np.ndarray, p: np.ndarray, m: np.ndarray):
 
 
 def _k_design(p: np.ndarray, centre: np.ndarray, scale: float) -> np.ndarray:
-    """(M, 6) quadratic design matrix of front positions p (M, 2)."""
+    """(M, 10) cubic design matrix of front positions p (M, 2)."""
     x, y = ((p - centre) / scale).T
-    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], 1)
+    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y,
+                     x ** 3, x * x * y, x * y * y, y ** 3], 1)
 
 
 def _ransac_epipole(p: np.ndarray, pcol: np.ndarray, m: np.ndarray, mcol: np.ndarray,
@@ -335,10 +367,11 @@ def _refine_epipole(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
-def fit_mirror(p: np.ndarray, m: np.ndarray, epipole: np.ndarray | None = None):
-    """Fit a :class:`MirrorFit` to corresponding undistorted front points p (K, 2) and mirror
-    points m (K, 2): the epipole (unless given), then the quadratic k-model (robust)."""
-    e = _refine_epipole(p, m) if epipole is None else epipole
+def fit_mirror(p: np.ndarray, m: np.ndarray):
+    """Fit the epipolar model to corresponding undistorted front points p (K, 2) and mirror
+    points m (K, 2): the least-squares epipole, then the cubic k-model (robust, soft-L1).
+    Returns (epipole (3,), (k_coef (10,), k_centre (2,), k_scale), along_sigma_px)."""
+    e = _refine_epipole(p, m)
     _, k, r = _line_geometry(e, p, m)
     centre, scale = p.mean(axis=0), max(float(np.ptp(p, axis=0).max()), 1.0)
     A = _k_design(p, centre, scale)
@@ -386,9 +419,9 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         known = out.dot[v, fi] >= 0                                 # labelled in both views
         usable = vd.score >= min_score                              # not a silhouette fragment
         if known.sum() >= MIN_PAIRS:
-            e, support = _refine_epipole(p[known], m[out.dot[v, fi[known]]]), 1.0
+            e = _refine_epipole(p[known], m[out.dot[v, fi[known]]])
         else:
-            e, support = _ransac_epipole(p, pcol, m[usable], vd.colour[usable], rng)
+            e, _ = _ransac_epipole(p, pcol, m[usable], vd.colour[usable], rng)
         if e is None:
             fits[view] = None
             continue
@@ -404,7 +437,6 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         target = ~known                                             # markers to propose
         free = np.ones(len(vd), bool)
         free[out.dot[v, fi[known]]] = False
-        fit = None
         for _ in range(REFINE_ITERATIONS):
             e, (coef, centre, scale), sigma = fit_mirror(p[rows], m[cols])
             perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
@@ -419,8 +451,8 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
             c[known] = _FORBIDDEN
             c[known, out.dot[v, fi[known]]] = 0.0
             rows, cols = _assign(c, PROPOSAL_GATE)
-            fit = MirrorFit(e, coef, sigma, len(rows), support)
-        fits[view] = fit
+        support = float(np.mean(np.where(allowed, perp, np.inf).min(axis=1) < EPIPOLAR_TOL_PX))
+        fits[view] = MirrorFit(e, coef, centre, scale, sigma, len(rows), support)
         new = target[rows] & free[cols]
         ti, tj = rows[new], cols[new]
         idx = fi[ti]

@@ -11,18 +11,24 @@ the skin, the wall or the mirror around it)::
 
     p = x c + (1 - a) b          a: coverage of the pixel by the dot, s = x / a: its shading
 
-Solving this 2x2 least-squares problem per pixel and per palette colour (vectorised over both)
-gives the coverage ``a``, the shading ``s`` and the residual of the fit. A pixel belongs to colour
-``c`` when the fit explains it (small residual relative to ``|p - b|``), the coverage is
-plausible (0 < a <= 1) and the shading is that of a lit or mirrored dot. Artefacts this rejects
-by construction: a specular highlight is white, i.e. brighter than the skin in every channel,
-which no positive mix of a saturated colour and the skin explains (a < 0 or a big residual);
-silhouette edges and shading gradients mix two surfaces, not a marker colour; sensor noise and
-JPEG ringing stay below the contrast floor. Dots are the connected components of each colour's
-pixels, kept when their area and extent fit a dot, and centred at the coverage-weighted centroid
-over the component and its one-pixel rim: the coverage is linear in the covered area of a pixel,
-so this centroid is the centroid of the dot's image to sub-pixel accuracy (an anti-aliased edge
-pixel half covered weighs a half).
+Solving this 2x2 least-squares problem per pixel and per palette colour (vectorised over both,
+and only over the pixels that differ from their surround at all) gives the coverage ``a``, the
+shading ``s`` and the residual of the fit. A pixel belongs to colour ``c`` when the fit explains
+it (small residual relative to ``|p - b|``), the coverage is plausible (about 0.3 to 1) and the
+shading is that of a lit or mirrored dot. Artefacts this rejects by construction: a specular
+highlight is white, i.e. brighter than the skin in every channel, which no positive mix of a
+saturated colour and the skin explains (a < 0 or a big residual); shading gradients mix two
+shades of one surface, not a marker colour; sensor noise stays below the contrast floor. Dots
+are the connected components of each colour's pixels, kept when their area and extent fit a
+dot, and centred at the coverage-weighted centroid over the component and its one-pixel rim:
+the coverage is linear in the covered area of a pixel, so this centroid is the centroid of the
+dot's image to sub-pixel accuracy (an anti-aliased edge pixel half covered weighs a half).
+
+What the model does not reject by itself, silhouettes (JPEG colour fringes along them, thin
+structures where the median picks the other surface), it scores low: a dot is a closed blob,
+whose image gradients cancel over a window holding it, while a fragment of an edge carries the
+edge's net gradient (:func:`_closure`). The dot size is measured rather than assumed: a first
+pass with a size prior from the focal length, a second with the median size of its good blobs.
 
 Coordinates are raw image pixels, pixel centres at integers (OpenCV's convention).
 """
