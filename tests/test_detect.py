@@ -56,8 +56,8 @@ RIGS = sorted(RIG_PRESETS)
 class Capture:
     """Frame 0 of a rig, its truth and the session a user would write for it."""
 
-    def __init__(self, rig: str, artefacts: bool):
-        cfg = SimConfig(frames=1, rig=RIG_PRESETS[rig])
+    def __init__(self, rig: str, artefacts: bool, distortion: bool = False):
+        cfg = SimConfig(frames=1, rig=RIG_PRESETS[rig], distortion=distortion)
         if not artefacts:
             cfg = replace(cfg, artefacts=cfg.artefacts.clean())
         self.sim = Simulator(cfg)
@@ -75,10 +75,10 @@ class Capture:
 _CACHE: dict = {}
 
 
-def capture(rig: str, artefacts: bool) -> Capture:
-    key = (rig, artefacts)
+def capture(rig: str, artefacts: bool, distortion: bool = False) -> Capture:
+    key = (rig, artefacts, distortion)
     if key not in _CACHE:
-        _CACHE[key] = Capture(rig, artefacts)
+        _CACHE[key] = Capture(rig, artefacts, distortion)
     return _CACHE[key]
 
 
@@ -254,9 +254,12 @@ def front_only(cap: Capture):
     return parse_session(data)
 
 
-@pytest.mark.parametrize("rig", RIGS)
-def test_proposal_recovers_mirror_labels(rig):
-    cap = capture(rig, artefacts=False)
+@pytest.mark.parametrize("rig, distortion", [(r, False) for r in RIGS] + [(RIGS[-1], True)],
+                         ids=RIGS + [f"{RIGS[-1]}-distortion"])
+def test_proposal_recovers_mirror_labels(rig, distortion):
+    """The mirror epipolar geometry holds in undistorted pixels: with the rig's plumb_bob lens
+    distortion the proposals are as good (positions are undistorted first)."""
+    cap = capture(rig, artefacts=False, distortion=distortion)
     session = front_only(cap)
     lab, fits = propose_mirrors(cap.dots, session, label_dots(cap.dots, session))
     for v, view in enumerate(VIEWS[1:], 1):
