@@ -180,6 +180,7 @@ N_NECK_ROWS = 6                 # rows of the neck below the jaw
 _LAT_TOP, _LAT_BOTTOM = np.radians(-86.0), np.radians(70.0)
 _GRID_DENSITY = 0.28            # column spacing at the front relative to the mean (denser face)
 _ROW_DENSITY = 0.45
+NECK_RADIUS_MM = (47.0, 45.0)   # the neck: a vertical elliptic cylinder below the jaw (x, z)
 NECK_BOTTOM_MM = 178.0          # y of the neck's open bottom rim (model frame)
 
 # Facial features: Gaussian bumps along the ray (mm): (x, y, sigma_x, sigma_y, height, mirror).
@@ -405,10 +406,9 @@ def build_generic_model() -> FaceModel:
     for k in range(1, N_NECK_ROWS + 1):
         a = k / N_NECK_ROWS
         y = rim[:, 1] + a * (NECK_BOTTOM_MM - rim[:, 1])
-        half = np.sqrt(np.clip(1 - ((y - neck_c[1]) / neck_s[1]) ** 2, 0.3, 1))
-        ring = np.stack([neck_c[0] + neck_s[0] * half * np.sin(phi), y,
-                         neck_c[2] - neck_s[2] * half * np.cos(phi)], 1)
-        blend = _smoothstep(a * 1.6)
+        ring = np.stack([neck_c[0] + NECK_RADIUS_MM[0] * np.sin(phi), y,
+                         neck_c[2] - NECK_RADIUS_MM[1] * np.cos(phi)], 1)
+        blend = _smoothstep(a * 2.0)
         neck_rows.append((1 - blend) * rim * (1, 0, 1) + blend * ring * (1, 0, 1)
                          + np.outer(y, (0, 1, 0)))
     grid = np.concatenate([grid, np.array(neck_rows)], axis=0)

@@ -63,3 +63,94 @@ def render_model(model, vertices_m: np.ndarray | None = None, **kw) -> np.ndarra
     """Render a :class:`~.face_model.FaceModel` (optionally with deformed vertices (V, 3))."""
     V = model.vertices if vertices_m is None else vertices_m
     return render_mesh(V, model.triangles, model.colours, **kw)
+
+
+# ------------------------------------------------------------------ pictures of the rig's faces
+def rig_pictures(out_dir, ground_truth=None, size=(420, 520)) -> dict:
+    """Render the generic model driven by the synthetic rig's ground-truth facial motion
+    (``facial_displacement_mm``, ``neutral_head_mm`` and ``facial_weights`` of a
+    ``ground_truth.npz``; default: the default rig's 150 frames): the neutral face, the frame of
+    widest jaw opening ('a'), of most lip rounding ('u'), and a blink. Writes PNGs into
+    ``out_dir``; returns {name: (frame, path)}."""
+    from pathlib import Path
+
+    from facecap_common.session import FACE_REGIONS, AnimationConfig
+    from facecap_common.stages import FacialMotion
+
+    from .animator import Animator
+    from .attach import attach_markers
+    from .face_model import generic_model
+
+    if ground_truth is None:
+        from facecap_sim.capture import Simulator
+        from facecap_sim.config import SimConfig
+
+        sim = Simulator(SimConfig())
+        F = sim.cfg.frames
+        gt = {"facial_weights": np.array([sim.motion.weights(i / sim.fps) for i in range(F)]),
+              "facial_displacement_mm": np.array([sim.motion.displacement(i / sim.fps)
+                                                  for i in range(F)]),
+              "neutral_head_mm": sim.rig.head.neutral, "marker_names": sim.rig.head.names,
+              "marker_regions": sim.rig.head.regions,
+              "stamps_ns": np.array([sim.stamp_ns(i) for i in range(F)])}
+    else:
+        with np.load(ground_truth) as z:
+            gt = {k: z[k] for k in z.files}
+    n = len(gt["neutral_head_mm"])
+    regions = [str(r) for r in gt["marker_regions"][:n]]
+    names = [str(r) for r in gt["marker_names"][:n]]
+    neutral = gt["neutral_head_mm"] / 1000.0
+    model = generic_model()
+    att = attach_markers(model, neutral, regions, names)
+    an = Animator(model, att, AnimationConfig(blink_period_s=0.0))
+    w = gt["facial_weights"]
+    frames = {"neutral": 0, "jaw_open_a": int(np.argmax(w[:, 0])),
+              "lip_round_u": int(np.argmax(w[:, 1]))}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for name, f in frames.items():
+        xyz = neutral + gt["facial_displacement_mm"][f] / 1000.0
+        mesh = an.update(FacialMotion(f, int(gt["stamps_ns"][f]), xyz, neutral))
+        path = out / f"face_{name}.png"
+        cv2.imwrite(str(path), np.hstack([render_model(model, mesh.vertices_m, size=size),
+                                          render_model(model, mesh.vertices_m, size=size,
+                                                       yaw_deg=35.0)]))
+        written[name] = (f, path)
+    ctrl = an.control_displacements(FacialMotion(0, int(gt["stamps_ns"][0]) + 1, neutral,
+                                                 neutral))
+    path = out / "face_blink.png"
+    cv2.imwrite(str(path), np.hstack([render_model(model, an.deform(ctrl, c), size=size)
+                                      for c in (0.0, 0.5, 1.0)]))
+    written["blink"] = (0, path)
+    col = np.array([_REGION_RGB[FACE_REGIONS[r]] for r in model.region])
+    path = out / "face_regions.png"
+    cv2.imwrite(str(path), np.hstack([render_mesh(model.vertices, model.triangles, col,
+                                                  size=size, yaw_deg=y) for y in (0.0, 35.0)]))
+    written["regions"] = (0, path)
+    return written
+
+
+_REGION_RGB = {"jaw": (0.55, 0.55, 0.85), "lower_mouth": (0.95, 0.75, 0.35),
+               "lower_lip": (0.85, 0.25, 0.25), "upper_lip": (0.95, 0.45, 0.55),
+               "upper_mouth": (0.60, 0.85, 0.45), "left_cheek": (0.45, 0.75, 0.90),
+               "right_cheek": (0.30, 0.60, 0.80), "nose": (0.90, 0.90, 0.40),
+               "left_eye": (0.70, 0.50, 0.90), "right_eye": (0.55, 0.40, 0.80),
+               "forehead": (0.80, 0.80, 0.80)}
+
+
+def main(argv=None) -> int:
+    """``python -m facecap_animator.render --out docs``: the pictures of docs/animation.md."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=rig_pictures.__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="docs", help="folder for the PNGs")
+    ap.add_argument("--ground-truth", help="a rig's ground_truth.npz (default: the default rig)")
+    args = ap.parse_args(argv)
+    for name, (frame, path) in rig_pictures(args.out, args.ground_truth).items():
+        print(f"{path}: {name} (frame {frame})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
