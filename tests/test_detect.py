@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,6 +52,7 @@ PROPOSAL_MAX_WRONG_SHARE = 0.05
 SCORE_SPLIT = 0.3
 
 RIGS = sorted(RIG_PRESETS)
+REPO = Path(__file__).resolve().parents[1]
 
 
 class Capture:
@@ -289,6 +291,17 @@ def test_proposal_recovers_mirror_labels(rig, distortion):
         assert np.median(miss) < 2.0 and 0.3 < fit.support <= 1.0
 
 
+@pytest.mark.parametrize("rig", RIGS)
+@pytest.mark.parametrize("artefacts", [False, True], ids=["clean", "artefacts"])
+def test_no_proposal_for_markers_the_mirror_does_not_see(rig, artefacts):
+    """A complete session (every visible marker placed): the markers left without a mirror
+    position are the ones the mirror does not see, and none gets a proposal (leftover dots are
+    fragments, or lie near a click that accounts for them)."""
+    cap = capture(rig, artefacts)
+    lab, _ = propose_mirrors(cap.dots, cap.session, label_dots(cap.dots, cap.session))
+    assert not np.any(lab.proposed & (lab.dot >= 0))
+
+
 def test_proposal_keeps_given_mirror_positions():
     """In the default mode a marker already placed in a mirror keeps its snapped dot; 'replace'
     re-proposes it and agrees with the snap."""
@@ -360,6 +373,22 @@ def test_verb_errors_are_one_line(rig_folder, tmp_path, capsys, extra, needle):
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.yaml").exists()
+
+
+def test_verb_on_the_sample_bag(tmp_path, capsys):
+    """An .mcap bag is a source too (bags/sample.mcap with its session, frames JPEG-compressed
+    twice): the written session loads and the snapped front positions stay near the clicks."""
+    bag = REPO / "bags" / "sample.mcap"
+    session = REPO / "bags" / "sample.session.yaml"
+    out = tmp_path / "sample.detected.yaml"
+    assert facecap(["detect", str(bag), "--session", str(session), "--out", str(out),
+                    "--propose", "off"]) == 0
+    assert "mirror_right:" in capsys.readouterr().out
+    given, written = load_session(session), load_session(out)
+    a, b = given.initial_positions(), written.initial_positions()
+    np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))   # nothing lost or invented
+    moved = np.linalg.norm(a - b, axis=2)[np.isfinite(a[..., 0])]
+    assert np.max(moved) <= LABEL_GATE_PX and np.median(moved) < 1.5
 
 
 def test_verb_bad_inputs(rig_folder, tmp_path, capsys):

@@ -437,6 +437,12 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         target = ~known                                             # markers to propose
         free = np.ones(len(vd), bool)
         free[out.dot[v, fi[known]]] = False
+        # a dot near a position the user gave in this view is accounted for by that click (its
+        # marker's dot, or a JPEG colour fragment of it): never proposed for another marker
+        clicks = out.given[v][np.isfinite(out.given[v, :, 0])]
+        if len(clicks):
+            free &= np.linalg.norm(vd.uv[:, None] - clicks[None], axis=2).min(axis=1) \
+                > LABEL_GATE_PX
         for _ in range(REFINE_ITERATIONS):
             e, (coef, centre, scale), sigma = fit_mirror(p[rows], m[cols])
             perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
