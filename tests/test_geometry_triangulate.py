@@ -4,7 +4,7 @@ import pytest
 
 from facecap_geometry.projection import (planes_from_truth, project_pixels, project_views,
                                          undistort_normalised, view_transforms)
-from facecap_geometry.triangulate import _residual_jacobian, triangulate
+from facecap_geometry.triangulate import _project_jacobian, triangulate
 
 from geometry_support import observations, rms_mm, simulator
 
@@ -71,12 +71,24 @@ def test_jacobian_matches_finite_differences(rig):
     _, X = observations(sim, [0])
     A, b = view_transforms(planes)
     Xp = X[0][:5]
-    x = project_views(Xp, A, b) + 0.001
-    _, J = _residual_jacobian(Xp, x, A, b)
+    proj, J, _ = _project_jacobian(Xp, A, b)
+    assert np.allclose(proj, project_views(Xp, A, b).transpose(1, 0, 2))
     h = 1e-7
     for k in range(3):
         dX = np.zeros(3)
         dX[k] = h
-        r1, _ = _residual_jacobian(Xp + dX, x, A, b, jacobian=False)
-        r0, _ = _residual_jacobian(Xp - dX, x, A, b, jacobian=False)
-        assert np.allclose((r1 - r0) / (2 * h), J[..., k], rtol=1e-5, atol=1e-6)
+        p1, _, _ = _project_jacobian(Xp + dX, A, b)
+        p0, _, _ = _project_jacobian(Xp - dX, A, b)
+        assert np.allclose((p1 - p0) / (2 * h), J[..., k], rtol=1e-5, atol=1e-6)
+
+
+def test_reported_residual_is_the_true_reprojection_error(rig):
+    sim, planes = rig
+    uv, _ = observations(sim, [10], sigma_px=1.0, seed=3)
+    A, b = view_transforms(planes)
+    xy = undistort_normalised(uv[0], sim.rig.camera)
+    tri = triangulate(xy, A, b, 800.0)
+    ok = np.isfinite(tri.X).all(1)
+    r = project_views(tri.X[ok], A, b) - xy[:, ok]
+    e2 = np.where(tri.used[:, ok], (r * r).sum(-1), 0.0).sum(0) / tri.used[:, ok].sum(0)
+    assert np.allclose(tri.residual_px[ok], 800.0 * np.sqrt(e2), rtol=0.02, atol=0.01)

@@ -15,27 +15,34 @@ from facecap_common.stages import FacialMotion, HeadPose, Markers3D
 
 #: Arun's method needs three non-colinear points (section 4.2).
 MIN_RIGID = 3
-#: Rigid markers spread less than this (second singular value of the centred set, metres) are
-#: treated as colinear: the rotation about their line is undetermined, the last pose is held.
-MIN_RIGID_SPREAD_M = 0.005
+#: Rigid markers spread less than this across their main axis (RMS, metres) are treated as
+#: colinear: the rotation about their line is undetermined, the last pose is held. (Four ear
+#: markers spread ~12 mm.)
+MIN_RIGID_SPREAD_M = 0.002
 #: Residual floor (px) of the optional 1 / residual^2 weights: ground-truth input has residual 0.
 WEIGHT_FLOOR_PX = 0.1
 
 
-def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None
-         ) -> tuple[np.ndarray, np.ndarray]:
+def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None, *,
+         spread: bool = False):
     """Least-squares rigid motion ``Q ~ R P + t`` of (M, 3) point sets (Arun, Huang and Blostein
     1987), optional (M,) weights. R is always a proper rotation: when the SVD gives a reflection
     (det = -1: noisy or nearly planar points) the singular vector of the smallest singular value
-    is flipped (Umeyama's correction)."""
+    is flipped (Umeyama's correction). With ``spread``, also the square root of the second
+    singular value of the (weighted, normalised) cross-covariance: the RMS extent of the point
+    set across its main axis (0 for colinear points), metres."""
     P, Q = np.asarray(P, float), np.asarray(Q, float)
     w = np.ones(len(P)) if weights is None else np.asarray(weights, float)
     w = w / w.sum()
     pc, qc = w @ P, w @ Q
     H = ((P - pc) * w[:, None]).T @ (Q - qc)
-    U, _, Vt = np.linalg.svd(H)
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ S @ U.T
+    U, sv, Vt = np.linalg.svd(H)
+    V = Vt.T
+    if _det3(V @ U.T) < 0:          # a reflection: flip the least significant direction
+        V[:, 2] = -V[:, 2]
+    R = V @ U.T
+    if spread:
+        return R, qc - R @ pc, float(np.sqrt(max(sv[1], 0.0)))
     return R, qc - R @ pc
 
 
@@ -60,6 +67,7 @@ class HeadMotion:
         self.neutral: np.ndarray | None = None         # (N, 3) head frame
         self.origin: np.ndarray | None = None          # (3,) camera frame, neutral centroid
         self.last: tuple[np.ndarray, np.ndarray] | None = None
+        self._complete = False                         # every neutral position known
 
     @property
     def referenced(self) -> bool:
@@ -86,31 +94,43 @@ class HeadMotion:
             return None
         X = m.xyz_m[self.rigid]
         ok = np.isfinite(X).all(1) & np.isfinite(self.rigid_head).all(1)
-        held = ok.sum() < MIN_RIGID or _spread(X[ok]) < MIN_RIGID_SPREAD_M
+        held = ok.sum() < MIN_RIGID
         if not held:
             weights = None
             if self.weighted:
                 weights = 1.0 / np.maximum(np.nan_to_num(m.residual_px[self.rigid][ok]),
                                            WEIGHT_FLOOR_PX) ** 2
-            R, t = arun(self.rigid_head[ok], X[ok], weights)
-            self.last = (R, t)
+            R, t, spread = arun(self.rigid_head[ok], X[ok], weights, spread=True)
+            held = spread < MIN_RIGID_SPREAD_M
+            if not held:
+                self.last = (R, t)
         if self.last is None:
             R, t = np.full((3, 3), np.nan), np.full(3, np.nan)
         else:
             R, t = self.last
         head_xyz = (m.xyz_m - t) @ R          # R^-1 (v - t) for each row
-        if not held:
+        if not held and not self._complete:  # markers hidden in the neutral frame join now
             new_rigid = np.isfinite(X).all(1) & ~np.isfinite(self.rigid_head).all(1)
             self.rigid_head[new_rigid] = head_xyz[self.rigid][new_rigid]
             new = np.isfinite(head_xyz).all(1) & ~np.isfinite(self.neutral).all(1)
             self.neutral[new] = head_xyz[new]
+            self._complete = bool(np.isfinite(self.neutral).all())
         pose = HeadPose(m.frame, m.stamp_ns, R, t, held=bool(held), n_rigid=int(ok.sum()))
-        return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, self.neutral.copy())
+        neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
+        return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
+
+
+def _det3(M: np.ndarray) -> float:
+    """Determinant of a 3x3 matrix (cheaper than np.linalg.det for one small matrix)."""
+    return float(M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+                 - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+                 + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
 
 
 def _spread(X: np.ndarray) -> float:
-    """Second singular value of the centred points (0 for colinear ones), metres."""
+    """RMS extent (metres) of points (M, 3) across their main axis (0 for colinear ones): the
+    measure of :func:`arun`'s ``spread``."""
     if len(X) < 2:
         return 0.0
     s = np.linalg.svd(X - X.mean(0), compute_uv=False)
-    return float(s[1]) if len(s) > 1 else 0.0
+    return float(s[1] / np.sqrt(len(X))) if len(s) > 1 else 0.0

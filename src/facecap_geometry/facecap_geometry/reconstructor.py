@@ -77,6 +77,7 @@ class Reconstructor:
                        for r in session.rulers]
         self.head = HeadMotion(session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
                                self.cfg.rigid_weights)
+        self._view_mask = np.array([v in session.views for v in VIEWS])[:, None]   # (V, 1)
         self.planes: tuple | None = None          # MirrorPlane per mirror view (None: absent)
         self.mirrors: tuple = ()                  # stages.Mirror of the planes in use
         self.report: PlaneReport | None = None
@@ -181,9 +182,9 @@ class Reconstructor:
     # -- per frame ---------------------------------------------------------------------------
     def _reconstruct_3d(self, m: Markers2D) -> Reconstruction:
         xy = undistort_normalised(self._measured_uv(m), self.camera)
-        seen = np.isfinite(xy).all(-1) & np.isfinite(self._A).all((1, 2))[:, None]
-        n_views = seen.sum(0)
         if self.cfg.method == "linear":
+            seen = np.isfinite(xy).all(-1) & np.isfinite(self._A).all((1, 2))[:, None]
+            n_views = seen.sum(0)
             X = linear_frame(self.planes, xy)
             ok = np.isfinite(X).all(1)
             used = seen & ok[None]
@@ -196,14 +197,16 @@ class Reconstructor:
             views_used = bits.astype(np.uint8)
         else:
             tri = triangulate(xy, self._A, self._b, self._focal())
-            X, residual, views_used = tri.X, tri.residual_px, tri.views_used
-        rejected = np.isfinite(residual) & (residual > self.cfg.max_residual_px)
-        X = np.where(rejected[:, None], np.nan, X)
-        residual = np.where(np.isfinite(X).all(1), residual, np.nan)
-        views_used = np.where(np.isfinite(X).all(1), views_used, 0).astype(np.uint8)
+            X, residual, views_used, n_views = tri.X, tri.residual_px, tri.views_used, \
+                tri.n_views
+        rejected = residual > self.cfg.max_residual_px        # NaN compares False
+        if rejected.any():
+            X = np.where(rejected[:, None], np.nan, X)
+            residual = np.where(rejected, np.nan, residual)
+            views_used = np.where(rejected, 0, views_used).astype(np.uint8)
         m3 = Markers3D(m.frame, m.stamp_ns, X, residual, views_used)
-        return Reconstruction(m3, None, None, self.mirrors, rejected,
-                              (n_views > 0) & (n_views < MIN_VIEWS), pending=True)
+        return Reconstruction(m3, None, None, self.mirrors, rejected, n_views == 1,
+                              pending=True)
 
     def _head_stage(self, r: Reconstruction) -> list[Reconstruction]:
         """Head pose and facial motion of r, and of frames kept for the neutral frame."""
@@ -240,8 +243,7 @@ class Reconstructor:
 
     def _measured_uv(self, m: Markers2D) -> np.ndarray:
         """(V, N, 2) raw pixels of MEASURED positions in views the session has, NaN elsewhere."""
-        keep = (m.status == MarkerStatus.MEASURED)
-        keep &= np.array([v in self.session.views for v in VIEWS])[:, None]
+        keep = (m.status == MarkerStatus.MEASURED) & self._view_mask
         return np.where(keep[..., None], m.uv, np.nan)
 
     def _focal(self) -> float:

@@ -24,11 +24,13 @@ MIN_VIEWS = 2
 @dataclass(frozen=True)
 class Triangulation:
     """X (N, 3) (NaN where fewer than MIN_VIEWS views); residual_px (N,) RMS reprojection error
-    over the views used; used (V, N) bool, the views that contributed."""
+    over the views used; used (V, N) bool, the views that contributed; n_views (N,) how many
+    views saw each marker (1: a single view, no point)."""
 
     X: np.ndarray
     residual_px: np.ndarray
     used: np.ndarray
+    n_views: np.ndarray
 
     @property
     def views_used(self) -> np.ndarray:
@@ -41,62 +43,57 @@ def triangulate(xy: np.ndarray, A: np.ndarray, b: np.ndarray, focal_px: float,
                 steps: int = GAUSS_NEWTON_STEPS) -> Triangulation:
     """Triangulate every marker of xy (V, N, 2) normalised undistorted coordinates (NaN where a
     view does not see it) in the views A (V, 3, 3), b (V, 3) (NaN for a view without a plane).
-    ``focal_px`` converts the normalised residual to pixels."""
+    ``focal_px`` converts the normalised residual to pixels. Works marker-major (M, V, ...)
+    so that each marker's normal equations are one batched matrix product."""
     xy = np.asarray(xy, float)
     V, N, _ = xy.shape
-    seen = np.isfinite(xy).all(-1) & np.isfinite(A).all((1, 2))[:, None]       # (V, N)
-    w = seen.astype(float)[..., None]                                          # (V, N, 1)
-    x = np.where(seen[..., None], xy, 0.0)
-    A0 = np.nan_to_num(A)
-    b0 = np.nan_to_num(b)
-    # DLT: x (a3 . X + b3) = a1 . X + b1  ->  (x a3 - a1) . X = b1 - x b3   (and the same for y)
-    a12 = A0[:, None, :2, :]                                                   # (V, 1, 2, 3)
-    a3 = A0[:, None, 2, :]                                                     # (V, 1, 3)
-    rows = x[..., None] * a3[:, :, None, :] - a12                              # (V, N, 2, 3)
-    rhs = b0[:, None, :2] - x * b0[:, None, 2:3]                               # (V, N, 2)
-    M, y = _normal_equations(rows * w[..., None], rhs * w)
-    n_views = seen.sum(0)
+    view_ok = np.isfinite(A).all((1, 2)) & np.isfinite(b).all(1)
+    A0 = np.where(view_ok[:, None, None], A, 0.0)
+    b0 = np.where(view_ok[:, None], b, 0.0)
+    x = xy.transpose(1, 0, 2)                                                  # (N, V, 2)
+    seen = np.isfinite(x).all(-1) & view_ok                                    # (N, V)
+    n_views = seen.sum(1)
     ok = n_views >= MIN_VIEWS
     X = np.full((N, 3), np.nan)
-    if ok.any():
-        X[ok] = np.linalg.solve(M[ok], y[ok][..., None])[..., 0]
-        Xo, xo, wo, so = X[ok], x[:, ok], w[:, ok], seen[:, ok]
-        for _ in range(steps):
-            r, J = _residual_jacobian(Xo, xo, A0, b0)
-            JtJ, Jtr = _normal_equations(J * wo[..., None], r * wo)
-            Xo = Xo - np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
-        r, _ = _residual_jacobian(Xo, xo, A0, b0, jacobian=False)
-        X[ok] = Xo
-        rms = np.sqrt((r * r * wo).sum((0, 2)) / so.sum(0))
     residual = np.full(N, np.nan)
-    if ok.any():
-        residual[ok] = focal_px * rms
-    return Triangulation(X, residual, seen & ok[None])
+    M = int(ok.sum())
+    if M:
+        w = seen[ok][..., None].astype(float)                                  # (M, V, 1)
+        xo = np.where(w > 0, x[ok], 0.0)                                       # (M, V, 2)
+        # DLT: x (a3 . X + b3) = a12 . X + b12  ->  (x a3 - a12) . X = b12 - x b3
+        rows = (xo[..., None] * A0[:, None, 2, :] - A0[:, :2, :]) * w[..., None]
+        rhs = (b0[:, :2] - xo * b0[:, 2:3]) * w
+        Xo = _solve_normal(rows.reshape(M, 2 * V, 3), rhs.reshape(M, 2 * V))
+        r = None
+        for _ in range(steps):
+            proj, J, z = _project_jacobian(Xo, A0, b0)
+            r = ((proj - xo) * w).reshape(M, 2 * V)
+            J = (J * w[..., None]).reshape(M, 2 * V, 3)
+            dX = _solve_normal(J, r)
+            Xo = Xo - dX
+            r = r - (J @ dX[..., None])[..., 0]        # the residual after the step (linearised)
+        if r is None:
+            proj, _, _ = _project_jacobian(Xo, A0, b0)
+            r = ((proj - xo) * w).reshape(M, 2 * V)
+        X[ok] = Xo
+        residual[ok] = focal_px * np.sqrt((r * r).sum(1) / n_views[ok])
+    return Triangulation(X, residual, (seen & ok[:, None]).T, n_views)
 
 
-def _normal_equations(rows: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per marker ``sum rows^T rows`` (M, 3, 3) and ``sum rows^T rhs`` (M, 3) of rows
-    (V, M, 2, 3) and rhs (V, M, 2), as batched matrix products."""
-    V, M = rows.shape[:2]
-    R = rows.transpose(1, 0, 2, 3).reshape(M, 2 * V, 3)
+def _solve_normal(R: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Least squares of each marker's rows R (M, K, 3) and rhs (M, K): (M, 3)."""
     Rt = R.transpose(0, 2, 1)
-    return Rt @ R, (Rt @ rhs.transpose(1, 0, 2).reshape(M, 2 * V, 1))[..., 0]
+    return np.linalg.solve(Rt @ R, (Rt @ rhs[..., None]))[..., 0]
 
 
-def _residual_jacobian(X, x, A, b, jacobian: bool = True):
-    """Reprojection residual (V, M, 2) of X (M, 3) against x (V, M, 2), and its Jacobian
-    (V, M, 2, 3) with respect to X."""
-    Xv = X @ A.transpose(0, 2, 1) + b[:, None, :]                             # (V, M, 3)
+def _project_jacobian(X: np.ndarray, A: np.ndarray, b: np.ndarray):
+    """Projections (M, V, 2) of X (M, 3) in every view, their Jacobian (M, V, 2, 3) with respect
+    to X, and the depths (M, V, 1): proj = (a12 . X + b12) / z, d proj / dX = (a12 - proj a3) / z
+    with z = a3 . X + b3."""
+    Xv = X @ A.reshape(-1, 3).T                                                # (M, 3V)
+    Xv = Xv.reshape(len(X), len(A), 3) + b                                     # (M, V, 3)
     z = Xv[..., 2:3]
     z = np.where(np.abs(z) > 0, z, 1.0)
     proj = Xv[..., :2] / z
-    r = proj - x
-    if not jacobian:
-        return r, None
-    # d proj / d Xv = (1/z) [[1, 0, -px], [0, 1, -py]]; d Xv / d X = A_v
-    dproj = np.zeros(r.shape + (3,))
-    dproj[..., 0, 0] = dproj[..., 1, 1] = 1.0
-    dproj[..., :, 2] = -proj
-    dproj /= z[..., None]
-    J = dproj @ A[:, None]
-    return r, J
+    J = (A[:, :2, :] - proj[..., None] * A[:, None, 2, :]) / z[..., None]
+    return proj, J, z
