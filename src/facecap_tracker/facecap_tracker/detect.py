@@ -78,8 +78,8 @@ LINE_ONLY_CONFIDENCE = 0.5
 #: Dots scoring less are never proposed (``ViewDots.score``). 0 by default: the score's
 #: closure term also lowers real dots on a silhouette (an ear's rim, a cheek seen edge-on in a
 #: near-profile mirror), and the epipolar and k-model gates already reject most fragments
-#: (measured: 0.1 loses 3 of 24 markers of the profile90 mirror_left view and saves 1 wrong
-#: proposal of 52 on bags/sample.mcap).
+#: (measured with 0.1: 1-3 markers of a profile90 mirror view lost, for one wrong proposal of
+#: ~50 saved on bags/sample.mcap).
 PROPOSAL_MIN_SCORE = 0.0
 #: Fewest consistent pairs for a proposal at all (the cubic k-model has 10 coefficients).
 MIN_PAIRS = 12
