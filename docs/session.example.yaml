@@ -59,13 +59,33 @@ source:                       # default frame source; frame_source parameters ov
   loop: false
   start_frame: 0
 
-tracker:                      # adaptive Kalman tracking, paper section 3.2 (defaults shown)
-  search_window_px: 15        # half-size of the search window around the prediction
-  template_px: 7              # half-size of a marker's RGB template
+tracker:                      # adaptive Kalman tracking, paper section 3.2 (defaults shown;
+                              # docs/tracking.md explains each step and its measurements)
+  search_window_px: 15        # largest half-size of the search window (cap of the gate)
+  template_px: 3              # half-size of a marker's RGB template (7x7: the dot and skin)
   sigma_base_px: 0.5          # sigma_base: base measurement standard deviation
   alpha: 4.0                  # weight of the correlation cost: sigma^2 = sigma_base^2 + alpha*Cost
-  velocity_sigma_px: 2.0      # sigma_v: process noise of the velocity per frame
-  lost_cost: 0.6              # cost above which a measurement is treated as an occlusion
+  velocity_sigma_px: 2.0      # sigma_v: change of the velocity over one frame (px/frame, 1 sigma)
+  lost_cost: 0.6              # cost (0 perfect, 1 unrelated, 2 inverted) above which a
+                              # measurement is treated as an occlusion
+  gate_sigmas: 3.0            # search window half-size in predicted position sigmas
+  min_search_px: 2            # smallest half-size of the search window
+  predicted_frames: 10        # frames a rejected marker is predicted before it is lost
+  neighbours: 6               # nearest markers of the view a predicted marker moves with
+  reacquire_px: 4.0           # search window cap of a predicted or lost marker
+  reacquire_cost: 0.4         # cost below which a predicted or lost marker is re-acquired
+  min_separation_px: 1.5      # two markers of a view never measure the same dot
+  centroid_px: 2              # half-size of the centroid window (subpixel="centroid")
+  snap_px: 4                  # the initial clicks are snapped to a dot within this radius
+  adapt_cost: 0.3             # templates adapt only after matches better than this ...
+  template_rate: 0.05         # ... by this fraction toward the current patch ...
+  template_anchor: 0.01       # ... and this fraction back toward the initial template
+  colour_weight: 0.5          # cost added to a candidate whose centre lacks the dot's colour
+  distance_weight: 0.5        # motion prior: cost added at the gate's rim (0 at the prediction)
+  ambiguity_margin: 0.1       # a runner-up dot scoring within this of the best: not measured
+  max_deviation_px: 4.0       # a step may differ from its measured neighbours' mean by this
+  interlace: 0                # 0 progressive; 1 interlaced, per frame (measurement moved back
+                              # a quarter frame); 2 interlaced, the two fields tracked apart
 
 reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   plane_frames: 30            # frames at the start used to estimate the mirror planes

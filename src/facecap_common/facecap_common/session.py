@@ -60,6 +60,14 @@ class TrackerConfig:
     adapt_cost: float = 0.3         #: templates adapt only after matches better than this
     template_rate: float = 0.05     #: fraction of the current patch blended into the template
     template_anchor: float = 0.01   #: fraction of the initial template blended back each time
+    colour_weight: float = 0.5      #: weight of the colour prior added to the cost: a candidate
+    #:                                 whose centre lacks the dot's colour costs up to this more
+    distance_weight: float = 0.5    #: motion prior: a candidate on the gate's rim scores this
+    #:                                 much worse than one at the prediction
+    ambiguity_margin: float = 0.1   #: a match whose runner-up (another dot in the window)
+    #:                                 scores within this of it is ambiguous: not measured
+    max_deviation_px: float = 4.0   #: a measured step may differ from the mean step of the
+    #:                                 marker's measured neighbours by at most this
     interlace: int = 0              #: 0 progressive; 1 interlaced, tracked per frame; 2
     #:                                 interlaced, the two fields tracked separately
 

@@ -1,0 +1,138 @@
+"""Sub-pixel refinement of the best integer match (beyond the paper, section 3.2 step 3).
+
+Three estimators, all vectorised over markers; docs/tracking.md compares them on synthetic dots
+with known sub-pixel centres and on the rig, and the tracker uses the colour coverage centroid:
+
+- :func:`quadratic_vertex`: the vertex of the parabolas through the cost surface's minimum
+  and its neighbours along x and along y (template-relative: inherits any template offset);
+- :func:`intensity_centroid`: the centroid of |patch - background| (grey-level contrast);
+- :func:`coverage_centroid`: the centroid of the dot's *coverage fraction* per pixel. A pixel
+  on an anti-aliased disc edge is the mix p = bg + f (dot - bg) of the marker colour and the
+  skin behind it; f = (p - bg).(dot - bg) / |dot - bg|^2 clipped to [0, 1] recovers the
+  covered fraction. Its centroid is the disc's centre, and a neighbour of another colour, whose
+  colour difference is not along (dot - bg), contributes little (its off-axis residual is
+  used to reject it).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .templates import extract, patch_offsets
+
+#: A pixel's colour may leave the (dot - background) line by this fraction of |dot - bg| and
+#: still count fully; beyond, its coverage weight falls off (neighbours of another colour).
+OFF_AXIS_TOLERANCE = 0.35
+#: Coverage below this is treated as background (noise and JPEG ringing around the dot).
+COVERAGE_FLOOR = 0.1
+#: Width of the ring around the centroid window whose median colour is the local background.
+BACKGROUND_RING_PX = 2
+
+
+def quadratic_vertex(surface: np.ndarray, ij: np.ndarray) -> np.ndarray:
+    """(M, 2) offsets (dx, dy) in [-0.5, 0.5] of the parabola vertex through the minimum at
+    integer index ``ij`` (M, 2) (row i, column j) of ``surface`` (M, C, C); 0 on the border."""
+    m, c = surface.shape[0], surface.shape[1]
+    i, j = ij[:, 0], ij[:, 1]
+    k = np.arange(m)
+    out = np.zeros((m, 2))
+    for axis, (a, b) in enumerate(((i, j), (j, i))):
+        inner = (b > 0) & (b < c - 1)
+        bl, br = np.clip(b - 1, 0, c - 1), np.clip(b + 1, 0, c - 1)
+        if axis == 0:   # along x: columns j-1, j, j+1 of row i
+            lo, mid, hi = surface[k, a, bl], surface[k, a, b], surface[k, a, br]
+        else:           # along y: rows i-1, i, i+1 of column j
+            lo, mid, hi = surface[k, bl, a], surface[k, b, a], surface[k, br, a]
+        den = lo - 2.0 * mid + hi
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.where(inner & (den > 0), 0.5 * (lo - hi) / den, 0.0)
+        out[:, axis] = np.clip(d, -0.5, 0.5)
+    return out
+
+
+def dot_and_background(patches: np.ndarray, dot_rgb_bgr: np.ndarray) -> tuple:
+    """The dot's seen colour and the skin around it from patches (M, S, S, 3) centred on the
+    dots: background (M, 3) = median of the patch border, dot (M, 3) = mean of the pixels most
+    like the nominal colour ``dot_rgb_bgr`` (M, 3) (its shaded, reflected appearance)."""
+    m, s = patches.shape[0], patches.shape[1]
+    border = np.concatenate([patches[:, 0], patches[:, -1], patches[:, 1:-1, 0],
+                             patches[:, 1:-1, -1]], axis=1)               # (M, 4S-4, 3)
+    bg = np.median(border, axis=1)
+    d = dot_rgb_bgr.astype(np.float32) - bg
+    f = np.einsum("mijc,mc->mij", patches - bg[:, None, None], d) \
+        / np.maximum(np.einsum("mc,mc->m", d, d), 1.0)[:, None, None]
+    flat = f.reshape(m, -1)
+    top = np.argsort(flat, axis=1)[:, -4:]                                # the 4 most dot-like
+    dot = np.take_along_axis(patches.reshape(m, -1, 3), top[..., None], axis=1).mean(axis=1)
+    return dot, bg
+
+
+def chroma_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """(M, S, S) how much each pixel of ``patches`` (M, S, S, 3) has the dot's chromaticity:
+    the projection of chroma(p) - chroma(bg) onto chroma(dot) - chroma(bg), chroma(c) =
+    c / (c_b + c_g + c_r), clipped to [0, 1]. Shading and shadows scale a colour and keep its
+    chromaticity, so a shadow or a dark silhouette edge scores ~0 where a plain colour
+    projection would call it a dark dot."""
+    def chroma(c):
+        return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+    cb = chroma(background.astype(np.float32))
+    d = chroma(dot.astype(np.float32)) - cb
+    dd = np.maximum(np.einsum("mc,mc->m", d, d), 1e-6)[:, None, None]
+    f = np.einsum("mijc,mc->mij", chroma(patches) - cb[:, None, None], d) / dd
+    return np.clip(f, 0.0, 1.0)
+
+
+def colour_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """(M, S-2, S-2) mean over each 3x3 neighbourhood of :func:`chroma_match` of ``patches``
+    (M, S, S, 3): about the covered fraction of a dot of colour ``dot`` (M, 3) on
+    ``background`` (M, 3) there."""
+    f = chroma_match(patches, dot, background)
+    s = f.shape[1]
+    return sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
+
+
+def coverage(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Coverage fraction (M, S, S) in [0, 1] of each pixel by the dot (see module doc)."""
+    d = (dot - background).astype(np.float32)
+    dd = np.maximum(np.einsum("mc,mc->m", d, d), 1.0)[:, None, None]
+    q = patches - background[:, None, None]
+    f = np.einsum("mijc,mc->mij", q, d) / dd
+    res2 = np.einsum("mijc,mijc->mij", q, q) / dd - f * f                # off-axis residual^2
+    f = np.clip((f - COVERAGE_FLOOR) / (1.0 - COVERAGE_FLOOR), 0.0, 1.0)
+    return f * np.exp(-np.maximum(res2, 0.0) / OFF_AXIS_TOLERANCE ** 2)
+
+
+def coverage_centroid(image: np.ndarray, centres: np.ndarray, half: int, dot: np.ndarray,
+                      background: np.ndarray, field: int | None = None) -> tuple:
+    """Dot centres (M, 2) (x, y) from the coverage centroid in the (2h+1)^2 window around the
+    integer ``centres`` (M, 2), and the covered area (M,) in pixels (0: no dot there)."""
+    patches = extract(image, centres, half, field)
+    return _centroid(centres, half, coverage(patches, dot, background))
+
+
+def intensity_centroid(image: np.ndarray, centres: np.ndarray, half: int,
+                       field: int | None = None) -> tuple:
+    """Centroid (M, 2) of the contrast |patch - background| in the (2h+1)^2 window around the
+    integer ``centres`` (M, 2), the background being the median of the ring just outside the
+    window (local, so shading and glare nearby do not bias it), and the summed weight (M,)."""
+    ring = extract(image, centres, half + BACKGROUND_RING_PX, field)
+    r = BACKGROUND_RING_PX
+    border = np.concatenate([ring[:, :r].reshape(len(ring), -1, 3),
+                             ring[:, -r:].reshape(len(ring), -1, 3),
+                             ring[:, r:-r, :r].reshape(len(ring), -1, 3),
+                             ring[:, r:-r, -r:].reshape(len(ring), -1, 3)], axis=1)
+    background = np.median(border, axis=1)
+    patches = ring[:, r:-r, r:-r]
+    w = np.linalg.norm(patches - background[:, None, None], axis=-1)
+    w = np.maximum(w - COVERAGE_FLOOR * w.max(axis=(1, 2), keepdims=True), 0.0)
+    return _centroid(centres, half, w)
+
+
+def _centroid(centres: np.ndarray, half: int, w: np.ndarray) -> tuple:
+    off = patch_offsets(half).astype(np.float64)
+    total = w.sum(axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dx = np.einsum("mij,j->m", w, off) / total
+        dy = np.einsum("mij,i->m", w, off) / total
+    out = centres + np.stack([dx, dy], axis=1)
+    out[total <= 0] = np.nan
+    return out, total

@@ -1,0 +1,133 @@
+"""Marker templates and the RGB correlation cost of the search window (paper section 3.2, eq. 3).
+
+A template is the (2h+1, 2h+1, 3) colour patch around a marker, taken at initialisation. The
+cost of a candidate position is eq. 3's sum over the colour channels of a correlation cost,
+
+    Cost = sum_c w_c (1 - rho_c),      w_c = var(T_c) / sum_c' var(T_c'),
+
+where rho_c is the normalised cross-correlation (zero-mean, unit-norm) of template channel c with
+the image patch at the candidate. Cost is 0 for a perfect match, about 1 for an unrelated
+patch and 2 for an inverted one (range [0, 2]). The paper sums the three channel costs with
+equal weight; here each channel counts by its contrast in the template, because a saturated
+dot often has one channel equal to the skin's (a red dot's R on skin): that channel's rho is
+pure noise, and an equal weight would add up to 1/3 of noise to every cost. With w_c the cost
+stays exactly eq. 3 for dots that contrast in every channel, and it is invariant to any gain
+and offset per channel of the image (white balance, shading, the mirrors' reflectance).
+
+Templates adapt slowly to the marker's changing appearance (foreshortening, shading, the
+mirror's angle): after a good match (cost below ``adapt_cost``) the template moves a fraction
+``template_rate`` toward the current patch and a fraction ``template_anchor`` back toward the
+initial template. The patch is cut centred on the *measured* dot centre, which the sub-pixel
+step finds from the dot itself (:mod:`.subpixel`), not from the template, so template errors
+cannot accumulate into a drift of the position; the anchor keeps the template within a fixed
+distance of the initial appearance, so it cannot drift onto something else either.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+#: Image noise (DN, 8-bit; sensor noise and JPEG) added to both variances of the NCC: a
+#: regularised correlation, so a template or patch with little more contrast than the noise
+#: cannot correlate well (rho stays well below 1 and its cost high) and noise patterns do not
+#: produce confident matches; for a dot of normal contrast rho is unchanged to ~1 %.
+NOISE_DN = 3.0
+
+
+def patch_offsets(half: int) -> np.ndarray:
+    """(2h+1,) integer offsets -h..h."""
+    return np.arange(-half, half + 1)
+
+
+def extract(image: np.ndarray, centres: np.ndarray, half: int, field: int | None = None
+            ) -> np.ndarray:
+    """Square patches (M, 2h+1, 2h+1, 3) float32 of ``image`` (H, W, 3) around the integer
+    pixel ``centres`` (M, 2) (x, y); pixels past the border repeat the edge.
+
+    ``field`` 0 or 1 reads one interlaced field only (even or odd rows), line-doubled: rows of
+    the other parity are the mean of the rows above and below ("bob" de-interlacing), so the
+    patch is an image of that field's instant at full resolution.
+    """
+    h, w = image.shape[:2]
+    off = patch_offsets(half)
+    xs = np.clip(centres[:, 0, None] + off, 0, w - 1)                  # (M, S)
+    ys = centres[:, 1, None] + off
+    flat = image.reshape(-1, image.shape[2])
+    if field is None:
+        ys = np.clip(ys, 0, h - 1)
+        return flat[ys[:, :, None] * w + xs[:, None, :]].astype(np.float32)
+    other = (ys - field) % 2 == 1
+    ya = np.clip(np.where(other, ys - 1, ys), 0, h - 1)
+    yb = np.clip(np.where(other, ys + 1, ys), 0, h - 1)
+    # clipping may land on the wrong parity at the image edge: use the in-field neighbour
+    ya = np.where((ya - field) % 2 == 1, np.clip(ya + 1, 0, h - 1), ya)
+    yb = np.where((yb - field) % 2 == 1, np.clip(yb - 1, 0, h - 1), yb)
+    a = flat[ya[:, :, None] * w + xs[:, None, :]].astype(np.float32)
+    b = flat[yb[:, :, None] * w + xs[:, None, :]].astype(np.float32)
+    return 0.5 * (a + b)
+
+
+class Templates:
+    """The templates of all tracks: ``initial`` and ``current`` (M, S, S, 3) float32 BGR.
+
+    ``cost_surface`` evaluates eq. 3 for every candidate of every search window at once.
+    """
+
+    def __init__(self, n: int, half: int):
+        s = 2 * half + 1
+        self.half = half
+        self.initial = np.zeros((n, s, s, 3), np.float32)
+        self.current = np.zeros_like(self.initial)
+        self._zero_mean = np.zeros_like(self.initial)   # current minus its channel means
+        self._norm = np.ones((n, 3), np.float32)        # |T_c - mean| per channel
+        self._weight = np.full((n, 3), 1 / 3, np.float32)
+
+    def set(self, index, patches: np.ndarray) -> None:
+        """Take ``patches`` (k, S, S, 3) as the initial and current templates of ``index``."""
+        self.initial[index] = patches
+        self.current[index] = patches
+        self._derive(index)
+
+    def adapt(self, index, patches: np.ndarray, rate: float, anchor: float) -> None:
+        """Blend the templates ``index`` toward ``patches`` (k, S, S, 3) by ``rate`` and back
+        toward the initial templates by ``anchor``."""
+        t = self.current[index]
+        t += rate * (patches - t) + anchor * (self.initial[index] - t)
+        self.current[index] = t
+        self._derive(index)
+
+    def _derive(self, index) -> None:
+        t = self.current[index]
+        z = t - t.mean(axis=(1, 2), keepdims=True)
+        var = np.einsum("mijc,mijc->mc", z, z)
+        self._zero_mean[index] = z
+        self._norm[index] = np.sqrt(var + z.shape[1] * z.shape[2] * NOISE_DN ** 2)
+        self._weight[index] = var / np.maximum(var.sum(axis=1, keepdims=True), 1e-12)
+
+    def weights(self, index) -> np.ndarray:
+        """(k, 3) channel weights w_c of eq. 3 (sum 1)."""
+        return self._weight[index]
+
+    def cost_surface(self, index, regions: np.ndarray) -> np.ndarray:
+        """Eq. 3 at every candidate: (k, C, C) for ``regions`` (k, C + S - 1, C + S - 1, 3) cut
+        around the search centres of tracks ``index``; candidate (i, j) is the template centred
+        at region pixel (i + h, j + h), i.e. offset (j - r, i - r) from the centre, r = C // 2."""
+        k = len(regions)
+        s = 2 * self.half + 1
+        c = regions.shape[1] - s + 1
+        n = float(s * s)
+        # every candidate patch as a row (im2col), per channel: (k, 3, C*C, S*S)
+        reg = np.ascontiguousarray(regions.transpose(0, 3, 1, 2))        # (k, 3, R, R)
+        reg -= reg.mean(axis=(2, 3), keepdims=True)    # small numbers: float32 sums stay exact
+        cols = sliding_window_view(reg, (s, s), axis=(2, 3)).reshape(k, 3, c * c, s * s)
+        # numerator: template (zero mean) . patch, one batched matrix product
+        tz = self._zero_mean[index].transpose(0, 3, 1, 2).reshape(k, 3, s * s, 1)
+        num = (cols @ tz)[..., 0]                                        # (k, 3, C*C)
+        # patch variance per channel and candidate
+        ss = cols.sum(axis=3)
+        ss2 = np.einsum("kcps,kcps->kcp", cols, cols)
+        pvar = np.maximum(ss2 - ss * ss / n, 0.0) + n * NOISE_DN ** 2
+        rho = num / (self._norm[index][:, :, None] * np.sqrt(pvar))
+        cost = np.einsum("kc,kcp->kp", self._weight[index], 1.0 - rho)
+        return cost.reshape(k, c, c)
+

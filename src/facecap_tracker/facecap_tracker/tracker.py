@@ -1,0 +1,495 @@
+"""The marker tracker core: adaptive Kalman tracking of every marker in every view (paper 3.2).
+
+One :class:`MarkerTracker` follows all markers of a session through the frames of one camera:
+``update(image, stamp_ns) -> Markers2D``. Per frame, for all tracks at once (numpy, no Python
+loop over markers):
+
+1. predict each track with the batched constant-velocity filter (:mod:`.kalman`, step 2);
+2. search a window around the prediction whose half-size is ``gate_sigmas`` times the predicted
+   position sigma, clipped to [``min_search_px``, ``search_window_px``] (beyond the paper: a
+   gate sized from the covariance), for the minimum of the RGB correlation cost (eq. 3,
+   :mod:`.templates`, step 3);
+3. where that fails (cost above ``lost_cost`` or the minimum on the gate's rim: the marker
+   accelerated more than the filter expected), search again around the prediction moved by the
+   mean innovation of the marker's measured neighbours (the local motion of the face);
+4. refine the best integer match to sub-pixel (:mod:`.subpixel`);
+5. reject matches whose cost exceeds ``lost_cost``, that fall outside the view's polygon or
+   that claim a dot another track of the view already holds; update the filter with the others,
+   sigma_p^2 = sigma_base^2 + alpha * Cost (step 4);
+6. a rejected marker is PREDICTED: it follows the mean displacement of its ``neighbours``
+   nearest measured neighbours in that view; after ``predicted_frames`` frames it is LOST; it
+   keeps being searched (with a window capped at ``reacquire_px``) and is re-acquired when a
+   good match reappears near that prediction.
+
+Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
+measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
+stamp) and moved back by a quarter frame of the track's velocity; 2 the even and odd fields are
+tracked as two line-doubled images half a frame apart (twice the rate; the output is the state
+at the even field, the frame's stamp).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from facecap_common.errors import FacecapError
+from facecap_common.session import VIEWS, Session, TrackerConfig
+from facecap_common.stages import Markers2D, MarkerStatus
+
+from .kalman import BatchedKalman
+from .subpixel import (chroma_match, colour_match, dot_and_background, intensity_centroid,
+                       quadratic_vertex)
+from .templates import Templates, extract
+
+#: Half-sizes the search windows are rounded up to, so the windows of all tracks are searched
+#: in a few batches of equal size.
+WINDOW_BUCKETS_PX = (2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30)
+#: A minimum this close (px) to the gate's rim may be the edge of a deeper minimum outside.
+RIM_MARGIN_PX = 1.0
+#: Initial velocity uncertainty of a new or re-acquired track (px/frame): the face may already
+#: be moving.
+INITIAL_VELOCITY_SIGMA_PX = 2.0
+#: Fraction of a frame by which the mean instant of two interlaced fields follows the even one.
+FIELD_MEAN_DELAY_FRAMES = 0.25
+INTERLACE_MODES = (0, 1, 2)
+#: Sub-pixel refinements (docs/tracking.md compares them): the vertex of the cost surface plus
+#: the dot's offset in the template, or the contrast centroid around the best integer match.
+SUBPIXEL_METHODS = ("quadratic", "centroid")
+#: Half-size of the centroid window of the snapped initial position: 3x3, because mirror views
+#: put dots of other colours 4 px apart (a 5x5 window reaches them; measured in
+#: docs/tracking.md).
+SNAP_CENTROID_PX = 1
+#: Radius (px) around the best candidate inside which other candidates are the same dot.
+UNIQUE_RADIUS_PX = 2.5
+#: A track that lost its dot to another looks again without the nearest this many held dots.
+EXCLUDED_DOTS = 8
+#: A dot held by another track excludes candidates within this many min_separation_px.
+EXCLUSION_SCALE = 2.0
+#: Covered pixels (summed coverage in the 3x3 around the best pixel) for a snapped dot.
+SNAP_MIN_DOT_PX = 1.0
+#: Floor of a dot's initial colour match (a dot seen edge-on is mostly skin).
+MIN_DOTNESS = 0.2
+
+
+class TrackerError(FacecapError):
+    """The tracker cannot run with this session, configuration or image."""
+
+
+class MarkerTracker:
+    """Adaptive Kalman tracker of all markers in all views (paper section 3.2).
+
+    ``update(image_bgr (H, W, 3) uint8, stamp_ns) -> Markers2D`` with arrays (V, N) in
+    :data:`VIEWS` order. The first call initialises from ``session.initial_positions()``,
+    snapping each click to the dot centre in that frame.
+    """
+
+    def __init__(self, session: Session, config: TrackerConfig | None = None, *,
+                 subpixel: str = "centroid"):
+        if subpixel not in SUBPIXEL_METHODS:
+            raise TrackerError(f"subpixel: expected one of {', '.join(SUBPIXEL_METHODS)}, "
+                               f"got {subpixel!r}")
+        self.subpixel = subpixel
+        self.session = session
+        self.config = cfg = config if config is not None else session.tracker
+        if int(cfg.interlace) not in INTERLACE_MODES:
+            raise TrackerError(f"tracker.interlace: expected 0 (progressive), 1 (interlaced, "
+                               f"per frame) or 2 (per field), got {cfg.interlace!r}")
+        self.n_views, self.n_markers = len(VIEWS), len(session.markers)
+        n = self.n_views * self.n_markers
+        self._n = n
+        self._view = np.repeat(np.arange(self.n_views), self.n_markers)      # (T,) per track
+        self._marker = np.tile(np.arange(self.n_markers), self.n_views)
+        self._initial = session.initial_positions().reshape(n, 2)
+        bgr = session.marker_colours()[:, ::-1].astype(np.float32)
+        self._nominal = np.tile(bgr, (self.n_views, 1))                       # (T, 3) BGR
+        self._polygons = [session.views.get(v) for v in VIEWS]
+        self._active = np.zeros(n, bool)          # has a template (placed at least once)
+        self._status = np.full(n, MarkerStatus.LOST, np.uint8)
+        self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
+        self._last = np.full((n, 2), np.nan)      # position after the previous step
+        self._cost = np.full(n, np.nan)
+        self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
+        self._dot = np.zeros((n, 3), np.float32)  # the dot's seen colour (BGR) ...
+        self._bg = np.zeros((n, 3), np.float32)   # ... and the skin's around it
+        self._dotness = np.ones(n)                # colour_match of the dot at initialisation
+        self._neighbours = np.zeros((n, 0), np.int64)
+        self._pending: dict[int, np.ndarray] = {}
+        self._gate = np.full(n, np.nan)           # search window half-size of the last step
+        self.templates = Templates(n, int(cfg.template_px))
+        self.kf = BatchedKalman(n, cfg.velocity_sigma_px, dt=self._dt)
+        self.frame = 0
+
+    # ---- public API ----------------------------------------------------------------------
+    @property
+    def _dt(self) -> float:
+        return 0.5 if int(self.config.interlace) == 2 else 1.0
+
+    @property
+    def _fields(self) -> tuple:
+        return (0, 1) if int(self.config.interlace) == 2 else (None,)
+
+    def update(self, image: np.ndarray, stamp_ns: int) -> Markers2D:
+        """Track one frame (H, W, 3) uint8 BGR; returns the markers of this frame."""
+        self._check_image(image)
+        if self.frame == 0:
+            self._initialise(image)
+            out = self._result(0, stamp_ns, self._measured_now)
+        else:
+            self._apply_pending(image)
+            out = self._result(self.frame, stamp_ns, self._step(image, self._fields[0]))
+        if int(self.config.interlace) == 2:   # the odd field, half a frame later
+            self._step(image, 1)
+        self.frame += 1
+        return out
+
+    @property
+    def search_window_px(self) -> np.ndarray:
+        """(V, N) half-size (px) of each marker's last search window (the covariance gate);
+        NaN where the marker is not tracked in that view."""
+        return self._gate.reshape(self.n_views, self.n_markers).copy()
+
+    def reinitialise(self, marker_index: int, view_index: int, uv) -> None:
+        """A user correction: restart the track of marker ``marker_index`` in view
+        ``view_index`` at ``uv`` (x, y) pixels from the next update (snapped to the dot there,
+        template re-taken); NaN ``uv`` marks it occluded: LOST and not searched until placed
+        again."""
+        if not 0 <= marker_index < self.n_markers or not 0 <= view_index < self.n_views:
+            raise TrackerError(f"reinitialise: no marker {marker_index} in view {view_index} "
+                               f"(session has {self.n_markers} markers, {self.n_views} views)")
+        self._pending[view_index * self.n_markers + marker_index] = np.asarray(uv, float)
+
+    # ---- initialisation ------------------------------------------------------------------
+    def _check_image(self, image) -> None:
+        if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 \
+                or image.dtype != np.uint8:
+            got = getattr(image, "shape", type(image).__name__)
+            raise TrackerError(f"tracker: expected an (H, W, 3) uint8 BGR image, got {got}")
+        cam = self.session.camera
+        if (image.shape[1], image.shape[0]) != (cam.width, cam.height):
+            raise TrackerError(f"tracker: image is {image.shape[1]}x{image.shape[0]} but the "
+                               f"session's camera is {cam.width}x{cam.height}")
+
+    def _initialise(self, image) -> None:
+        idx = np.flatnonzero(np.isfinite(self._initial[:, 0]))
+        self._start(image, idx, self._initial[idx], self._fields[0])
+        self._measured_now = self._status == MarkerStatus.MEASURED
+
+    def _start(self, image, idx: np.ndarray, uv: np.ndarray, field) -> None:
+        """(Re)start tracks ``idx`` at the dots nearest to ``uv`` (k, 2)."""
+        cfg = self.config
+        pos, found = snap(image, uv, self._nominal[idx], int(cfg.snap_px), field)
+        centre = np.rint(pos).astype(np.int64)
+        self.templates.set(idx, extract(image, centre, int(cfg.template_px), field))
+        self._offset[idx] = pos - centre
+        dot, bg = dot_and_background(extract(image, centre, int(cfg.template_px) + 1, field),
+                                     self._nominal[idx])
+        self._dot[idx], self._bg[idx] = dot, bg
+        f = colour_match(extract(image, centre, 1, field), dot, bg)
+        # no dot found: only a fully dot-coloured match may re-acquire it
+        self._dotness[idx] = np.where(found, np.maximum(f[:, 0, 0], MIN_DOTNESS), 1.0)
+        self.kf.initialise(idx, pos, cfg.sigma_base_px, INITIAL_VELOCITY_SIGMA_PX)
+        self._active[idx] = True
+        # a click with no dot under it (hidden, edge-on) starts predicted, not measured
+        self._status[idx] = np.where(found, MarkerStatus.MEASURED, MarkerStatus.PREDICTED)
+        self._missed[idx] = np.where(found, 0, 1)
+        self._last[idx] = pos
+        self._cost[idx] = 0.0
+        self._neighbours = self._neighbour_lists()
+
+    def _neighbour_lists(self) -> np.ndarray:
+        """(T, K) the K nearest active tracks of the same view (at their current positions);
+        a track's own index pads short lists."""
+        k = int(self.config.neighbours)
+        out = np.tile(np.arange(self._n)[:, None], (1, k))
+        for v in range(self.n_views):
+            idx = np.flatnonzero(self._active & (self._view == v))
+            if len(idx) < 2 or k == 0:
+                continue
+            p = self._last[idx]
+            d = np.linalg.norm(p[:, None] - p[None], axis=2)
+            np.fill_diagonal(d, np.inf)
+            kk = min(k, len(idx) - 1)
+            near = np.argsort(d, axis=1)[:, :kk]
+            out[idx, :kk] = idx[near]
+        return out
+
+    def _apply_pending(self, image) -> None:
+        if not self._pending:
+            return
+        idx = np.array(sorted(self._pending))
+        uv = np.array([self._pending[i] for i in idx]).reshape(-1, 2)
+        self._pending.clear()
+        ok = np.isfinite(uv).all(axis=1)
+        if ok.any():
+            self._start(image, idx[ok], uv[ok], self._fields[0])
+        gone = idx[~ok]              # the user says hidden: not searched until placed again
+        self._active[gone] = False
+        self._status[gone] = MarkerStatus.LOST
+
+    # ---- one image (a frame, or one field of it) -----------------------------------------
+    def _step(self, image, field) -> np.ndarray:
+        """Predict, search, refine, gate and update every active track on one image;
+        returns (T,) bool measured."""
+        cfg = self.config
+        kf = self.kf
+        act = np.flatnonzero(self._active)
+        kf.predict()
+        pred = kf.position[act]
+        was_measured = self._status[act] == MarkerStatus.MEASURED
+        sigma = kf.innovation_sigma(cfg.sigma_base_px ** 2)[act].max(axis=1)
+        gate = np.clip(cfg.gate_sigmas * sigma, cfg.min_search_px, cfg.search_window_px)
+        gate = np.where(was_measured, gate, np.minimum(gate, cfg.reacquire_px))
+        inside = self._inside_views(act, pred)
+        self._gate[:] = np.nan
+        self._gate[act] = gate
+
+        # pass 1: around the prediction
+        z, cost, rim, best = self._search(image, act, pred, gate, field)
+        ok = inside & (cost <= cfg.lost_cost) & ~rim
+        # pass 2: around the prediction moved by the measured neighbours' mean innovation
+        retry = inside & ~ok & was_measured
+        if retry.any():
+            shift, has = self._neighbour_mean(act, z - pred, ok)
+            sel = np.flatnonzero(retry & has)
+            if len(sel):
+                z2, c2, r2, b2 = self._search(image, act[sel], pred[sel] + shift[sel],
+                                              gate[sel], field)
+                better = sel[c2 < cost[sel]]
+                keep = c2 < cost[sel]
+                z[better], cost[better], rim[better], best[better] = \
+                    z2[keep], c2[keep], r2[keep], b2[keep]
+        limit = np.where(was_measured, cfg.lost_cost, cfg.reacquire_cost)
+        accept = inside & (cost <= limit) & ~rim & self._inside_views(act, z)
+        # pass 3: a track whose dot a neighbour holds with priority looks again without it
+        free = self._exclusive(act, z, cost, accept, was_measured, pred, gate)
+        lose = np.flatnonzero(accept & ~free)
+        if len(lose):
+            held = np.where(accept[:, None], z, np.nan)
+            d = self._same_view_distances(act, held)[lose]                      # (l, k)
+            near = np.argsort(d, axis=1)[:, :EXCLUDED_DOTS]
+            nbz = np.where(np.isfinite(np.take_along_axis(d, near, 1))[..., None],
+                           held[near], np.nan)                                  # (l, E, 2)
+            z3, c3, _, b3 = self._search(image, act[lose], pred[lose], gate[lose], field,
+                                         exclude=nbz)
+            z[lose], cost[lose], best[lose] = z3, c3, b3
+            accept[lose] = (c3 <= limit[lose]) & self._inside_views(act[lose], z3)
+        accept &= self._exclusive(act, z, cost, accept, was_measured, pred, gate)
+        # local consistency: a marker moves (nearly) as its measured neighbours do
+        disp = z - self._last[act]
+        med, has = self._neighbour_mean(act, disp, accept)
+        accept &= ~has | (np.linalg.norm(disp - med, axis=1) <= cfg.max_deviation_px)
+
+        if int(cfg.interlace) == 1:       # the measurement is a quarter frame late
+            z = z - FIELD_MEAN_DELAY_FRAMES * kf.velocity[act]
+
+        # the filter: measured tracks updated, re-acquired ones restarted at the measurement
+        t_meas = act[accept & was_measured]
+        t_back = act[accept & ~was_measured]
+        var = np.zeros(self._n)
+        var[act] = cfg.sigma_base_px ** 2 + cfg.alpha * np.where(np.isfinite(cost), cost, 0)
+        zz = np.zeros((self._n, 2))
+        zz[act] = np.where(np.isfinite(z), z, 0.0)
+        mask = np.zeros(self._n, bool)
+        mask[t_meas] = True
+        kf.update(zz, var, mask)
+        # rejected and lost tracks follow their measured neighbours
+        rejected = act[~accept]
+        post = kf.position[act]
+        disp, has = self._neighbour_mean(act, post - self._last[act], accept)
+        vel, _ = self._neighbour_mean(act, kf.velocity[act], accept)
+        follow = ~accept & has
+        ridx = act[follow]
+        if len(ridx):
+            kf.s[ridx, :, 0] = self._last[ridx] + disp[follow]
+            kf.s[ridx, :, 1] = vel[follow]
+        if len(t_back):
+            kf.initialise(t_back, zz[t_back], cfg.sigma_base_px, INITIAL_VELOCITY_SIGMA_PX,
+                          velocity=vel[accept & ~was_measured])
+        self._missed[act[accept]] = 0
+        self._missed[rejected] += 1
+        self._status[act[accept]] = MarkerStatus.MEASURED
+        self._status[rejected] = np.where(self._missed[rejected] > cfg.predicted_frames,
+                                          MarkerStatus.LOST, MarkerStatus.PREDICTED)
+        self._cost[act] = np.where(accept, cost, np.nan)
+        self._last[act] = kf.position[act]
+
+        good = accept & (cost <= cfg.adapt_cost)
+        if good.any() and cfg.template_rate > 0:
+            # cut where the template matched best (measured: better than centring on the
+            # measured dot, docs/tracking.md); the position comes from the dot itself
+            self.templates.adapt(act[good], extract(image, best[good], int(cfg.template_px),
+                                                    field),
+                                 cfg.template_rate, cfg.template_anchor)
+        measured = np.zeros(self._n, bool)
+        measured[act[accept]] = True
+        return measured
+
+    def _by_track(self, act, values) -> np.ndarray:
+        """(T, ...) array holding ``values`` (k, ...) at tracks ``act``, NaN elsewhere."""
+        out = np.full((self._n,) + values.shape[1:], np.nan)
+        out[act] = values
+        return out
+
+    def _search(self, image, idx, centres, gate, field, exclude=None) -> tuple:
+        """Best match near ``centres`` (k, 2) within ``gate`` (k,) px for tracks ``idx``:
+        sub-pixel positions (k, 2), eq. 3 cost (k,), and (k,) True where the minimum lies on
+        the gate's rim."""
+        cfg = self.config
+        th = int(cfg.template_px)
+        k = len(idx)
+        z = np.full((k, 2), np.nan)
+        cost = np.full(k, np.inf)
+        rim = np.zeros(k, bool)
+        finite = np.isfinite(centres).all(axis=1)
+        ci = np.zeros((k, 2), np.int64)
+        ci[finite] = np.rint(centres[finite]).astype(np.int64)
+        need = np.ceil(gate)
+        radius = np.asarray(WINDOW_BUCKETS_PX)[
+            np.minimum(np.searchsorted(WINDOW_BUCKETS_PX, need), len(WINDOW_BUCKETS_PX) - 1)]
+        best = np.zeros((k, 2), np.int64)
+        quad = np.zeros((k, 2))
+        margin = np.full(k, np.inf)
+        for r in np.unique(radius[finite]):
+            sel = np.flatnonzero(finite & (radius == r))
+            region = extract(image, ci[sel], r + th, field)
+            surf = self.templates.cost_surface(idx[sel], region)
+            if cfg.colour_weight > 0:
+                t = idx[sel]
+                inner = region[:, th - 1:region.shape[1] - th + 1, th - 1:region.shape[2] - th + 1]
+                f = colour_match(inner, self._dot[t], self._bg[t])
+                surf = surf + cfg.colour_weight * (
+                    1.0 - np.clip(f / self._dotness[t, None, None], 0.0, 1.0))
+            off = np.arange(-r, r + 1)
+            # candidate offsets from the (float) centre; outside the gate circle: no candidate
+            dx = ci[sel, 0, None] + off - centres[sel, 0, None]            # (k, C)
+            dy = ci[sel, 1, None] + off - centres[sel, 1, None]
+            d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2                   # (k, C, C)
+            g2 = gate[sel, None, None] ** 2
+            # the motion prior: same-colour dots look alike, the nearer one is more likely
+            score = np.where(d2 <= g2, surf + cfg.distance_weight * d2 / g2, np.inf)
+            if exclude is not None:       # (k, E, 2) dots held by other tracks
+                ex = exclude[sel] - ci[sel, None, :]                              # (k, E, 2)
+                near = ((off[None, None, :, None] - ex[:, :, None, None, 1]) ** 2
+                        + (off[None, None, None, :] - ex[:, :, None, None, 0]) ** 2
+                        < cfg.min_separation_px ** 2 * EXCLUSION_SCALE ** 2)   # (k, E, C, C)
+                score = np.where(near.any(axis=1), np.inf, score)
+            flat = score.reshape(len(sel), -1).argmin(axis=1)
+            i, j = np.divmod(flat, 2 * r + 1)
+            # distinctiveness: the best score elsewhere (beyond a dot radius from the best)
+            far = (off[None, :, None] - off[i][:, None, None]) ** 2 \
+                + (off[None, None, :] - off[j][:, None, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
+            s1 = score.reshape(len(sel), -1)[np.arange(len(sel)), flat]
+            margin[sel] = np.where(far, score, np.inf).reshape(len(sel), -1).min(axis=1) - s1
+            cost[sel] = np.where(np.isfinite(score.reshape(len(sel), -1)[np.arange(len(sel)), flat]),
+                                 surf.reshape(len(sel), -1)[np.arange(len(sel)), flat], np.inf)
+            best[sel] = ci[sel] + np.stack([off[j], off[i]], axis=1)
+            quad[sel] = quadratic_vertex(surf, np.stack([i, j], axis=1))
+            dmin = np.sqrt(d2[np.arange(len(sel)), i, j])
+            rim[sel] = (dmin > gate[sel] - RIM_MARGIN_PX) & (gate[sel] < cfg.search_window_px)
+        ok = np.isfinite(cost)
+        if ok.any():
+            z[ok] = best[ok] + quad[ok] + self._offset[idx[ok]]
+            if self.subpixel == "centroid":
+                pos, _ = intensity_centroid(image, best[ok], int(cfg.centroid_px), field)
+                z[ok] = np.where(np.isfinite(pos), pos, z[ok])
+        return z, cost, rim | (margin < cfg.ambiguity_margin), best
+
+    # ---- helpers on tracks ---------------------------------------------------------------
+    def _neighbour_mean(self, act, values, valid) -> tuple:
+        """Mean of ``values`` (k, 2) over each track's neighbours that are ``valid`` (k,);
+        (k, 2) means and (k,) True where at least one neighbour was valid."""
+        full_v = np.zeros((self._n, 2))
+        full_ok = np.zeros(self._n, bool)
+        full_v[act] = np.where(np.isfinite(values), values, 0.0)
+        full_ok[act] = valid & np.isfinite(values).all(axis=1)
+        nb = self._neighbours[act]                                           # (k, K)
+        w = full_ok[nb] & (nb != act[:, None])
+        cnt = w.sum(axis=1)
+        mean = (full_v[nb] * w[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+        return mean, cnt > 0
+
+    def _exclusive(self, act, z, cost, accept, was_measured, pred, gate) -> np.ndarray:
+        """(k,) False for a track whose match lies within ``min_separation_px`` of a
+        neighbour's accepted match that has priority: measured before, then the dot nearer to
+        its own prediction (in gate units; identity follows motion, same-colour dots look
+        alike), then the lower cost."""
+        full_z = np.full((self._n, 2), np.nan)
+        full_z[act] = z
+        prio = np.full(self._n, np.inf)
+        near = np.sum((z - pred) ** 2, axis=1) / gate ** 2
+        prio[act] = np.where(accept, near + cost + np.where(was_measured, 0.0, 10.0), np.inf)
+        d = self._same_view_distances(act, z)                           # (k, k)
+        clash = (d < self.config.min_separation_px) & (prio[act][None, :] < prio[act][:, None])
+        return ~clash.any(axis=1)
+
+    def _same_view_distances(self, act, z) -> np.ndarray:
+        """(k, k) distances between the points ``z`` (k, 2) of tracks ``act`` in the same
+        view; inf across views, on the diagonal and for NaN points."""
+        d = np.linalg.norm(z[:, None] - z[None], axis=2)
+        v = self._view[act]
+        d[(v[:, None] != v[None]) | ~np.isfinite(d)] = np.inf
+        np.fill_diagonal(d, np.inf)
+        return d
+
+    def _inside_views(self, act, points) -> np.ndarray:
+        """(k,) True where ``points`` (k, 2) lie inside their track's view polygon."""
+        out = np.zeros(len(act), bool)
+        for v, poly in enumerate(self._polygons):
+            sel = self._view[act] == v
+            if poly is None or not sel.any():
+                continue
+            out[sel] = points_in_polygon(points[sel], poly)
+        return out
+
+    def _result(self, frame, stamp_ns, measured) -> Markers2D:
+        cfg = self.config
+        tracked = self._active & (self._status != MarkerStatus.LOST)
+        uv = np.where(tracked[:, None], self.kf.position, np.nan)
+        meas = measured & (self._status == MarkerStatus.MEASURED)
+        cost = np.where(meas, self._cost, np.nan)
+        sigma = np.sqrt(cfg.sigma_base_px ** 2 + cfg.alpha * cost)
+        status = np.where(self._active, self._status, MarkerStatus.LOST).astype(np.uint8)
+        shape = (self.n_views, self.n_markers)
+        return Markers2D(frame, int(stamp_ns), uv.reshape(shape + (2,)), status.reshape(shape),
+                         cost.reshape(shape), sigma.reshape(shape))
+
+
+# ---- free functions ----------------------------------------------------------------------
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(M,) True where ``points`` (M, 2) lie inside ``polygon`` (K, 2) (even-odd rule, NaN
+    points outside), vectorised over points and edges."""
+    x, y = points[:, 0, None], points[:, 1, None]
+    x0, y0 = polygon[:, 0], polygon[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        crosses = ((y0 > y) != (y1 > y)) & (x < (x1 - x0) * (y - y0) / (y1 - y0) + x0)
+    return (crosses.sum(axis=1) % 2 == 1) & np.isfinite(points).all(axis=1)
+
+
+def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius: int,
+         field=None) -> np.ndarray:
+    """Dot centres (M, 2) nearest to user ``clicks`` (M, 2) (paper step 1, made robust to a
+    click 1-2 px off): within ``radius`` px of the click, the pixel whose 3x3 neighbourhood is
+    most covered by the nominal colour ``nominal_bgr`` (M, 3) (:func:`.subpixel.coverage`
+    against the surrounding skin), discounted by its distance to the click; then the sub-pixel
+    centroid of the dot around it. Returns the positions (M, 2) and (M,) True where a dot was
+    found; a click with no dot near it stays where it is."""
+    c = np.rint(clicks).astype(np.int64)
+    half = radius + 1
+    p = extract(image, c, half + 2, field)                      # (M, S, S, 3)
+    bg = np.median(p.reshape(len(p), -1, 3), axis=1)            # the skin dominates
+    f = chroma_match(p, nominal_bgr, bg)       # dot-coloured, not merely darker than skin
+    s = p.shape[1]
+    box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3))  # 3x3 sums
+    box = box[:, 1:-1, 1:-1]                                     # (M, 2h+1, 2h+1) around c
+    off = np.arange(-half, half + 1)
+    dx = c[:, 0, None] + off - clicks[:, 0, None]
+    dy = c[:, 1, None] + off - clicks[:, 1, None]
+    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    score = np.where(d2 <= radius ** 2, box * np.exp(-d2 / (2.0 * radius ** 2)), -np.inf)
+    flat = score.reshape(len(c), -1).argmax(axis=1)
+    i, j = np.divmod(flat, 2 * half + 1)
+    best = c + np.stack([off[j], off[i]], axis=1)
+    found = box.reshape(len(c), -1)[np.arange(len(c)), flat] >= SNAP_MIN_DOT_PX
+    pos, _ = intensity_centroid(image, best, SNAP_CENTROID_PX, field)
+    ok = found & np.isfinite(pos).all(axis=1)
+    return np.where(ok[:, None], pos, clicks), ok
