@@ -13,9 +13,9 @@ clock of this machine). Two set-ups:
   ``blendshapes`` -> ``vmc_sender`` / ``livelink_sender`` / ``face_joints``.
 
 The first ``WARM_UP_S`` seconds of frames are not counted (the solver attaches the markers to
-the model on its first message). A frame is identified by its stamp: VMC's ``/VMC/Ext/T`` (seconds since the first frame), Live
-Link's frame time (frames since UTC midnight), the JointState's header. Prints a markdown table
-(p50, p95, max in ms, frames received / sent).
+the model on its first message). A frame is identified by its stamp: VMC's ``/VMC/Ext/T``
+(seconds since the first frame), Live Link's frame time (frames since UTC midnight), the
+JointState's header. Prints a markdown table (p50, p95, max in ms, frames received / sent).
 
     .venv/bin/python bench/streaming.py [--seconds 10] [--rate 60]
 """

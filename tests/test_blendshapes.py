@@ -12,8 +12,8 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from facecap_animator.arkit import ARKIT_NAMES, INDEX, UNOBSERVABLE
-from facecap_animator.blendshapes import (BlendshapeConfig, BlendshapeSolver, generic_basis,
-                                          marker_basis, solve_box_qp)
+from facecap_animator.blendshapes import (BlendshapeSolver, generic_basis, marker_basis,
+                                          solve_box_qp)
 from facecap_common.stages import FacialMotion
 
 RECOVERY_TOL = 0.02

@@ -217,7 +217,7 @@ def test_vmc_sender(processes, ros_node, osc, naming):
         expected = weights(k) if naming == "perfect_sync" else vrm0_weights(weights(k))
         assert np.allclose([v[1] for v in vals], expected, atol=FLOAT32_TOL)
         assert msgs[-1][0] == "/VMC/Ext/Blend/Apply"
-    rc, out, err = processes.stop(proc)
+    rc, _, err = processes.stop(proc)
     assert rc == 0, err
     assert "refused a malformed message (2 names but 1 positions)" in err
 
@@ -358,7 +358,7 @@ def test_face_joints(processes, ros_node):
     for k in range(n):
         pub.frame(w, STAMP0_NS + k * FRAME_NS)
         assert ros_node.spin_until(lambda: len(got) > k, TIMEOUT_S), f"command {k} missing"
-    names, pos, vel, stamp = got[0]
+    names, _, _, stamp = got[0]
     assert names == m.names and stamp == STAMP0_NS
     jaw, pan = m.names.index("jaw"), m.names.index("neck_pan")
     p = np.array([g[1] for g in got])

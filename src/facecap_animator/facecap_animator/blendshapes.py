@@ -101,7 +101,6 @@ EYE_LOOK_RAD = np.radians(25.0)
 CORNER_SIGMA_MM = (11.0, 10.0)
 BROW_SIGMA_MM = (12.0, 14.0)
 FRONT_Z_MM = (-30.0, 20.0)   # the front of the face: z below -30 mm, blending over 20 mm
-SIDE_BLEND_MM = 6.0          # left/right split across the midline
 LIP_EDGE_SIGMA_MM = 4.5      # width of the lips' free edge (what rolls in)
 
 SHAPE_NOTES = {
@@ -156,8 +155,6 @@ def arkit_fields(model) -> np.ndarray:
     ball[model.eyeball_vertices] = True
     mob = np.where(ball, 0.0, model.mobility)
     front = _smoothstep((FRONT_Z_MM[0] - z) / FRONT_Z_MM[1]) * mob
-    left = _smoothstep((x + SIDE_BLEND_MM / 2) / SIDE_BLEND_MM)     # the subject's left: +x
-    side = {"Left": left, "Right": 1.0 - left}
     sign = {"Left": 1.0, "Right": -1.0}
     lm = {k: model.landmark(k) / MM for k in model.landmarks}
     corner = {"Left": lm["mouth_corner_left"], "Right": lm["mouth_corner_right"]}

@@ -94,15 +94,16 @@ def _number(value, where: str) -> float:
     return float(value)
 
 
-def _keys(value, where: str, allowed, required=()) -> dict:
+def _keys(value, where: str, allowed, required=(), allowed_text: str | None = None) -> dict:
     if not isinstance(value, dict):
         kind = "nothing" if value is None else type(value).__name__
         raise RetargetError(f"{where}: expected a mapping, got {kind}")
     for k in value:
         if k not in allowed:
             hint = difflib.get_close_matches(str(k), allowed, n=1)
-            raise RetargetError(f"{where}.{str(k)[:MAX_QUOTE_CHARS]}: unknown key" + (f" (did you mean '{hint[0]}'?)" if hint else
-                                                 f" (allowed: {', '.join(allowed)})"))
+            why = f" (did you mean '{hint[0]}'?)" if hint else \
+                f" (allowed: {allowed_text or ', '.join(allowed)})"
+            raise RetargetError(f"{where}.{str(k)[:MAX_QUOTE_CHARS]}: unknown key{why}")
     for k in required:
         if k not in value:
             raise RetargetError(f"{where}.{k}: missing (required)")
@@ -138,7 +139,8 @@ def parse_retarget(data, where: str = "retargeting file") -> JointMap:
         if v <= 0:
             raise RetargetError(f"{key}.max_velocity: must be > 0, got {v:g}")
         inputs = spec["inputs"]
-        _keys(inputs, key + ".inputs", INPUT_NAMES)
+        _keys(inputs, key + ".inputs", INPUT_NAMES,
+              allowed_text="the 52 ARKit names, head_yaw, head_pitch, head_roll")
         row = np.zeros(len(INPUT_NAMES))
         for inp, gain in inputs.items():
             row[_INPUT_INDEX[inp]] = _number(gain, f"{key}.inputs.{inp}")

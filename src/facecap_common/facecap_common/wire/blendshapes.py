@@ -1,4 +1,4 @@
-"""Layouts of ``/facecap/blendshapes`` and ``/facecap/face_joint_commands`` (sensor_msgs/JointState).
+"""Layouts of ``/facecap/blendshapes`` and ``/facecap/face_joint_commands`` (JointState).
 
 ``/facecap/blendshapes``: one message per frame, stamped with the facial motion's stamp;
     name      the shape names (ARKit's 52 in Apple's order, ``facecap_animator.arkit``)
