@@ -240,7 +240,8 @@ def label_dots(dots: Dots, session: Session, positions: np.ndarray | None = None
 class MirrorFit:
     """The epipolar model of one mirror view (undistorted pixels).
 
-    epipole (3,) homogeneous; the k-model k(p) = [1, x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3] . k_coef with
+    epipole (3,) homogeneous; the k-model
+    k(p) = [1, x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3] . k_coef with
     (x, y) = (p - k_centre) / k_scale; along_sigma_px its along-line scale; pairs: the
     correspondences it was fitted to; support: share of the front markers with a same-coloured
     mirror dot on their epipolar line (a quality figure: ~0.6-0.7 on the rig's clean frame, the
