@@ -40,6 +40,18 @@ class FitError(FacecapError):
     """The model cannot be fitted (too few landmarks, unknown landmark names, empty scan)."""
 
 
+def _spaced(points: np.ndarray, spacing: float) -> np.ndarray:
+    """(M,) bool: a subset of points (M, 3) at least ``spacing`` apart (greedy, in order); the
+    slit's duplicate vertices and close neighbours would make eq. 17 ill-conditioned."""
+    keep = np.zeros(len(points), bool)
+    kept = np.empty((0, 3))
+    for i, p in enumerate(points):
+        if not len(kept) or np.min(np.linalg.norm(kept - p, axis=1)) >= spacing:
+            keep[i] = True
+            kept = np.vstack([kept, p])
+    return keep
+
+
 def _deform(model: FaceModel, controls_m: np.ndarray, displacements: np.ndarray,
             scale_mm: float) -> np.ndarray:
     """Every vertex displaced by eq. 17 through the control points (n, 3)."""
@@ -77,7 +89,8 @@ def fit_to_scan(model: FaceModel, scan_vertices: np.ndarray, landmarks: dict, *,
         d, j = cKDTree(S).query(V[pick])
         # not on top of a landmark (eq. 17 needs distinct control points)
         near_lm = cKDTree(P0).query(model.vertices[pick])[0] < MIN_SPACING_MM * MM_TO_M
-        ok = (d < SNAP_MAX_MM * MM_TO_M) & ~near_lm
+        ok = (d < SNAP_MAX_MM * MM_TO_M) & ~near_lm & _spaced(model.vertices[pick],
+                                                               MIN_SPACING_MM * MM_TO_M)
         controls = np.vstack([P0, model.vertices[pick[ok]]])
         disp = np.vstack([P - P0, S[j[ok]] - model.vertices[pick[ok]]])
         V = _deform(model, controls, disp, scale_mm)
