@@ -110,6 +110,24 @@ def test_glb_export_refuses_bad_frames(capture, tmp_path):
         export_glb(tmp_path / "x.glb", model, frames[:3], stamps[[0, 2, 1]])
 
 
+def test_animate_sequence_matches_the_frames(capture):
+    from facecap_animator.animator import animate_sequence
+    model, frames, stamps = capture
+    sim = Simulator(SimConfig(frames=5))
+    head = sim.rig.head
+    neutral = np.full((len(sim.rig.marker_names), 3), np.nan)
+    neutral[: head.n] = head.neutral / 1000
+    motions = []
+    for i in range(5):
+        xyz = neutral.copy()
+        xyz[: head.n] += sim.motion.displacement(i / sim.fps) / 1000
+        motions.append(FacialMotion(i, sim.stamp_ns(i), xyz, neutral))
+    V, st, att = animate_sequence(motions, sim.rig.marker_regions, sim.rig.marker_names,
+                                  AnimationConfig(blink_period_s=0.5))
+    np.testing.assert_allclose(V, frames[:5], atol=1e-12)
+    np.testing.assert_array_equal(st, stamps[:5])
+
+
 def test_obj_sequence(capture, tmp_path):
     model, frames, stamps = capture
     paths = export_obj_sequence(tmp_path / "obj", model, frames[:3], stamps[:3], head_frame=True)

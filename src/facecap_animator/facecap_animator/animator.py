@@ -37,7 +37,7 @@ from .face_model import FaceModel, rotate_about_x
 from .jaw import JawPose, JawRule
 from .rbf import RBFInterpolator, RegionalRBF, region_blend_weights
 
-__all__ = ["Animator", "AnimationError", "jaw_tip_marker"]
+__all__ = ["Animator", "AnimationError", "jaw_tip_marker", "animate_sequence"]
 
 DEFAULT_FRAME_S = 1.0 / 30.0    # time step assumed when stamps do not advance
 #: regions whose lowest marker can stand for the jaw tip when no marker is in the jaw region
@@ -216,3 +216,27 @@ class Animator:
         return FaceMesh(frame=int(facial_motion.frame), stamp_ns=int(facial_motion.stamp_ns),
                         vertices_m=V, eye_closure=np.array([closure, closure]),
                         jaw_angle_rad=float(self.last_jaw.angle_rad))
+
+
+def animate_sequence(motions, regions, names, config: AnimationConfig = AnimationConfig(),
+                     model: FaceModel | None = None, attachment: Attachment | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, Attachment]:
+    """The offline driver: FacialMotion frames (an iterable, session marker order) -> (vertices
+    (F, V, 3), stamps_ns (F,), attachment); the markers are attached from the first frame's
+    neutral positions unless ``attachment`` is given. For ``export_glb`` / ``export_obj``."""
+    from .attach import attach_markers
+    from .face_model import generic_model
+
+    model = generic_model() if model is None else model
+    animator, frames, stamps = None, [], []
+    for m in motions:
+        if animator is None:
+            att = attachment if attachment is not None else \
+                attach_markers(model, m.neutral_m, regions, names)
+            animator = Animator(model, att, config)
+        mesh = animator.update(m)
+        frames.append(mesh.vertices_m)
+        stamps.append(mesh.stamp_ns)
+    if animator is None:
+        raise AnimationError("no facial motion frames to animate")
+    return np.array(frames), np.array(stamps, np.int64), animator.attachment
