@@ -108,6 +108,19 @@ class Templates:
         """(k, 3) channel weights w_c of eq. 3 (sum 1)."""
         return self._weight[index]
 
+    def cost_at(self, index, patches: np.ndarray) -> np.ndarray:
+        """Eq. 3 (k, M) of M candidate patches (k, M, 3, S, S) (channel first, as
+        ``sliding_window_view`` of a region gives them) for the templates of tracks ``index``."""
+        k, m = patches.shape[:2]
+        n = patches.shape[-1] * patches.shape[-2]
+        p = patches.reshape(k, m, 3, n)
+        p = p - p.mean(axis=3, keepdims=True)
+        tz = self._zero_mean[index].transpose(0, 3, 1, 2).reshape(k, 3, n)
+        num = np.einsum("kmcn,kcn->kmc", p, tz)
+        pvar = np.einsum("kmcn,kmcn->kmc", p, p) + n * NOISE_DN ** 2
+        rho = num / (self._norm[index][:, None, :] * np.sqrt(pvar))
+        return np.einsum("kc,kmc->km", self._weight[index], 1.0 - rho)
+
     def cost_surface(self, index, regions: np.ndarray) -> np.ndarray:
         """Eq. 3 at every candidate: (k, C, C) for ``regions`` (k, C + S - 1, C + S - 1, 3) cut
         around the search centres of tracks ``index``; candidate (i, j) is the template centred
@@ -115,19 +128,5 @@ class Templates:
         k = len(regions)
         s = 2 * self.half + 1
         c = regions.shape[1] - s + 1
-        n = float(s * s)
-        # every candidate patch as a row (im2col), per channel: (k, 3, C*C, S*S)
-        reg = np.ascontiguousarray(regions.transpose(0, 3, 1, 2))        # (k, 3, R, R)
-        reg -= reg.mean(axis=(2, 3), keepdims=True)    # small numbers: float32 sums stay exact
-        cols = sliding_window_view(reg, (s, s), axis=(2, 3)).reshape(k, 3, c * c, s * s)
-        # numerator: template (zero mean) . patch, one batched matrix product
-        tz = self._zero_mean[index].transpose(0, 3, 1, 2).reshape(k, 3, s * s, 1)
-        num = (cols @ tz)[..., 0]                                        # (k, 3, C*C)
-        # patch variance per channel and candidate
-        ss = cols.sum(axis=3)
-        ss2 = np.einsum("kcps,kcps->kcp", cols, cols)
-        pvar = np.maximum(ss2 - ss * ss / n, 0.0) + n * NOISE_DN ** 2
-        rho = num / (self._norm[index][:, :, None] * np.sqrt(pvar))
-        cost = np.einsum("kc,kcp->kp", self._weight[index], 1.0 - rho)
-        return cost.reshape(k, c, c)
-
+        win = sliding_window_view(regions, (s, s), axis=(1, 2))            # (k, C, C, 3, S, S)
+        return self.cost_at(index, win.reshape(k, c * c, 3, s, s)).reshape(k, c, c)

@@ -38,6 +38,8 @@ from facecap_common.stages import Markers2D, MarkerStatus
 from .kalman import BatchedKalman
 from .subpixel import (chroma_match, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
+from numpy.lib.stride_tricks import sliding_window_view
+
 from .templates import Templates, extract
 
 #: Half-sizes the search windows are rounded up to, so the windows of all tracks are searched
@@ -348,42 +350,66 @@ class MarkerTracker:
         best = np.zeros((k, 2), np.int64)
         quad = np.zeros((k, 2))
         margin = np.full(k, np.inf)
+        s_half = th
         for r in np.unique(radius[finite]):
             sel = np.flatnonzero(finite & (radius == r))
-            region = extract(image, ci[sel], r + th, field)
-            surf = self.templates.cost_surface(idx[sel], region)
-            if cfg.colour_weight > 0:
-                t = idx[sel]
-                inner = region[:, th - 1:region.shape[1] - th + 1, th - 1:region.shape[2] - th + 1]
-                f = colour_match(inner, self._dot[t], self._bg[t])
-                surf = surf + cfg.colour_weight * (
-                    1.0 - np.clip(f / self._dotness[t, None, None], 0.0, 1.0))
+            t = idx[sel]
+            m = len(sel)
+            rows = np.arange(m)[:, None]
+            region = extract(image, ci[sel], r + th, field)                 # (m, R, R, 3)
+            c = 2 * r + 1
             off = np.arange(-r, r + 1)
-            # candidate offsets from the (float) centre; outside the gate circle: no candidate
-            dx = ci[sel, 0, None] + off - centres[sel, 0, None]            # (k, C)
+            # cheap terms over the whole window: the colour prior (is the dot's colour here?)
+            # and the motion prior (same-colour dots look alike: the nearer is more likely)
+            inner = region[:, th - 1:th + c + 1, th - 1:th + c + 1]
+            prior = cfg.colour_weight * (1.0 - np.clip(
+                colour_match(inner, self._dot[t], self._bg[t])
+                / self._dotness[t, None, None], 0.0, 1.0))                    # (m, C, C)
+            dx = ci[sel, 0, None] + off - centres[sel, 0, None]              # (m, C)
             dy = ci[sel, 1, None] + off - centres[sel, 1, None]
-            d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2                   # (k, C, C)
+            d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2                     # (m, C, C)
             g2 = gate[sel, None, None] ** 2
-            # the motion prior: same-colour dots look alike, the nearer one is more likely
-            score = np.where(d2 <= g2, surf + cfg.distance_weight * d2 / g2, np.inf)
-            if exclude is not None:       # (k, E, 2) dots held by other tracks
-                ex = exclude[sel] - ci[sel, None, :]                              # (k, E, 2)
+            pre = np.where(d2 <= g2, prior + cfg.distance_weight * d2 / g2, np.inf)
+            if exclude is not None:       # (m, E, 2) dots held by other tracks
+                ex = exclude[sel] - ci[sel, None, :]
                 near = ((off[None, None, :, None] - ex[:, :, None, None, 1]) ** 2
                         + (off[None, None, None, :] - ex[:, :, None, None, 0]) ** 2
-                        < cfg.min_separation_px ** 2 * EXCLUSION_SCALE ** 2)   # (k, E, C, C)
-                score = np.where(near.any(axis=1), np.inf, score)
-            flat = score.reshape(len(sel), -1).argmin(axis=1)
-            i, j = np.divmod(flat, 2 * r + 1)
-            # distinctiveness: the best score elsewhere (beyond a dot radius from the best)
-            far = (off[None, :, None] - off[i][:, None, None]) ** 2 \
-                + (off[None, None, :] - off[j][:, None, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
-            s1 = score.reshape(len(sel), -1)[np.arange(len(sel)), flat]
-            margin[sel] = np.where(far, score, np.inf).reshape(len(sel), -1).min(axis=1) - s1
-            cost[sel] = np.where(np.isfinite(score.reshape(len(sel), -1)[np.arange(len(sel)), flat]),
-                                 surf.reshape(len(sel), -1)[np.arange(len(sel)), flat], np.inf)
-            best[sel] = ci[sel] + np.stack([off[j], off[i]], axis=1)
-            quad[sel] = quadratic_vertex(surf, np.stack([i, j], axis=1))
-            dmin = np.sqrt(d2[np.arange(len(sel)), i, j])
+                        < (cfg.min_separation_px * EXCLUSION_SCALE) ** 2)     # (m, E, C, C)
+                pre = np.where(near.any(axis=1), np.inf, pre)
+            # eq. 3 at every candidate of the window, or (search_candidates > 0) only at the
+            # best by the cheap terms and the 3x3 around the prediction
+            flat_pre = pre.reshape(m, -1)
+            n_best = int(cfg.search_candidates)
+            if 0 < n_best < c * c - 9:
+                cand = np.argpartition(flat_pre, n_best - 1, axis=1)[:, :n_best]
+                mid = np.clip(r + np.array([-1, 0, 1]), 0, c - 1)
+                centre3 = (mid[:, None] * c + mid[None, :]).ravel()
+                cand = np.concatenate([cand, np.broadcast_to(centre3, (m, 9))], axis=1)
+            else:                                 # exhaustive: every candidate of the window
+                cand = np.broadcast_to(np.arange(c * c), (m, c * c))
+            ci_, cj_ = np.divmod(cand, c)
+            win = sliding_window_view(region, (2 * s_half + 1,) * 2, axis=(1, 2))
+            eq3 = self.templates.cost_at(t, win[rows, ci_, cj_])                # (m, M)
+            total = flat_pre[rows, cand] + eq3
+            b = total.argmin(axis=1)
+            bi, bj = ci_[np.arange(m), b], cj_[np.arange(m), b]
+            s1 = total[np.arange(m), b]
+            # distinctiveness: the best candidate beyond a dot radius from the best
+            far = (ci_ - bi[:, None]) ** 2 + (cj_ - bj[:, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
+            margin[sel] = np.where(far, total, np.inf).min(axis=1) - s1
+            cost[sel] = np.where(np.isfinite(s1), eq3[np.arange(m), b]
+                                 + prior[np.arange(m), bi, bj], np.inf)
+            best[sel] = ci[sel] + np.stack([off[bj], off[bi]], axis=1)
+            if self.subpixel == "quadratic":      # eq. 3 on the 3x3 around the best
+                ni = np.clip(bi[:, None, None] + np.array([-1, 0, 1])[None, :, None], 0, c - 1)
+                nj = np.clip(bj[:, None, None] + np.array([-1, 0, 1])[None, None, :], 0, c - 1)
+                ni, nj = np.broadcast_arrays(ni, nj)
+                ni, nj = ni.reshape(m, 9), nj.reshape(m, 9)
+                s3 = self.templates.cost_at(t, win[rows, ni, nj]) + prior[rows, ni, nj]
+                inner3 = (bi > 0) & (bi < c - 1) & (bj > 0) & (bj < c - 1)
+                quad[sel] = np.where(inner3[:, None], quadratic_vertex(
+                    s3.reshape(m, 3, 3), np.ones((m, 2), np.int64)), 0.0)
+            dmin = np.sqrt(d2[np.arange(m), bi, bj])
             rim[sel] = (dmin > gate[sel] - RIM_MARGIN_PX) & (gate[sel] < cfg.search_window_px)
         ok = np.isfinite(cost)
         if ok.any():
