@@ -75,10 +75,12 @@ def test_animator_process_answers_each_facial_motion(processes, ros_node, expect
     session, model, motions, meshes = expected
     qos_in = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
     got_vertices, got_mesh = {}, {}
-    ros_node.create_subscription(
-        PointCloud2, f"{NAMESPACE}/{FACE_MESH_VERTICES}",
-        lambda m: got_vertices.__setitem__(vertices_from_cloud(m)[1], (m, vertices_from_cloud(m)[0])),
-        qos_in)
+    def on_vertices(msg):
+        V, stamp = vertices_from_cloud(msg)
+        got_vertices[stamp] = (msg, V)
+
+    ros_node.create_subscription(PointCloud2, f"{NAMESPACE}/{FACE_MESH_VERTICES}", on_vertices,
+                                 qos_in)
     ros_node.create_subscription(
         Marker, f"{NAMESPACE}/{FACE_MESH}",
         lambda m: got_mesh.__setitem__(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,

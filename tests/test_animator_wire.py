@@ -53,7 +53,8 @@ def test_mesh_marker_bytes_are_the_rclpy_message():
     # the same message as one built field by field with rclpy
     ref = Marker(header=header(stamp, "facecap_head"), ns=msg.ns, id=0,
                  type=Marker.TRIANGLE_LIST, action=Marker.ADD,
-                 points=[Point(x=float(a), y=float(b), z=float(c)) for a, b, c in V[T].reshape(-1, 3)])
+                 points=[Point(x=float(a), y=float(b), z=float(c))
+                         for a, b, c in V[T].reshape(-1, 3)])
     ref.pose.orientation.w = 1.0
     ref.scale.x = ref.scale.y = ref.scale.z = 1.0
     ref.color = msg.color

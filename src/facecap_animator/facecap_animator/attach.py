@@ -327,7 +327,8 @@ def load_attachment(path, model: FaceModel) -> Attachment:
         if "vertex" in m:
             v = int(m["vertex"])
             if not 0 <= v < model.n_vertices:
-                raise AttachmentError(f"{path}: {key}.vertex: {v} outside 0..{model.n_vertices - 1}")
+                raise AttachmentError(f"{path}: {key}.vertex: {v} outside "
+                                      f"0..{model.n_vertices - 1}")
             hit = np.flatnonzero((model.triangles == v).any(axis=1))
             tri[i] = hit[0]
             vids[i] = model.triangles[hit[0]]

@@ -295,20 +295,14 @@ def _solve_direction(target_xy, lon0, lat0, iters=8) -> tuple[float, float]:
     return lon, lat
 
 
-def _rotate_x(p: np.ndarray, centre: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotate points (M, 3) about the x axis through ``centre`` by angles (M,) rad (positive
-    turns +y toward +z... i.e. a point in front of the centre (-z) moves down (+y))."""
+def rotate_about_x(p: np.ndarray, centre: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Points (M, 3) rotated about the x axis through ``centre`` (3,) by ``angle`` (M,) rad; a
+    positive angle moves a point in front of the centre (toward -z) downward (+y)."""
     q = p - centre
     c, s = np.cos(angle), np.sin(angle)
     y = c * q[:, 1] - s * q[:, 2]
     z = s * q[:, 1] + c * q[:, 2]
     return np.stack([q[:, 0], y, z], 1) + centre
-
-
-def rotate_about_x(p: np.ndarray, centre: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Points (M, 3) rotated about the x axis through ``centre`` (3,) by ``angle`` (M,) rad; a
-    positive angle moves a point in front of the centre (toward -z) downward (+y)."""
-    return _rotate_x(p, centre, angle)
 
 
 def _sphere_exit(dirs: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
@@ -422,7 +416,7 @@ def build_generic_model() -> FaceModel:
     verts.append((_RAY_ORIGIN + np.array([0, -1.0, 0]) * _cast(np.array([[0, -1.0, 0]]))[0])[None])
     n_v = R * C + 1
 
-    def slit_columns(row, lo_x, hi_x, centre_x):
+    def slit_columns(row, lo_x, hi_x):
         """Columns of a slit along ``row`` between x = lo_x and hi_x (inclusive corners)."""
         x = grid[row, :, 0]
         front = grid[row, :, 2] < 0
@@ -432,10 +426,10 @@ def build_generic_model() -> FaceModel:
 
     lower_copy = {}                                       # (row, col) -> duplicate vertex id
     slits = {}
-    mouth_cols = slit_columns(row_mouth, -MOUTH_HALF_WIDTH_MM, MOUTH_HALF_WIDTH_MM, 0)
+    mouth_cols = slit_columns(row_mouth, -MOUTH_HALF_WIDTH_MM, MOUTH_HALF_WIDTH_MM)
     slits["mouth"] = (row_mouth, mouth_cols)
     for side, c in (("left", eye_centres[0]), ("right", eye_centres[1])):
-        cols = slit_columns(row_eye, c[0] - EYE_HALF_WIDTH_MM, c[0] + EYE_HALF_WIDTH_MM, c[0])
+        cols = slit_columns(row_eye, c[0] - EYE_HALF_WIDTH_MM, c[0] + EYE_HALF_WIDTH_MM)
         slits[side] = (row_eye, cols)
     extra = []
     for name, (row, cols) in slits.items():
@@ -496,7 +490,7 @@ def build_generic_model() -> FaceModel:
         lid_angle[up] = -a_up[up]
         lid_angle[lo] = a_lo[lo]
         moving = (up | lo) & (lid_angle != 0)
-        V[moving] = _rotate_x(V[moving], c, lid_angle[moving])
+        V[moving] = rotate_about_x(V[moving], c, lid_angle[moving])
         eye_sets.append((side, c, np.flatnonzero(up & (lid_angle != 0)),
                          np.flatnonzero(lo & (lid_angle != 0))))
 
@@ -646,7 +640,8 @@ def build_generic_model() -> FaceModel:
                  for side, c, ids, up, lo in eyes_out)
     return FaceModel(
         name="generic", vertices=Vh, triangles=tris.astype(np.int64), region=region.astype(np.int8),
-        landmarks=lm, lip_upper=lip_line_up.astype(np.int64), lip_lower=lip_line_lo.astype(np.int64),
+        landmarks=lm, lip_upper=lip_line_up.astype(np.int64),
+        lip_lower=lip_line_lo.astype(np.int64),
         eyes=eyes, lid_angle=lid_angle, mobility=mobility, fixed_points=fixed,
         jaw_points=jaw_pts, colours=colours,
         meta={"source": "facecap_animator.face_model.build_generic_model"})

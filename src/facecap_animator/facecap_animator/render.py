@@ -16,6 +16,8 @@ AMBIENT = 0.28
 INSIDE_RGB = np.array([0.22, 0.06, 0.07])       # the inside of the mouth (back faces)
 BACKGROUND_RGB = (0.93, 0.93, 0.95)
 SUPERSAMPLE = 3
+FOCAL_PER_WIDTH = 2.6                           # default focal length / image width: a head fills
+#:                                                the picture from 0.75 m
 _SHIFT = 4                                      # fixed-point bits of cv2.fillConvexPoly
 
 
@@ -33,7 +35,7 @@ def render_mesh(vertices_m: np.ndarray, triangles: np.ndarray, colours: np.ndarr
     [0, 1]; returns a (H, W, 3) uint8 BGR image of ``size`` (W, H)."""
     W, H = size
     ss = SUPERSAMPLE
-    f = (focal_px if focal_px is not None else 2.6 * W) * ss
+    f = (focal_px if focal_px is not None else FOCAL_PER_WIDTH * W) * ss
     R = _rot_y(yaw_deg)
     P = (np.asarray(vertices_m, float) - centre_m) @ R.T
     P[:, 2] += distance_m                      # camera at z = -distance looking along +z
