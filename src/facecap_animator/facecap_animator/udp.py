@@ -4,7 +4,8 @@ The senders (VMC, Live Link Face) stream to a receiver that may not be running, 
 that may not resolve, from a local port that may be taken. None of these must stop the node:
 :meth:`UdpLink.send` swallows the ``OSError`` and keeps a :attr:`UdpLink.problem` line, returning
 a message only when the state changes (a new problem, or recovery), so the node logs one line per
-change instead of one per frame. It retries opening the link every :data:`RETRY_S` seconds.
+change instead of one per frame. It retries opening the link every :data:`RETRY_S` seconds; host
+names are resolved on a thread, so a slow resolver never stalls the node's callbacks.
 
 The socket is *connected* to the receiver: Linux then reports an ICMP "port unreachable" (no
 receiver listening there) as ``ECONNREFUSED`` on a later send, which becomes the problem
@@ -14,11 +15,14 @@ from __future__ import annotations
 
 import errno
 import socket
+import threading
 import time
 from typing import Callable, Iterable
 
 # How often a link that could not be opened (host does not resolve, local port taken) is retried.
 RETRY_S = 2.0
+# connect() at start waits this long for the host name, so a bad name shows at once.
+RESOLVE_WAIT_S = 1.0
 
 
 class UdpLink:
@@ -36,15 +40,45 @@ class UdpLink:
         self.sent = 0        # datagrams handed to the system
         self.failed = 0      # datagrams dropped because of a problem
         self._reported: str | None = None
+        self._resolver: threading.Thread | None = None
+        self._resolution: tuple | str | None = None
+        self._failed_resolution: str | None = None
 
-    def _open(self) -> None:
-        self._next_try = self._clock() + self.retry_s
+    def _resolve(self) -> None:
+        """On a thread: the receiver's address, or the reason it does not resolve."""
         try:
-            infos = socket.getaddrinfo(self.host, self.port, type=socket.SOCK_DGRAM)
-        except (socket.gaierror, UnicodeError) as e:
+            family, kind, proto, _, address = socket.getaddrinfo(
+                self.host, self.port, type=socket.SOCK_DGRAM)[0]
+            self._resolution = (family, kind, proto, address)
+        except (OSError, UnicodeError) as e:
             reason = getattr(e, "strerror", None) or str(e)
-            raise OSError(f"host {self.host!r} does not resolve ({reason})") from None
-        family, kind, proto, _, address = infos[0]
+            self._resolution = f"host {self.host!r} does not resolve ({reason})"
+
+    def _address(self, wait: float = 0.0) -> tuple:
+        """The resolved address; name resolution runs on a thread (a slow resolver must not
+        stall the node's callbacks): OSError while it runs (the previous problem kept, so a
+        retry logs nothing new) or when it failed."""
+        if isinstance(self._resolution, tuple):
+            return self._resolution
+        if self._resolver is None or (not self._resolver.is_alive()
+                                      and isinstance(self._resolution, str)):
+            if self._resolver is not None:
+                self._failed_resolution = self._resolution
+            self._resolution = None
+            self._resolver = threading.Thread(target=self._resolve, daemon=True,
+                                              name=f"resolve {self.host}")
+            self._resolver.start()
+        self._resolver.join(timeout=wait)
+        if self._resolver.is_alive():
+            raise OSError(self.problem or self._failed_resolution
+                          or f"host {self.host!r} is still resolving")
+        if isinstance(self._resolution, str):
+            raise OSError(self._resolution)
+        return self._resolution
+
+    def _open(self, wait: float = 0.0) -> None:
+        self._next_try = self._clock() + self.retry_s
+        family, kind, proto, address = self._address(wait)
         sock = socket.socket(family, kind, proto)
         try:
             if self.local_port:
@@ -71,7 +105,7 @@ class UdpLink:
         log when that failed."""
         if self._sock is None:
             try:
-                self._open()
+                self._open(wait=RESOLVE_WAIT_S)
             except OSError as e:
                 self.problem = str(e)
         return self._state_change()
