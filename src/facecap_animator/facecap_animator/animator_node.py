@@ -31,6 +31,7 @@ from visualization_msgs.msg import Marker
 from facecap_common import qos, topics
 from facecap_common.errors import FacecapError
 from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.outputs import check_output
 from facecap_common.session import load_session
 from facecap_common.worker import LatestWorker
 from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
@@ -56,6 +57,7 @@ class AnimatorParams:
     attachment: str = param("", "Marker attachment JSON to use; empty: attach automatically "
                                 "from the first message's neutral positions.")
     save_attachment: str = param("", "Write the automatic attachment to this JSON file.")
+    overwrite: bool = param(False, "Replace an existing save_attachment file.")
     publish_marker: bool = param(True, "Publish face_mesh (Marker TRIANGLE_LIST) besides "
                                        "face_mesh/vertices.")
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
@@ -76,6 +78,9 @@ class AnimatorNode(Node):
                 self.attachment.names != self.session.marker_names:
             raise FacecapError(f"parameter 'attachment': {p.attachment} is for other markers "
                                f"than {self.session.path} (names differ)")
+        if p.save_attachment:
+            check_output(p.save_attachment, p.overwrite, "attachment",
+                         flag="-p overwrite:=true")
         self.animator: Animator | None = None
         self.pub_mesh = self.create_publisher(Marker, topics.FACE_MESH, qos.DATA_QOS)
         self.pub_vertices = self.create_publisher(PointCloud2, topics.FACE_MESH_VERTICES,
