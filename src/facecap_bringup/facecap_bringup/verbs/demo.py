@@ -23,11 +23,12 @@ from facecap_common.session import load_session
 from facecap_common.topics import CAMERA_INFO, IMAGE_COMPRESSED, NAMESPACE
 from facecap_common.wire.header import stamp_ns
 
-from ..launch import Graph, NodeSpec, private_domain_id
+from ..launch import Graph, NodeSpec, private_domain_id, wait_until
 
-# After frame_source has ended (its frames acknowledged), time for the recorder to take the last
-# ones from its reader queue before SIGINT closes the bag.
-RECORDER_DRAIN_S = 1.0
+# After frame_source has ended (its frames acknowledged), the recorder still writes the last ones
+# from its reader queue: the demo waits until every frame is in the bag on disk (the recorder
+# flushes every flush_period, 0.5 s), at most this long, before SIGINT closes the bag.
+RECORDER_DRAIN_TIMEOUT_S = 5.0
 IMAGE_TOPIC = f"{NAMESPACE}/{IMAGE_COMPRESSED}"
 # What a demo writes in --out (refused when present, unless --force).
 DEMO_OUTPUTS = ("capture.mcap", "facecap.rrd", "summary.json", "sim")
@@ -76,7 +77,8 @@ def run(args) -> int:
                              {"session": str(session_path), "rate": "realtime",
                               "publish_compressed": True, "wait_for_subscribers": 1}))
         graph.wait("frame_source", timeout=args.timeout)
-        time.sleep(RECORDER_DRAIN_S)
+        wait_until(lambda: _frames_on_disk(bag_path) >= n_frames, RECORDER_DRAIN_TIMEOUT_S,
+                   interval=0.1)
         if graph.stop("recorder") != 0:
             raise FacecapError(f"recorder failed: {graph.last_line('recorder')}")
     t_play = time.monotonic() - t1
@@ -92,6 +94,15 @@ def run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_summary(summary)
     return 0 if summary["frames_recorded"] == n_frames else 1
+
+
+def _frames_on_disk(bag_path: Path) -> int:
+    """Image messages in the complete chunks of the bag being recorded."""
+    from facecap_common.bag.recover import scan
+
+    if not bag_path.exists():
+        return 0
+    return scan(bag_path).per_topic.get(IMAGE_TOPIC, 0)
 
 
 def _check_recording(bag_path: Path, n_frames: int) -> dict:
@@ -120,7 +131,6 @@ def _check_recording(bag_path: Path, n_frames: int) -> dict:
 def _write_rrd(path: Path, session, bag_path: Path, truth) -> None:
     """The recorded frames with the rig's ground truth, frame by frame."""
     from facecap_common.stages import Markers2D
-    from facecap_common.wire.markers import markers_3d_from_positions
 
     from ..rerun_log import RerunLog
 
@@ -135,7 +145,7 @@ def _write_rrd(path: Path, session, bag_path: Path, truth) -> None:
             log.log_image(jpeg=bytes(msg.data))
             log.log_markers_2d(Markers2D.from_truth(uv[frame], visible[frame], frame),
                                source="truth")
-            log.log_markers_3d(markers_3d_from_positions(X[frame]), source="truth")
+            log.log_markers_3d(X[frame], source="truth")
             log.log_head_pose(R[frame], t[frame], source="truth")
 
 
