@@ -69,12 +69,14 @@ class OscReceiver:
 
     def __init__(self):
         from pythonosc.dispatcher import Dispatcher
-        from pythonosc.osc_server import ThreadingOSCUDPServer
+        from pythonosc.osc_server import BlockingOSCUDPServer
         self.messages: list[tuple[str, list]] = []
         self.lock = threading.Lock()
         d = Dispatcher()
         d.set_default_handler(self._on)
-        self.server = ThreadingOSCUDPServer(("127.0.0.1", 0), d)
+        # one thread handles the datagrams in arrival order (the threading server would hand
+        # the two bundles of a frame to two threads, in either order)
+        self.server = BlockingOSCUDPServer(("127.0.0.1", 0), d)
         self.port = self.server.server_address[1]
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
         self.thread.start()
