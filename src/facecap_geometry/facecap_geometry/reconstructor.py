@@ -33,8 +33,7 @@ import numpy as np
 from facecap_common.camera import CameraIntrinsics
 from facecap_common.errors import FacecapError
 from facecap_common.session import VIEWS, ReconstructionConfig, Session
-from facecap_common.stages import (HeadPose, Markers2D, Markers3D, MarkerStatus, Mirror,
-                                   Reconstruction)
+from facecap_common.stages import Markers2D, Markers3D, MarkerStatus, Mirror, Reconstruction
 
 from .bundle import bundle_adjust
 from .head_pose import HeadMotion
@@ -42,7 +41,7 @@ from .mirror import MirrorPlane
 from .mirrors_file import load_mirrors
 from .planes import PlaneEstimationError, Ruler3D, estimate_planes_linear, linear_frame
 from .projection import project_views, undistort_normalised, view_transforms
-from .triangulate import MIN_VIEWS, triangulate
+from .triangulate import triangulate
 
 
 class ReconstructionInputError(FacecapError):
@@ -272,4 +271,4 @@ def reconstruct_frames(session: Session, frames, camera: CameraIntrinsics | None
 
 
 __all__ = ["Reconstructor", "reconstruct_frames", "ReconstructionInputError",
-           "PlaneEstimationError", "PlaneReport", "HeadPose"]
+           "PlaneEstimationError", "PlaneReport"]

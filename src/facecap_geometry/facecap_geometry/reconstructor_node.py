@@ -119,10 +119,11 @@ class ReconstructorNode(Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         if self.rec.planes is not None:
             self._publish_mirrors()
+        planes = (f"from {self.config.mirrors_file}" if self.config.mirrors_file else
+                  f"estimated from the first {self.config.plane_frames} frames")
         self.get_logger().info(
             f"{self.session.name}: reconstructing {len(self.session.markers)} markers from "
-            f"{self.sub.topic_name} ({self.config.method}; planes "
-            f"{'from ' + self.config.mirrors_file if self.config.mirrors_file else 'estimated from the first %d frames' % self.config.plane_frames})")
+            f"{self.sub.topic_name} ({self.config.method}; planes {planes})")
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_camera_info(self, msg: CameraInfo) -> None:
