@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from facecap_common.session import VIEWS, TrackerConfig, parse_session
+from facecap_common.session import TrackerConfig, parse_session
 from facecap_common.stages import MarkerStatus
 from facecap_sim.capture import Simulator, session_dict
 from facecap_sim.config import ArtefactConfig, SimConfig

@@ -56,10 +56,6 @@ INTERLACE_MODES = (0, 1, 2)
 #: Sub-pixel refinements (docs/tracking.md compares them): the vertex of the cost surface plus
 #: the dot's offset in the template, or the contrast centroid around the best integer match.
 SUBPIXEL_METHODS = ("quadratic", "centroid")
-#: Half-size of the centroid window of the snapped initial position: 3x3, because mirror views
-#: put dots of other colours 4 px apart (a 5x5 window reaches them; measured in
-#: docs/tracking.md).
-SNAP_CENTROID_PX = 1
 #: Radius (px) around the best candidate inside which other candidates are the same dot.
 UNIQUE_RADIUS_PX = 2.5
 #: A track that lost its dot to another looks again without the nearest this many held dots.
@@ -178,7 +174,8 @@ class MarkerTracker:
     def _start(self, image, idx: np.ndarray, uv: np.ndarray, field) -> None:
         """(Re)start tracks ``idx`` at the dots nearest to ``uv`` (k, 2)."""
         cfg = self.config
-        pos, found = snap(image, uv, self._nominal[idx], int(cfg.snap_px), field)
+        pos, found = snap(image, uv, self._nominal[idx], int(cfg.snap_px), int(cfg.centroid_px),
+                          field)
         centre = np.rint(pos).astype(np.int64)
         self.templates.set(idx, extract(image, centre, int(cfg.template_px), field))
         self._offset[idx] = pos - centre
@@ -492,7 +489,7 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 
 
 def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius: int,
-         field=None) -> np.ndarray:
+         centroid_px: int = 2, field=None) -> tuple:
     """Dot centres (M, 2) nearest to user ``clicks`` (M, 2) (paper step 1, made robust to a
     click 1-2 px off): within ``radius`` px of the click, the pixel whose 3x3 neighbourhood is
     most covered by the nominal colour ``nominal_bgr`` (M, 3) (:func:`.subpixel.coverage`
@@ -516,6 +513,6 @@ def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius:
     i, j = np.divmod(flat, 2 * half + 1)
     best = c + np.stack([off[j], off[i]], axis=1)
     found = box.reshape(len(c), -1)[np.arange(len(c)), flat] >= SNAP_MIN_DOT_PX
-    pos, _ = intensity_centroid(image, best, SNAP_CENTROID_PX, field)
+    pos, _ = intensity_centroid(image, best, centroid_px, field)
     ok = found & np.isfinite(pos).all(axis=1)
     return np.where(ok[:, None], pos, clicks), ok
