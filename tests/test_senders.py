@@ -402,7 +402,7 @@ def test_blendshape_solver_node(processes, ros_node, tmp_path):
                                     qos.DATA_QOS)
     proc = start(processes, "blendshape_solver", session=session)
     assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, TIMEOUT_S)
-    frames = 45
+    frames = 90     # 3 s: a blink or two (mean interval 2.5 s)
     truth = []
     for i in range(frames):
         xyz = neutral.copy()
@@ -417,5 +417,14 @@ def test_blendshape_solver_node(processes, ros_node, tmp_path):
     assert w.min() >= 0.0 and w.max() <= 1.0
     jaw = np.corrcoef(w[:, INDEX["jawOpen"]], np.array(truth)[:, 0])[0, 1]
     assert jaw > 0.9
+    # the eyelids: the animator's blink process on the same stamps (both eyes together)
+    from facecap_animator.blink import BlinkProcess
+    from facecap_common.session import load_session
+    a = load_session(session).animation
+    blinks = BlinkProcess(a.blink_period_s, a.blink_duration_s, a.blink_seed)
+    expected = [blinks.closure(sim.stamp_ns(i) * 1e-9) for i in range(frames)]
+    assert max(expected) > 0.5                  # these 3 s hold a blink
+    assert np.allclose(w[:, INDEX["eyeBlinkLeft"]], expected)
+    assert np.allclose(w[:, INDEX["eyeBlinkRight"]], expected)
     rc, _, err = processes.stop(proc)
     assert rc == 0, err

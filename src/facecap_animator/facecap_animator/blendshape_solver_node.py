@@ -7,9 +7,12 @@ in [0, 1], the input's stamp) and a ``/diagnostics`` status.
 
 The node only converts messages: :class:`~facecap_animator.blendshapes.BlendshapeSolver` solves.
 The markers are attached to the face model from the first message's neutral positions (or read
-from ``attachment``). No other source gives it blinks here: eyeBlink, like the eye gaze and the
-tongue, stays 0 unless markers observe the lids. A malformed message is refused with one logged
-error per cause and the node keeps running.
+from ``attachment``). No marker sees the eyelids: with ``blinks`` (default) eyeBlinkLeft and
+eyeBlinkRight are the closure of the animator's blink process (:mod:`.blink`, the session's
+``animation`` section, timed by the message stamps from the first message), the same blinks the
+``animator`` node gives the mesh when both start on the same message; the eye gaze and the
+tongue stay 0. A malformed message is refused with one logged error per cause and the node keeps
+running.
 
     blendshape_solver --ros-args -p session:=session.yaml [-p model:=head.obj]
 """
@@ -34,6 +37,7 @@ from facecap_common.wire.pointcloud import PointCloudLayoutError
 
 from .attach import attach_markers, load_attachment
 from .blendshapes import BlendshapeSolver, arkit_basis, generic_basis
+from .blink import BlinkProcess
 from .face_model import generic_model, load_model
 
 NODE_NAME = "blendshape_solver"
@@ -48,6 +52,8 @@ class BlendshapeSolverParams:
                            "generic model.")
     attachment: str = param("", "Marker attachment JSON; empty: attach automatically from the "
                                 "first message's neutral positions.")
+    blinks: bool = param(True, "eyeBlinkLeft/Right from the animator's blink process (the "
+                               "session's animation section); false: 0.")
 
 
 class BlendshapeSolverNode(Node):
@@ -65,6 +71,9 @@ class BlendshapeSolverNode(Node):
             raise FacecapError(f"parameter 'attachment': {p.attachment} is for other markers "
                                f"than {self.session.path} (names differ)")
         self.solver: BlendshapeSolver | None = None
+        a = self.session.animation
+        self.blink = BlinkProcess(a.blink_period_s, a.blink_duration_s, a.blink_seed) \
+            if p.blinks else None
         self.frames = self.refused = 0
         self._refusals_logged: set[str] = set()
         self._window = (time.monotonic(), 0)
@@ -101,7 +110,11 @@ class BlendshapeSolverNode(Node):
         except FacecapError as e:          # e.g. too few markers with a neutral position
             self._refuse(type(e).__name__, str(e))
             return
-        b = self.solver.update(motion)
+        blink = None
+        if self.blink is not None:
+            closure = self.blink.closure(motion.stamp_ns * 1e-9)
+            blink = (closure, closure)
+        b = self.solver.update(motion, blink)
         self.pub.publish(blendshapes_to_msg(b, msg.header.frame_id or topics.HEAD_FRAME))
         self.frames += 1
 
