@@ -39,7 +39,7 @@ cross-talk between near-collinear shapes (docs/streaming.md).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -51,11 +51,11 @@ from .arkit import ARKIT_NAMES, BLINK_NAMES, N_SHAPES
 MM = 1e-3
 
 # ---- solver defaults (see BlendshapeConfig) ------------------------------------------------
-#: lambda: pulls weights toward 0; small against B^T B (tens to hundreds of mm^2 for a shape
-#: that moves a few markers by millimetres), so it only resolves near-collinear shapes.
+#: lambda: pulls weights toward 0; small against a shape's energy (12 to 9400 mm^2 on the rig:
+#: a bias below 0.01), it resolves the exact antagonist degeneracies (jawLeft + jawRight).
 LAMBDA_MM2 = 0.03
-#: mu: temporal smoothness; a weight change of 0.1 costs as much as 0.1 * sqrt(mu) mm of residual
-#: on one marker: it damps noise and occlusion steps without lagging real motion much.
+#: mu: temporal smoothness; a weight change of 0.1 costs as much as a 0.1 * sqrt(mu) mm residual
+#: on one coordinate: it damps noise without lagging real motion (a lag of mu / energy).
 MU_MM2 = 1.0
 #: sparsity: a linear cost per unit weight (mm^2); 0 keeps the solution unbiased.
 SPARSITY_MM2 = 0.0
@@ -417,13 +417,14 @@ def _primal_active_set(H: np.ndarray, g: np.ndarray, x0: np.ndarray, lower: floa
 
 @dataclass
 class SolverStats:
+    """Counters of a solver (diagnostics, benches)."""
+
     frames: int = 0
     iterations: int = 0          # active-set iterations in all
     fallbacks: int = 0           # frames solved by scipy lsq_linear instead
-    rows_dropped: int = 0        # marker-frames without a position (held at the prediction)
-    residual_mm: float = float("nan")   # RMS residual of the last frame
+    rows_dropped: int = 0        # marker-frames without a position (held, then dropped)
+    residual_mm: float = float("nan")   # RMS residual of the last frame over the markers seen
     last_iterations: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class BlendshapeSolver:
