@@ -221,7 +221,7 @@ def test_vmc_sender(processes, ros_node, osc, naming):
         assert msgs[-1][0] == "/VMC/Ext/Blend/Apply"
     rc, _, err = processes.stop(proc)
     assert rc == 0, err
-    assert "refused a malformed message (2 names but 1 positions)" in err
+    assert "refused a malformed message (2 names but 1 positions;" in err
 
 
 # ------------------------------------------------------------------------------ Live Link

@@ -41,7 +41,7 @@ from .blink import BlinkProcess
 from .face_model import generic_model, load_model
 
 NODE_NAME = "blendshape_solver"
-DIAGNOSTICS_PERIOD_S = 1.0
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
 DIAGNOSTICS_DEPTH = 10
 
 
@@ -54,6 +54,8 @@ class BlendshapeSolverParams:
                                 "first message's neutral positions.")
     blinks: bool = param(True, "eyeBlinkLeft/Right from the animator's blink process (the "
                                "session's animation section); false: 0.")
+    diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
+                                      minimum=0.0, exclusive_minimum=True)
 
 
 class BlendshapeSolverNode(Node):
@@ -82,7 +84,7 @@ class BlendshapeSolverNode(Node):
                                               DIAGNOSTICS_DEPTH)
         self.sub = self.create_subscription(PointCloud2, topics.FACIAL_MOTION, self._on_motion,
                                             qos.DATA_QOS)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(f"{self.session.name}: solving ARKit-52 blendshapes from "
                                f"{self.sub.topic_name} on model {self.model.name!r}, "
                                f"publishing {self.pub.topic_name}")

@@ -24,7 +24,7 @@ from facecap_common import qos, topics
 from facecap_common.node import declare_parameters, param, run_node
 from facecap_common.wire.blendshapes import (JointStateLayoutError, blendshapes_from_msg,
                                              joint_commands_to_msg)
-from facecap_common.wire.diagnostics import status_to_msg
+from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
 from facecap_common.wire.pose import pose_from_msg
 
 from .arkit import ArkitVector
@@ -32,9 +32,8 @@ from .head_angles import head_ypr
 from .retarget import EXAMPLE_FILE, Retargeter, load_retarget
 
 NODE_NAME = "face_joints"
-DIAGNOSTICS_PERIOD_S = 1.0
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
 DIAGNOSTICS_DEPTH = 10
-MALFORMED_LOG_PERIOD_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -42,6 +41,8 @@ class FaceJointsParams:
     retarget_file: str = param("", "Retargeting YAML (joints, gains, offsets, limits); empty: "
                                    "the shipped example for a simple face.")
     frame_id: str = param("", "frame_id of the joint commands.")
+    diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
+                                      minimum=0.0, exclusive_minimum=True)
 
 
 class FaceJointsNode(Node):
@@ -52,8 +53,8 @@ class FaceJointsNode(Node):
         self.retargeter = Retargeter(load_retarget(path))
         self._arkit = ArkitVector()
         self._ypr: np.ndarray | None = None
-        self._malformed_logged = -np.inf
-        self.frames = 0
+        self._refusals_logged: set[str] = set()
+        self.frames = self.refused = 0
         self._window = (time.monotonic(), 0)
         self.pub = self.create_publisher(JointState, topics.FACE_JOINT_COMMANDS, qos.DATA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
@@ -62,16 +63,18 @@ class FaceJointsNode(Node):
                                                    self._on_blendshapes, qos.DATA_QOS)
         self.sub_head = self.create_subscription(PoseStamped, topics.HEAD_POSE, self._on_head,
                                                  qos.DATA_QOS)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(f"{path}: {len(self.retargeter.map.names)} joints "
                                f"({', '.join(self.retargeter.map.names)}) on "
                                f"{self.pub.topic_name}")
 
     def _malformed(self, topic: str, error) -> None:
-        now = time.monotonic()
-        if now - self._malformed_logged >= MALFORMED_LOG_PERIOD_S:
-            self._malformed_logged = now
-            self.get_logger().error(f"{topic}: refused a malformed message ({error})")
+        self.refused += 1
+        cause = f"{topic}: {type(error).__name__}"
+        if cause not in self._refusals_logged:   # one logged error per cause
+            self._refusals_logged.add(cause)
+            self.get_logger().error(f"{topic}: refused a malformed message ({error}; further "
+                                    f"messages like it are counted in /diagnostics)")
 
     def _on_head(self, msg: PoseStamped) -> None:
         try:
@@ -103,8 +106,9 @@ class FaceJointsNode(Node):
         rate = (n - n_prev) / (now - t_prev) if now > t_prev else 0.0
         self.pub_diag.publish(status_to_msg(
             f"{self.get_fully_qualified_name()}: face joints", f"{rate:.1f} Hz",
-            {"frames": n, "rate_hz": f"{rate:.2f}", "joints": len(self.retargeter.map.names)},
-            self.get_clock().now().nanoseconds))
+            {"frames": n, "rate_hz": f"{rate:.2f}", "joints": len(self.retargeter.map.names),
+             "messages_refused": self.refused},
+            self.get_clock().now().nanoseconds, level=WARN if self.refused else OK))
 
 
 def main(args=None):

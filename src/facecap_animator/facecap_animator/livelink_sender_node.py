@@ -22,7 +22,7 @@ from facecap_common.node import param, run_node
 
 from .head_angles import head_ypr
 from .livelink import LIVELINK_PORT, LiveLinkEncoder, frame_time, values_61
-from .sender_node import HeadState, SenderNode
+from .sender_node import HeadState, SenderNode, diagnostics_param, port_param
 
 NODE_NAME = "livelink_sender"
 # Namespace of the default device id: a UUID derived from the host name, stable across runs
@@ -34,15 +34,17 @@ MAX_NAME_BYTES = 255     # keep the strings short: they are repeated in every pa
 @dataclass(frozen=True)
 class LiveLinkSenderParams:
     host: str = param("127.0.0.1", "Host name or address of the Unreal Engine machine.")
-    port: int = param(LIVELINK_PORT, "UDP port of Unreal's Live Link Face source.")
-    local_port: int = param(0, "Local UDP port to send from (0: any free port).")
+    port: int = port_param(LIVELINK_PORT, "UDP port of Unreal's Live Link Face source.")
+    local_port: int = port_param(0, "Local UDP port to send from (0: any free port).",
+                                 allow_zero=True)
     subject_name: str = param("facecap", "Live Link subject name shown in Unreal.")
     device_id: str = param("", "Device id sent in every packet (empty: a UUID derived from "
                                "this host's name).")
     frame_rate: int = param(60, "Frame rate numerator of the frame time (frames per second "
-                                "when frame_rate_denominator is 1).")
+                                "when frame_rate_denominator is 1).", minimum=1)
     frame_rate_denominator: int = param(1, "Frame rate denominator (e.g. 1001 for 59.94 "
-                                           "with frame_rate 60000).")
+                                           "with frame_rate 60000).", minimum=1)
+    diagnostics_period: float = diagnostics_param()
 
 
 class LiveLinkSenderNode(SenderNode):
@@ -50,9 +52,6 @@ class LiveLinkSenderNode(SenderNode):
         super().__init__(NODE_NAME, LiveLinkSenderParams())
 
     def configure(self, p: LiveLinkSenderParams) -> None:
-        if p.frame_rate <= 0 or p.frame_rate_denominator <= 0:
-            raise FacecapError(f"parameters 'frame_rate'/'frame_rate_denominator': must be > 0, "
-                               f"got {p.frame_rate}/{p.frame_rate_denominator}")
         device = p.device_id or str(uuid.uuid5(DEVICE_ID_NAMESPACE, socket.gethostname()))
         for name, value in (("subject_name", p.subject_name), ("device_id", device)):
             if not value.strip() or len(value.encode("utf-8")) > MAX_NAME_BYTES:

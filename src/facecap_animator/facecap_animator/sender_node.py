@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 
 from facecap_common import qos, topics
 from facecap_common.errors import FacecapError
-from facecap_common.node import declare_parameters
+from facecap_common.node import declare_parameters, param
 from facecap_common.wire.blendshapes import JointStateLayoutError, blendshapes_from_msg
 from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
 from facecap_common.wire.header import stamp_ns
@@ -30,13 +30,10 @@ from facecap_common.wire.pose import pose_from_msg
 from .arkit import ArkitVector
 from .udp import UdpLink
 
-# Period of the /diagnostics status (and of the rate it reports).
-DIAGNOSTICS_PERIOD_S = 1.0
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
 DIAGNOSTICS_DEPTH = 10
 # A head pose older than this (stamps) than the blendshapes it would go with counts as lost.
 HEAD_POSE_MAX_AGE_S = 0.5
-# At most one log line per this many seconds about malformed messages.
-MALFORMED_LOG_PERIOD_S = 5.0
 MAX_PORT = 65535
 
 
@@ -51,17 +48,20 @@ class HeadState:
     t0: np.ndarray
 
 
-def check_port(name: str, value: int, allow_zero: bool = False) -> int:
-    low = 0 if allow_zero else 1
-    if not low <= value <= MAX_PORT:
-        raise FacecapError(f"parameter '{name}': must be a UDP port in {low}..{MAX_PORT}, "
-                           f"got {value}")
-    return value
+def port_param(default: int, description: str, allow_zero: bool = False):
+    """A UDP port parameter (1..65535, or 0..65535 when 0 means "any")."""
+    return param(default, description, minimum=0 if allow_zero else 1, maximum=MAX_PORT)
+
+
+def diagnostics_param():
+    return param(1.0, "Seconds between /diagnostics statuses.", minimum=0.0,
+                 exclusive_minimum=True)
 
 
 class SenderNode(Node):
-    """Base of the UDP senders. ``defaults`` is the parameter dataclass (with ``host``, ``port``
-    and ``local_port`` fields); subclasses implement :meth:`configure` and :meth:`datagrams`."""
+    """Base of the UDP senders. ``defaults`` is the parameter dataclass (with ``host``, ``port``,
+    ``local_port`` and ``diagnostics_period`` fields); subclasses implement :meth:`configure` and
+    :meth:`datagrams`."""
 
     def __init__(self, name: str, defaults):
         super().__init__(name, namespace=topics.NAMESPACE)
@@ -69,13 +69,12 @@ class SenderNode(Node):
         if not p.host.strip():
             raise FacecapError("parameter 'host': must not be empty")
         self.configure(p)
-        self.link = UdpLink(p.host, check_port("port", p.port),
-                            check_port("local_port", p.local_port, allow_zero=True))
+        self.link = UdpLink(p.host, p.port, p.local_port)
         self.head: HeadState | None = None
-        self.frames = 0
+        self.frames = self.refused = 0
         self._arkit = ArkitVector()
         self._unknown_warned = False
-        self._malformed_logged = -np.inf
+        self._refusals_logged: set[str] = set()
         self._window = (time.monotonic(), 0)
         self.sub_shapes = self.create_subscription(JointState, topics.BLENDSHAPES,
                                                    self._on_blendshapes, qos.DATA_QOS)
@@ -83,7 +82,7 @@ class SenderNode(Node):
                                                  qos.DATA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               DIAGNOSTICS_DEPTH)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(f"streaming {self.sub_shapes.topic_name} and "
                                f"{self.sub_head.topic_name} to {self.link.where}")
         line = self.link.connect()
@@ -102,10 +101,12 @@ class SenderNode(Node):
 
     # -- callbacks -----------------------------------------------------------------------------
     def _malformed(self, topic: str, error) -> None:
-        now = time.monotonic()
-        if now - self._malformed_logged >= MALFORMED_LOG_PERIOD_S:
-            self._malformed_logged = now
-            self.get_logger().error(f"{topic}: refused a malformed message ({error})")
+        self.refused += 1
+        cause = f"{topic}: {type(error).__name__}"
+        if cause not in self._refusals_logged:   # one logged error per cause
+            self._refusals_logged.add(cause)
+            self.get_logger().error(f"{topic}: refused a malformed message ({error}; further "
+                                    f"messages like it are counted in /diagnostics)")
 
     def _on_head(self, msg: PoseStamped) -> None:
         try:
@@ -151,8 +152,8 @@ class SenderNode(Node):
             problem or f"{rate:.1f} Hz", {
                 "destination": self.link.where, "frames": n, "rate_hz": f"{rate:.2f}",
                 "datagrams_sent": self.link.sent, "datagrams_dropped": self.link.failed,
-                "problem": problem or ""},
-            self.get_clock().now().nanoseconds, level=WARN if problem else OK))
+                "messages_refused": self.refused, "problem": problem or ""},
+            self.get_clock().now().nanoseconds, level=WARN if problem or self.refused else OK))
 
     def destroy_node(self):
         self.link.close()

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from facecap_common.errors import FacecapError
 from facecap_common.node import param, run_node
 
-from .sender_node import HeadState, SenderNode
+from .sender_node import HeadState, SenderNode, diagnostics_param, port_param
 from .vmc import VMC_PORT, Naming, VmcEncoder, head_to_unity
 
 NODE_NAME = "vmc_sender"
@@ -28,12 +27,15 @@ NODE_NAME = "vmc_sender"
 @dataclass(frozen=True)
 class VmcSenderParams:
     host: str = param("127.0.0.1", "Host name or address of the VMC receiver.")
-    port: int = param(VMC_PORT, "UDP port of the VMC receiver.")
-    local_port: int = param(0, "Local UDP port to send from (0: any free port).")
+    port: int = port_param(VMC_PORT, "UDP port of the VMC receiver.")
+    local_port: int = port_param(0, "Local UDP port to send from (0: any free port).",
+                                 allow_zero=True)
     naming: str = param(Naming.PERFECT_SYNC.value,
                         "Blend shape names: perfect_sync (the 52 ARKit names) or vrm0 "
-                        "(the 12 VRM 0 presets, mapped from the ARKit weights).")
+                        "(the 12 VRM 0 presets, mapped from the ARKit weights).",
+                        choices=[n.value for n in Naming])
     send_head: bool = param(True, "Send the head as /VMC/Ext/Bone/Pos \"Head\".")
+    diagnostics_period: float = diagnostics_param()
 
 
 class VmcSenderNode(SenderNode):
@@ -41,12 +43,7 @@ class VmcSenderNode(SenderNode):
         super().__init__(NODE_NAME, VmcSenderParams())
 
     def configure(self, p: VmcSenderParams) -> None:
-        try:
-            naming = Naming(p.naming)
-        except ValueError:
-            raise FacecapError(f"parameter 'naming': expected one of "
-                               f"{', '.join(n.value for n in Naming)}, got {p.naming!r}") from None
-        self.encoder = VmcEncoder(naming)
+        self.encoder = VmcEncoder(Naming(p.naming))     # declare_parameters checked the choice
         self._stamp0: int | None = None
 
     def datagrams(self, arkit: np.ndarray, stamp: int, head: HeadState | None) -> list[bytes]:
