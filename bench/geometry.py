@@ -324,7 +324,7 @@ def plot(results: dict, path: str) -> None:
         for col, (key, xs, xlabel) in enumerate((("a", SIGMAS, "pixel noise sigma (px)"),
                                                  ("b", POINTS, "calibration points "
                                                                f"(sigma {POINTS_SIGMA:g} px)"))):
-            data = results[rig][key]
+            data = {x: r for x, r in results[rig][key].items() if x > 0}   # log axes
             x0, y0 = col * pw + m, row * ph + 30
             w, h = pw - m - 20, ph - 90
             vals = [v for r in data.values() for v in r.values() if np.isfinite(v) and v > 0]
@@ -333,7 +333,7 @@ def plot(results: dict, path: str) -> None:
             hi = max(hi, lo + 1)
             xv = list(data)
             xmin, xmax = min(xv), max(xv)
-            xlog = key == "b"
+            xlog = True
 
             def px(x, y):
                 fx = (math.log10(x) - math.log10(xmin)) / (math.log10(xmax) - math.log10(xmin)) \
@@ -363,7 +363,8 @@ def plot(results: dict, path: str) -> None:
                     cv2.line(img, a, b, COLOURS[method], 2, cv2.LINE_AA)
                 for p in pts:
                     cv2.circle(img, p, 3, COLOURS[method], -1, cv2.LINE_AA)
-                ly = y0 + 14 + 16 * k
+                ly = (y0 + h - 12 - 16 * (len(METHODS) - 1 - k)) if key == "a" \
+                    else (y0 + 14 + 16 * k)             # legend where the curves are not
                 cv2.line(img, (x0 + w - 170, ly - 4), (x0 + w - 150, ly - 4), COLOURS[method],
                          2)
                 cv2.putText(img, LABELS[method], (x0 + w - 145, ly), cv2.FONT_HERSHEY_SIMPLEX,

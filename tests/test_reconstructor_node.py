@@ -112,3 +112,73 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     mirrors = mirrors_from_msg(got["mirrors"])
     assert [m.view for m in mirrors] == ["mirror_left", "mirror_right"]
     assert abs(1000 * mirrors[0].d_m - sim.rig.mirrors[0].d) < 3.0
+
+
+def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(processes,
+                                                                           ros_node, tmp_path):
+    """The graph's first three nodes as separate processes on bags/sample.mcap (every artefact
+    on): markers_3d against the bag's ground truth of the same stamp.
+
+    The tracker loses ruler_centre in both mirrors of the sample (an oblique dot), so neither
+    40 mm ruler is seen whole in a mirror; the session gets the outer pair as a third ruler
+    (80 mm, the same bar), which both mirrors measure."""
+    pytest.importorskip("facecap_tracker.tracker", reason="the tracker core is not installed")
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from conftest import REPO
+    from facecap_common.bag import BagReader
+    from facecap_common.session import load_session
+    from facecap_common.wire.markers import (markers_2d_from_msg, markers_3d_from_msg,
+                                             markers_3d_stage_from_msg)
+
+    sample = REPO / "bags" / "sample.mcap"
+    session_path = tmp_path / "session.yaml"
+    data = yaml.safe_load((REPO / "bags" / "sample.session.yaml").read_text())
+    data["rulers"].append({"markers": ["ruler_left", "ruler_right"], "length_mm": 80.0})
+    session_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    n = len(load_session(session_path).markers)
+    truth = {}
+    for _, msg, _, _ in BagReader(sample).messages(topics=["/facecap/ground_truth/markers_3d"]):
+        p = markers_3d_from_msg(msg)
+        X = np.full((n, 3), np.nan)
+        X[p["marker"].astype(int)] = np.stack([p["x"], p["y"], p["z"]], 1)
+        truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = X
+    got, measured = {}, {}
+    reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+
+    def on_2d(msg):
+        m = markers_2d_from_msg(msg, n)
+        measured[m.stamp_ns] = m.measured.sum(0) >= 2      # what a 3D point can be made of
+
+    sub_2d = ros_node.create_subscription(PointCloud2, "/facecap/markers_2d", on_2d, reliable)
+    sub = ros_node.create_subscription(
+        PointCloud2, "/facecap/markers_3d",
+        lambda m: got.__setitem__(markers_3d_stage_from_msg(m, n).stamp_ns,
+                                  markers_3d_stage_from_msg(m, n).xyz_m), reliable)
+    rec = processes.start(console_script("reconstructor"), "--ros-args", "-p",
+                          f"session:={session_path}")
+    tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
+                              f"session:={session_path}", "-p", "compressed:=true")
+    assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0
+                               and sub_2d.get_publisher_count() > 0, 30)
+    source = processes.start(console_script("frame_source"), "--ros-args", "-p",
+                             f"source:={sample}", "-p", "rate:=realtime", "-p",
+                             "publish_compressed:=true", "-p", "wait_for_subscribers:=1")
+    assert ros_node.spin_until(lambda: source.poll() is not None, 90), "no end of bag"
+    # the tracker may drop frames on a busy machine; the reconstructor drops none it gets
+    ros_node.spin_until(lambda: measured and set(measured) <= set(got), 30)
+    _, _, err_rec = processes.stop(rec)
+    processes.stop(tracker)
+    assert len(measured) >= 0.5 * len(truth), f"the tracker tracked {len(measured)} frames"
+    assert set(measured) <= set(got), (len(set(measured) - set(got)), err_rec[-3000:])
+    errs = np.concatenate([np.linalg.norm(got[s] - truth[s], axis=1) for s in measured])
+    two_views = np.concatenate([measured[s] for s in measured])
+    reconstructed = np.isfinite(errs[two_views]).mean()
+    rms = 1000.0 * np.sqrt(np.nanmean(errs ** 2))
+    # every marker measured in two views gets a point (a few dropped for their residual) and
+    # the points lie within a few millimetres end to end (tracker errors of ~0.5 px included;
+    # the issue's end-to-end target of 1.0 mm / 95 % is the tracker's and the lead's next step)
+    print(f"end to end: {reconstructed:.1%} of two-view marker-frames, RMS {rms:.2f} mm, "
+          f"{len(measured)} of {len(truth)} frames tracked")
+    assert reconstructed > 0.95 and rms < 2.5, (reconstructed, rms)
