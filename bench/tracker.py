@@ -1,0 +1,293 @@
+#!/usr/bin/env python3
+"""Accuracy and speed of the marker tracker (issue 5 section 4; results in docs/tracking.md).
+
+For each rig preset (``facecap_sim.config.RIG_PRESETS``) a capture with every artefact on
+(noise, interlace, JPEG, glare, occlusion) is rendered in-process, and on the same frames:
+
+- ``tracker/frames``: :class:`MarkerTracker` with ``interlace: 1`` (per frame, measurement moved
+  back a quarter frame); ``tracker/fields``: ``interlace: 2`` (the two fields tracked
+  separately); ``exhaustive``: eq. 3 at every candidate (``search_candidates: 0``);
+  ``quadratic``: sub-pixel from the cost surface's vertex instead of the dot's centroid;
+  ``no correction``: ``interlace: 0`` on the interlaced frames;
+- ``floor``: a colour-segmented centroid in a small window around each marker's TRUE position
+  (perfect identity, single frame, no filtering);
+- ``lk``: OpenCV pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) from the session's
+  initial points, frame to frame; a point is lost when LK's status says so.
+
+Columns: 2D RMS error against the ground truth over measured visible marker-views (all, per view,
+by viewing angle = angle between the disc normal and the (virtual) camera ray), p99, max,
+gross errors (> 3 px, and those within 60 deg of facing the view), coverage (measured share of
+visible marker-views), ms per frame of the core (decoding and rendering excluded, one process).
+A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK.
+
+    .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from facecap_common.session import VIEWS, parse_session
+from facecap_common.stages import MarkerStatus
+from facecap_sim.capture import Simulator, session_dict
+from facecap_sim.config import RIG_PRESETS, ArtefactConfig, SimConfig
+from facecap_tracker.tracker import MarkerTracker
+
+GROSS_PX = 3.0
+FACING_DEG = 60.0
+ANGLE_BINS_DEG = (0, 30, 45, 60, 75, 90)
+FLOOR_WINDOW_PX = 2          # floor centroid window half-size (dots are ~4 px across)
+FLOOR_MIN_WEIGHT = 1.0       # summed coverage (px) below which the floor finds no dot
+LK_WINDOW = (9, 9)
+#: The tracker runs of the table: label, MarkerTracker keyword / TrackerConfig overrides.
+TRACKER_VARIANTS = (
+    ("tracker/frames", {"interlace": 1}),
+    ("tracker/fields", {"interlace": 2}),
+    ("tracker/frames, exhaustive", {"interlace": 1, "search_candidates": 0}),
+    ("tracker/frames, quadratic", {"interlace": 1, "subpixel": "quadratic"}),
+    ("tracker/frames, no correction", {"interlace": 0}),
+)
+LK_LEVELS = 2
+
+
+def render(rig_name: str, frames: int, cache: Path | None) -> dict:
+    """Frames, truth and session of one capture with every artefact on (cached as .npz)."""
+    path = cache / f"{rig_name}_{frames}.npz" if cache else None
+    if path is not None and path.exists():
+        z = np.load(path, allow_pickle=True)
+        return {k: z[k] for k in z.files} | {"session": z["session"].item()}
+    cfg = SimConfig(frames=frames, rig=RIG_PRESETS[rig_name], artefacts=ArtefactConfig())
+    sim = Simulator(cfg)
+    images, uv, vis, angle = [], [], [], []
+    truths = []
+    for i in range(frames):
+        images.append(sim.image(i))
+        tr = sim.truth(i)
+        truths.append(tr)
+        uv.append(tr.uv)
+        vis.append(tr.visible)
+        sc = sim.scene(i)
+        ang = []
+        for v in range(len(VIEWS)):
+            c, n = sc.marker_discs(v, sim.rig.mirrors)
+            cosang = -np.einsum("ij,ij->i", n, c) / np.linalg.norm(c, axis=1)
+            ang.append(np.degrees(np.arccos(np.clip(cosang, -1, 1))))
+        angle.append(ang)
+    sd = session_dict(sim, truths[0], "camera_info.yaml")
+    K = sim.rig.K
+    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
+                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                    "cy": float(K[1, 2])}
+    out = {"images": np.stack(images), "uv": np.stack(uv), "visible": np.stack(vis),
+           "angle": np.stack(angle), "session": sd}
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **{k: v for k, v in out.items() if k != "session"},
+                 session=np.array(sd, dtype=object))
+    return out
+
+
+def run_tracker(session, images, profile: bool = False, subpixel: str = "centroid", **config):
+    cfg = replace(session.tracker, **config)
+    tr = MarkerTracker(session, cfg, subpixel=subpixel)
+    uv, status = [], []
+    prof = cProfile.Profile() if profile else None
+    t0 = time.perf_counter()
+    if prof:
+        prof.enable()
+    for i, img in enumerate(images):
+        m = tr.update(img, i)
+        uv.append(m.uv)
+        status.append(m.status)
+    if prof:
+        prof.disable()
+    dt = (time.perf_counter() - t0) / len(images)
+    return np.stack(uv), np.stack(status) == MarkerStatus.MEASURED, dt, prof
+
+
+def run_floor(images, uv_true, visible, colours_bgr):
+    """Colour-segmented centroid around the TRUE positions: projection of each pixel's colour
+    difference to the local skin onto the marker colour's, clipped to [0, 1], centroid."""
+    F, V, N = visible.shape
+    out = np.full((F, V, N, 2), np.nan)
+    r = FLOOR_WINDOW_PX
+    off = np.arange(-r, r + 1)
+    t0 = time.perf_counter()
+    for f in range(F):
+        img = images[f].astype(np.float32)
+        v_idx, m_idx = np.nonzero(visible[f])
+        c = np.rint(uv_true[f, v_idx, m_idx]).astype(int)
+        ys = np.clip(c[:, 1, None] + np.arange(-r - 2, r + 3), 0, img.shape[0] - 1)
+        xs = np.clip(c[:, 0, None] + np.arange(-r - 2, r + 3), 0, img.shape[1] - 1)
+        big = img[ys[:, :, None], xs[:, None, :]]
+        ring = np.concatenate([big[:, :2].reshape(len(c), -1, 3),
+                               big[:, -2:].reshape(len(c), -1, 3),
+                               big[:, 2:-2, :2].reshape(len(c), -1, 3),
+                               big[:, 2:-2, -2:].reshape(len(c), -1, 3)], axis=1)
+        bg = np.median(ring, axis=1)
+        d = colours_bgr[m_idx] - bg
+        p = big[:, 2:-2, 2:-2] - bg[:, None, None]
+        w = np.clip(np.einsum("mijc,mc->mij", p, d) / np.einsum("mc,mc->m", d, d)[:, None, None],
+                    0, 1)
+        tot = w.sum(axis=(1, 2))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pos = c + np.stack([(w * off[None, None, :]).sum((1, 2)),
+                                (w * off[None, :, None]).sum((1, 2))], 1) / tot[:, None]
+        pos[tot < FLOOR_MIN_WEIGHT] = np.nan
+        out[f, v_idx, m_idx] = pos
+    dt = (time.perf_counter() - t0) / F
+    return out, np.isfinite(out[..., 0]), dt
+
+
+def run_lk(images, initial):
+    """Pyramidal LK on grey frames from the session's initial points (V, N, 2)."""
+    V, N = initial.shape[:2]
+    ok0 = np.isfinite(initial[..., 0]).reshape(-1)
+    pts = initial.reshape(-1, 2)[ok0].astype(np.float32).reshape(-1, 1, 2)
+    alive = np.ones(len(pts), bool)
+    grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images]
+    out = np.full((len(images), V * N, 2), np.nan)
+    out[0, ok0] = pts[:, 0]
+    t0 = time.perf_counter()
+    for f in range(1, len(images)):
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(grey[f - 1], grey[f], pts, None, winSize=LK_WINDOW,
+                                              maxLevel=LK_LEVELS)
+        alive &= st[:, 0] == 1
+        pts = nxt
+        cur = np.where(alive[:, None], pts[:, 0], np.nan)
+        out[f, ok0] = cur
+    dt = (time.perf_counter() - t0) / max(len(images) - 1, 1)
+    out = out.reshape(len(images), V, N, 2)
+    return out, np.isfinite(out[..., 0]), dt
+
+
+def metrics(uv, measured, uv_true, visible, angle) -> dict:
+    err = np.linalg.norm(uv - uv_true, axis=-1)
+    m = measured & visible
+    e = err[m]
+    row = {"rms": float(np.sqrt(np.mean(e ** 2))) if e.size else np.nan,
+           "p99": float(np.percentile(e, 99)) if e.size else np.nan,
+           "max": float(e.max()) if e.size else np.nan,
+           "gross%": 100.0 * float((e > GROSS_PX).mean()) if e.size else np.nan,
+           "gross<60": int(((err > GROSS_PX) & m & (angle <= FACING_DEG)).sum()),
+           "coverage": float(m.sum() / max(visible.sum(), 1))}
+    # bias along the motion: mean signed error along the true velocity (markers moving over
+    # 1 px/frame, gross errors left out); interlace without correction lags here
+    vel = np.gradient(uv_true, axis=0)
+    speed = np.linalg.norm(vel, axis=-1)
+    along = np.einsum("...i,...i->...", uv - uv_true, vel / np.maximum(speed, 1e-9)[..., None])
+    moving = m & (speed > 1.0) & (err <= GROSS_PX)
+    row["bias"] = float(np.mean(along[moving])) if moving.any() else np.nan
+    for v, name in enumerate(VIEWS):
+        ev = err[:, v][m[:, v]]
+        row[name] = float(np.sqrt(np.mean(ev ** 2))) if ev.size else np.nan
+    for lo, hi in zip(ANGLE_BINS_DEG[:-1], ANGLE_BINS_DEG[1:]):
+        sel = m & (angle >= lo) & (angle < hi)
+        row[f"{lo}-{hi}"] = float(np.sqrt(np.mean(err[sel] ** 2))) if sel.any() else np.nan
+    return row
+
+
+def print_table(rows: list[tuple[str, dict]]) -> None:
+    keys = ["rms", *VIEWS, *[f"{lo}-{hi}" for lo, hi in zip(ANGLE_BINS_DEG[:-1],
+                                                           ANGLE_BINS_DEG[1:])],
+            "p99", "max", "gross%", "gross<60", "bias", "coverage", "ms/frame"]
+    print("| capture | method | " + " | ".join(keys) + " |")
+    print("|---|---|" + "---|" * len(keys))
+    for name, r in rows:
+        cells = []
+        for k in keys:
+            v = r.get(k, np.nan)
+            cells.append(str(v) if isinstance(v, (int, np.integer)) else
+                         ("-" if not np.isfinite(v) else f"{v:.3f}" if k != "ms/frame"
+                          else f"{v:.2f}"))
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
+def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> None:
+    """Core time per frame for synthetic sessions of n markers x 3 views on real rig frames:
+    markers are placed on a grid over the image (the rig's own dots, replicated)."""
+    print("\n| tracks | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK |")
+    print("|---|---|---|---|---|")
+    h, w = images[0].shape[:2]
+    base = session.initial_positions()
+    ok = np.isfinite(base[..., 0])
+    for n in n_markers_list:
+        # n markers per view, drawn from the session's placed markers (repeated, jittered)
+        rng = np.random.default_rng(n)
+        markers, inits = [], []
+        for i in range(n):
+            src = i % len(session.markers)
+            markers.append(replace(session.markers[src], name=f"m{i}", initial={
+                VIEWS[v]: tuple(base[v, src] + (rng.normal(0, 0.3, 2) if i >= len(session.markers)
+                                                 else 0))
+                for v in range(len(VIEWS)) if ok[v, src]}))
+        s = replace(session, markers=tuple(markers), rigid_markers=session.rigid_markers)
+        tracker = MarkerTracker(s, replace(s.tracker, interlace=1))
+        tracker.update(images[0], 0)
+        t0 = time.perf_counter()
+        for i in range(1, frames):
+            tracker.update(images[i % len(images)], i)
+        dt = (time.perf_counter() - t0) / (frames - 1)
+        init = s.initial_positions()
+        pts = init[np.isfinite(init[..., 0])].astype(np.float32).reshape(-1, 1, 2)
+        grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images[:frames]]
+        t0 = time.perf_counter()
+        p = pts
+        for i in range(1, len(grey)):
+            p, _, _ = cv2.calcOpticalFlowPyrLK(grey[i - 1], grey[i], p, None, winSize=LK_WINDOW,
+                                               maxLevel=LK_LEVELS)
+        dlk = (time.perf_counter() - t0) / (len(grey) - 1)
+        print(f"| {len(pts)} ({n} x views) | {dt * 1e3:.2f} | {1 / dt:.0f} | {dlk * 1e3:.2f} | "
+              f"{dt / dlk:.1f} |")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=90)
+    ap.add_argument("--rigs", default=",".join(RIG_PRESETS))
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="folder for rendered captures (rendering is ~0.25 s/frame)")
+    ap.add_argument("--profile", action="store_true", help="print the tracker's profile")
+    args = ap.parse_args(argv)
+    rows = []
+    first = None
+    for rig in args.rigs.split(","):
+        cap = render(rig, args.frames, args.cache)
+        session = parse_session(cap["session"])
+        images, uv_t, vis, ang = cap["images"], cap["uv"], cap["visible"], cap["angle"]
+        first = first or (images, session)
+        for label, kw in TRACKER_VARIANTS:
+            uv, meas, dt, prof = run_tracker(session, images, args.profile and
+                                             label == TRACKER_VARIANTS[0][0], **kw)
+            r = metrics(uv, meas, uv_t, vis, ang)
+            r["ms/frame"] = dt * 1e3
+            rows.append((f"{rig} / {label}", r))
+            if prof:
+                s = io.StringIO()
+                pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
+                print(s.getvalue())
+        colours = session.marker_colours()[:, ::-1].astype(np.float32)
+        uv, meas, dt = run_floor(images, uv_t, vis, colours)
+        r = metrics(uv, meas, uv_t, vis, ang)
+        r["ms/frame"] = dt * 1e3
+        rows.append((f"{rig} / floor (true position)", r))
+        uv, meas, dt = run_lk(images, session.initial_positions())
+        r = metrics(uv, meas, uv_t, vis, ang)
+        r["ms/frame"] = dt * 1e3
+        rows.append((f"{rig} / LK", r))
+    print(f"\n{args.frames} frames per capture, every artefact on; errors in px; angle bins in "
+          f"degrees between disc normal and (virtual) camera ray\n")
+    print_table(rows)
+    speed_table(*first)
+
+
+if __name__ == "__main__":
+    main()
