@@ -119,3 +119,26 @@ def test_markers_2d_that_do_not_fit_the_session_are_refused(sim):
     rec = Reconstructor(session_for(sim))
     with pytest.raises(ReconstructionInputError, match=r"\(3, 57\)"):
         rec.update(Markers2D.empty(10, frame=3))
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("method", "cubic", "reconstruction.method: expected linear or refined, got 'cubic'"),
+    ("rigid_weights", "yes", "reconstruction.rigid_weights: expected true or false"),
+    ("mirrors_file", 3, "reconstruction.mirrors_file: expected a string"),
+    ("neutral_frame", -1, "reconstruction.neutral_frame: must be >= 0"),
+])
+def test_reconstruction_section_is_validated_naming_the_key(sim, key, value, message):
+    from facecap_common.errors import SessionError
+
+    with pytest.raises(SessionError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        session_for(sim, **{key: value})
+
+
+def test_a_mirrors_file_path_is_relative_to_the_session(sim, tmp_path):
+    session = session_for(sim, plane_frames=6)
+    _, rec = reconstruct_frames(session, markers_2d(sim, range(6)))
+    save_mirrors(tmp_path / "mirrors.yaml", rec.mirrors, "refined", 6)
+    s = replace(session_for(sim, mirrors_file="mirrors.yaml"), path=tmp_path / "session.yaml")
+    assert Reconstructor(s).report.method == "file"
+    with pytest.raises(MirrorsFileError, match="not found"):
+        Reconstructor(replace(s, path=tmp_path / "elsewhere" / "session.yaml"))
