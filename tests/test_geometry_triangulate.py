@@ -92,3 +92,22 @@ def test_reported_residual_is_the_true_reprojection_error(rig):
     r = project_views(tri.X[ok], A, b) - xy[:, ok]
     e2 = np.where(tri.used[:, ok], (r * r).sum(-1), 0.0).sum(0) / tri.used[:, ok].sum(0)
     assert np.allclose(tri.residual_px[ok], 800.0 * np.sqrt(e2), rtol=0.02, atol=0.01)
+
+
+def test_a_degenerate_marker_does_not_break_the_frame(rig):
+    """Two views with the same ray (a mirror plane through the camera would do that): the
+    normal equations of that marker are singular; the other markers are still triangulated."""
+    sim, planes = rig
+    uv, X = observations(sim, [0])
+    A, b = view_transforms(planes)
+    A, b = A.copy(), b.copy()
+    A[2], b[2] = np.eye(3), 0.0                 # mirror_right replaced by a copy of the camera
+    xy = undistort_normalised(uv[0], sim.rig.camera)
+    xy[1] = np.nan                              # mirror_left unused
+    xy[2] = xy[0]                               # the same ray twice: singular
+    xy[:, 5] = undistort_normalised(uv[0], sim.rig.camera)[:, 5]
+    A2, b2 = view_transforms(planes)
+    A[1], b[1] = A2[1], b2[1]
+    tri = triangulate(xy, A, b, 800.0)
+    assert tri.X.shape == (len(X[0]), 3)
+    assert np.linalg.norm(tri.X[5] - X[0][5]) < 1e-6      # a healthy marker stays exact

@@ -170,6 +170,11 @@ class ReconstructorNode(Node):
             self._refuse(f"stage {type(e).__name__}", f"reconstruction: {e} (will try again "
                                                       f"with the next frames)")
             return
+        except Exception as e:  # noqa: BLE001 - one bad frame must not stop the node
+            self._refuse(f"stage {type(e).__name__}", f"{self.sub.topic_name}: frame "
+                                                      f"{self.frames - 1} refused: "
+                                                      f"reconstruction failed ({e})")
+            return
         ready = [] if result.pending else [result]
         late = self.rec.drain()
         if self.params.publish_backfill:

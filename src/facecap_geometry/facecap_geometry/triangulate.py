@@ -83,7 +83,11 @@ def triangulate(xy: np.ndarray, A: np.ndarray, b: np.ndarray, focal_px: float,
 def _solve_normal(R: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Least squares of each marker's rows R (M, K, 3) and rhs (M, K): (M, 3)."""
     Rt = R.transpose(0, 2, 1)
-    return np.linalg.solve(Rt @ R, (Rt @ rhs[..., None]))[..., 0]
+    N, y = Rt @ R, Rt @ rhs[..., None]
+    try:
+        return np.linalg.solve(N, y)[..., 0]
+    except np.linalg.LinAlgError:   # a degenerate marker (parallel rays): minimum-norm solution
+        return (np.linalg.pinv(N) @ y)[..., 0]
 
 
 def _project_jacobian(X: np.ndarray, A: np.ndarray, b: np.ndarray):
