@@ -276,6 +276,17 @@ class MarkerTracker:
         disp = z - self._last[act]
         med, has = self._neighbour_mean(act, disp, accept)
         accept &= ~has | (np.linalg.norm(disp - med, axis=1) <= cfg.max_deviation_px)
+        # re-acquisition: a dot nearer to another track of the view (its measurement, else its
+        # prediction) than to this track's own prediction is that track's, not this one's
+        back = np.flatnonzero(accept & ~was_measured)
+        if len(back):
+            owner = np.where(accept[:, None], z, pred)
+            both = np.concatenate([z[back], owner])
+            d = self._same_view_distances(np.concatenate([act[back], act]), both)
+            d = d[:len(back), len(back):]                                    # (b, k)
+            d[np.arange(len(back)), back] = np.inf                           # not itself
+            own = np.linalg.norm(z[back] - pred[back], axis=1)
+            accept[back[d.min(axis=1) < own]] = False
 
         if int(cfg.interlace) == 1:       # the measurement is a quarter frame late
             z = z - FIELD_MEAN_DELAY_FRAMES * kf.velocity[act]
