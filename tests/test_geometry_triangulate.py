@@ -95,19 +95,19 @@ def test_reported_residual_is_the_true_reprojection_error(rig):
 
 
 def test_a_degenerate_marker_does_not_break_the_frame(rig):
-    """Two views with the same ray (a mirror plane through the camera would do that): the
-    normal equations of that marker are singular; the other markers are still triangulated."""
+    """Two views with the same ray (a second copy of the real camera): the normal equations of
+    a marker seen only there are singular; a marker also seen in a mirror is still exact."""
     sim, planes = rig
     uv, X = observations(sim, [0])
     A, b = view_transforms(planes)
     A, b = A.copy(), b.copy()
     A[2], b[2] = np.eye(3), 0.0                 # mirror_right replaced by a copy of the camera
-    xy = undistort_normalised(uv[0], sim.rig.camera)
-    xy[1] = np.nan                              # mirror_left unused
-    xy[2] = xy[0]                               # the same ray twice: singular
-    xy[:, 5] = undistort_normalised(uv[0], sim.rig.camera)[:, 5]
-    A2, b2 = view_transforms(planes)
-    A[1], b[1] = A2[1], b2[1]
+    full = undistort_normalised(uv[0], sim.rig.camera)
+    xy = full.copy()
+    xy[2] = xy[0]                               # the same ray twice
+    healthy = int(np.nonzero(np.isfinite(full[1]).all(-1))[0][0])
+    xy[1] = np.nan                              # mirror_left only for the healthy marker
+    xy[1, healthy] = full[1, healthy]
     tri = triangulate(xy, A, b, 800.0)
     assert tri.X.shape == (len(X[0]), 3)
-    assert np.linalg.norm(tri.X[5] - X[0][5]) < 1e-6      # a healthy marker stays exact
+    assert np.linalg.norm(tri.X[healthy] - X[0][healthy]) < 1e-6
