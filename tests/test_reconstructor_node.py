@@ -162,8 +162,10 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
                           f"session:={session_path}")
     tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
                               f"session:={session_path}", "-p", "compressed:=true")
+    # the tracker's markers_2d reaches both the test and the reconstructor before any frame
     assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0
-                               and sub_2d.get_publisher_count() > 0, 30)
+                               and sub_2d.get_publisher_count() > 0
+                               and ros_node.count_subscribers("/facecap/markers_2d") >= 2, 30)
     source = processes.start(console_script("frame_source"), "--ros-args", "-p",
                              f"source:={sample}", "-p", "rate:=realtime", "-p",
                              "publish_compressed:=true", "-p", "wait_for_subscribers:=1")
