@@ -19,6 +19,7 @@ setup(
     entry_points={
         "console_scripts": [
             "frame_source = facecap_tracker.frame_source_node:main",
+            "tracker = facecap_tracker.tracker_node:main",
         ],
     },
 )

@@ -223,7 +223,8 @@ def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str | Non
                     "length_mm": float(rig.cfg.ruler_spacing_mm)}],
         "source": ({"uri": source_uri} if source_uri is not None else {})
         | {"rate": "realtime", "loop": False, "start_frame": 0},
-        "tracker": {},
+        # the rig's camera is interlaced like the paper's DV camera: say so to the tracker
+        "tracker": {"interlace": 1} if sim.cfg.artefacts.interlace else {},
         "reconstruction": {},
         "animation": {},
     }

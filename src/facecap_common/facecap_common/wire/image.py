@@ -45,18 +45,24 @@ def image_from_msg(msg: Image) -> np.ndarray:
     return cv2.cvtColor(img, code)
 
 
-def compressed_to_msg(bgr: np.ndarray, header, fmt: str = "jpeg", quality: int = 90
-                      ) -> CompressedImage:
-    """Encode a BGR array as the ``<topic>/compressed`` CompressedImage (image_transport style)."""
+def encode_image(bgr: np.ndarray, fmt: str = "jpeg", quality: int = 90) -> bytes:
+    """The bytes of a BGR array encoded as ``jpeg`` (at ``quality``) or ``png``."""
     ext, params = (".jpg", [cv2.IMWRITE_JPEG_QUALITY, int(quality)]) if fmt == "jpeg" \
         else (".png", [])
     ok, buf = cv2.imencode(ext, bgr, params)
     if not ok:
         raise ImageEncodingError(f"cannot encode image as {fmt}")
+    return buf.tobytes()
+
+
+def compressed_to_msg(bgr: np.ndarray | bytes, header, fmt: str = "jpeg", quality: int = 90
+                      ) -> CompressedImage:
+    """The ``<topic>/compressed`` CompressedImage (image_transport style) of a BGR array, or of
+    bytes already encoded in ``fmt`` (:func:`encode_image`)."""
     msg = CompressedImage()
     msg.header = header
     msg.format = f"bgr8; {fmt} compressed bgr8"
-    msg.data = buf.tobytes()
+    msg.data = bgr if isinstance(bgr, bytes) else encode_image(bgr, fmt, quality)
     return msg
 
 

@@ -1,0 +1,378 @@
+"""The offline pipeline: the stage cores chained for a whole capture (DESIGN.md, "one core, two
+drivers").
+
+:class:`Pipeline` holds one instance of each stage core that exists and feeds a frame through
+them; the ROS nodes run the very same core objects one per process. :func:`process_capture` is
+the offline driver behind ``facecap process``: it reads every frame of a video, image folder or
+bag, runs the pipeline deterministically and writes each stage's files (:class:`Outputs`).
+Stages today: tracking (paper section 3). Later stages add an attribute to :class:`Pipeline`,
+a field to :class:`FrameResult` and their files to :class:`Outputs`; nothing else changes.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from facecap_common import qos, topics
+from facecap_common.csvfiles import BlendshapesWriter, Markers2DWriter
+from facecap_common.errors import FacecapError
+from facecap_common.session import VIEWS, Session
+from facecap_common.stages import Markers2D
+from facecap_geometry.offline import OUTPUT_FILES as RECONSTRUCTION_FILES
+from facecap_geometry.offline import write_reconstruction
+from facecap_tracker.sources import open_source
+from facecap_tracker.tracker import MarkerTracker
+
+#: files of ``facecap process`` (DESIGN.md, "Offline files"), by stage
+TRACKING_FILES = ("markers_2d.csv",)
+ANIMATION_FILES = ("face.glb", "blendshapes.csv")
+# Ground-truth topic of a rig bag (facecap sim --bag) compared against the tracker in the report.
+GT_MARKERS_2D_TOPIC = "/facecap/ground_truth/markers_2d"
+# Measured-vs-truth distance above which a marker-view counts as a gross error (px).
+GROSS_ERROR_PX = 3.0
+# JPEG quality of the images recorded into DIR/capture.mcap and DIR/facecap.rrd (a raw 720x480
+# frame is 1 MB; at this quality ~40 kB, with no visible loss at the markers).
+IMAGE_JPEG_QUALITY = 85
+# report.json lists the blendshapes whose peak weight over the take reaches this.
+BLENDSHAPE_REPORTED = 0.1
+# Progress line: refresh at most this often (s).
+PROGRESS_PERIOD_S = 0.5
+
+
+class Progress:
+    """``frame i/N, x fps, ETA`` on stderr: redrawn in place on a terminal, every 10 % else."""
+
+    def __init__(self, total: int | None, label: str, stream=None):
+        self.total, self.label = total, label
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.monotonic()
+        self._last = 0.0
+        self._last_decile = -1
+
+    def update(self, done: int) -> None:
+        now = time.monotonic()
+        fps = done / (now - self.t0) if now > self.t0 else 0.0
+        if self.total:
+            eta = (self.total - done) / fps if fps > 0 else float("nan")
+            text = (f"{self.label}: frame {done}/{self.total} "
+                    f"({100 * done / self.total:3.0f} %), {fps:.1f} fps, ETA {eta:.0f} s")
+            decile = int(10 * done / self.total)
+        else:
+            text, decile = f"{self.label}: frame {done}, {fps:.1f} fps", done // 100
+        if self.tty:
+            if now - self._last >= PROGRESS_PERIOD_S:
+                self._last = now
+                print("\r" + text, end="", file=self.stream, flush=True)
+        elif decile != self._last_decile:
+            self._last_decile = decile
+            print(text, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print("\r" + " " * 72 + "\r", end="", file=self.stream, flush=True)
+
+
+@dataclass
+class Outputs:
+    """The files of one ``facecap process`` run in ``out``: CSV per stage, the stage topics
+    as a bag, the rerun recording. Opened by :meth:`open`, one :meth:`write` per frame."""
+
+    out: Path
+    session: Session
+    bag: bool = True
+    rrd: bool = True
+    _closers: list = field(default_factory=list)
+
+    def open(self) -> "Outputs":
+        s = self.session
+        self.markers_2d = self._keep(Markers2DWriter(self.out / "markers_2d.csv",
+                                                     s.marker_names))
+        self._bag = None
+        if self.bag:
+            from facecap_common.bag import BagWriter
+            self._bag = self._keep(BagWriter(self.out / "capture.mcap"))
+        self._rrd = None
+        if self.rrd:
+            from .rerun_log import RerunLog
+            self._rrd = self._keep(RerunLog(s, save=self.out / "facecap.rrd"))
+        return self
+
+    def _keep(self, closable):
+        self._closers.append(closable)
+        return closable
+
+    def write_tracking(self, image: np.ndarray, m: Markers2D) -> None:
+        """One tracked frame: its CSV rows, its image and markers in the bag and recording."""
+        self.markers_2d.write(m)
+        if self._bag is None and self._rrd is None:
+            return
+        from facecap_common.wire.image import encode_image
+        jpeg = encode_image(image, "jpeg", IMAGE_JPEG_QUALITY)   # once, for bag and recording
+        if self._bag is not None:
+            self._write_bag(jpeg, m)
+        if self._rrd is not None:
+            self._rrd.set_frame(m.frame, m.stamp_ns)
+            self._rrd.log_image(jpeg=jpeg)
+            self._rrd.log_markers_2d(m)
+
+    def _write_bag(self, jpeg: bytes, m: Markers2D) -> None:
+        from facecap_common.wire.camera_info import camera_info_to_msg
+        from facecap_common.wire.header import header
+        from facecap_common.wire.image import compressed_to_msg
+        from facecap_common.wire.markers import markers_2d_to_msg
+
+        s = self.session
+        t, frame_id = m.stamp_ns, s.camera_frame_id
+        self._record(topics.IMAGE_COMPRESSED, compressed_to_msg(jpeg, header(t, frame_id)), t,
+                     qos.IMAGE_QOS)
+        self._record(topics.CAMERA_INFO, camera_info_to_msg(s.camera, header(t, frame_id)), t,
+                     qos.LATCHED_QOS)
+        self._record(topics.MARKERS_2D, markers_2d_to_msg(m, frame_id), t)
+
+    def _record(self, topic: str, msg, stamp: int, offered=qos.DATA_QOS) -> None:
+        """One message of ``topic`` (relative, in the /facecap namespace) into capture.mcap,
+        logged at its stamp, with the QoS the live node offers."""
+        self._bag.write(f"{topics.NAMESPACE}/{topic}", msg, stamp, stamp, offered)
+
+    def write_reconstruction(self, results: list, mirrors) -> None:
+        """The reconstruction stage (section 4) of every frame: 3D markers, head pose and
+        facial motion into the bag and the recording; the mirror planes once (latched)."""
+        if self._bag is None and self._rrd is None:
+            return
+        from facecap_common.wire.header import header
+        from facecap_common.wire.markers import facial_motion_to_msg, markers_3d_stage_to_msg
+        from facecap_common.wire.mirrors import mirrors_to_msg
+        from facecap_common.wire.pose import pose_to_msg
+
+        cam, head = self.session.camera_frame_id, topics.HEAD_FRAME
+        valid = [r.markers_3d.xyz_m for r in results if r.markers_3d.valid.any()]
+        centre = np.nanmean(valid[0], axis=0) if valid else np.array([0.0, 0.0, 0.5])
+        if self._bag is not None and mirrors and results:
+            self._record(topics.MIRRORS, mirrors_to_msg(mirrors, header(results[0].stamp_ns,
+                                                                        cam), centre),
+                         results[0].stamp_ns, qos.LATCHED_QOS)
+        if self._rrd is not None and mirrors:
+            self._rrd.log_mirrors(mirrors, centre)
+        for r in results:
+            t, pose = r.stamp_ns, r.head_pose
+            if self._bag is not None:
+                self._record(topics.MARKERS_3D, markers_3d_stage_to_msg(r.markers_3d, cam), t)
+                if pose is not None:
+                    self._record(topics.HEAD_POSE, pose_to_msg(pose.R, pose.t_m,
+                                                               header(t, cam)), t)
+                if r.facial_motion is not None:
+                    self._record(topics.FACIAL_MOTION,
+                                 facial_motion_to_msg(r.facial_motion, head), t)
+            if self._rrd is not None:
+                self._rrd.set_frame(r.frame, t)
+                self._rrd.log_markers_3d(r.markers_3d.xyz_m)
+                if pose is not None and np.isfinite(pose.R).all():
+                    self._rrd.log_head_pose(pose.R, pose.t_m)
+
+    def write_face(self, mesh, blendshapes, model) -> None:
+        """One animated frame: the face mesh (head frame) and the ARKit weights into the bag,
+        the mesh and a few weights into the recording."""
+        t = mesh.stamp_ns
+        if self._bag is not None:
+            # face_mesh (the TRIANGLE_LIST Marker) is left out: it is the vertices expanded by
+            # the model's fixed triangles, ~1.2 MB a frame; the vertices and face.glb hold it all
+            from facecap_common.wire.blendshapes import blendshapes_to_msg
+            from facecap_common.wire.mesh import vertices_to_cloud
+            self._record(topics.FACE_MESH_VERTICES,
+                         vertices_to_cloud(mesh.vertices_m, t, topics.HEAD_FRAME), t)
+            self._record(topics.BLENDSHAPES, blendshapes_to_msg(blendshapes), t)
+        if self._rrd is not None:
+            self._rrd.set_frame(mesh.frame, t)
+            self._rrd.log_face_mesh(mesh.vertices_m, model.triangles)
+            self._rrd.log_blendshapes(blendshapes)
+
+    def close(self) -> None:
+        for c in reversed(self._closers):
+            c.close()
+        self._closers.clear()
+
+
+def output_names(bag: bool = True, rrd: bool = True) -> list[str]:
+    """The files a run writes into its output folder."""
+    return list(TRACKING_FILES) + list(RECONSTRUCTION_FILES) + list(ANIMATION_FILES) + \
+        ["report.json"] + \
+        (["capture.mcap"] if bag else []) + (["facecap.rrd"] if rrd else [])
+
+
+def process_capture(input_uri, session: Session, out, *, start_frame: int = 0,
+                    max_frames: int = 0, bag: bool = True, rrd: bool = True,
+                    progress: bool = True) -> dict:
+    """Run every stage over the frames of ``input_uri`` and write the files into ``out``
+    (which must exist); returns the report (also written to ``out/report.json``)."""
+    out = Path(out)
+    src = open_source(input_uri, start_frame=start_frame)
+    outputs = Outputs(out, session, bag=bag, rrd=rrd).open()
+    report: dict = {}
+    try:
+        with src:
+            report, frames_2d = _tracking_pass(src, session, outputs, max_frames, progress)
+        report.update({"input": str(input_uri), "session": str(session.path or session.name),
+                       "outputs": output_names(bag, rrd)})
+        truth = _truth_markers_2d(input_uri, len(session.markers))
+        if truth is not None:
+            report["tracking_accuracy"] = tracking_accuracy(frames_2d, truth)
+        try:
+            frames_3d = _reconstruction_pass(session, frames_2d, outputs, report)
+            report["animation"] = _animation_pass(session, frames_3d, outputs)
+        except FacecapError as e:
+            # the files of the stages before stay; the report says where the run stopped
+            report["failed"] = str(e)
+            raise StageError(str(e)) from None
+    finally:
+        outputs.close()
+        (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+class StageError(FacecapError):
+    """A later stage failed after the earlier ones wrote their files (exit 1, not 2)."""
+
+
+def _reconstruction_pass(session: Session, frames_2d: list[Markers2D], outputs: Outputs,
+                         report: dict) -> list:
+    """Paper section 4 over the tracked frames (the geometry stage's own offline driver writes
+    its files); the 3D results also go to the bag and the recording."""
+    t0 = time.monotonic()
+    reconstruction = write_reconstruction(session, frames_2d, outputs.out, force=True)
+    frames_3d = reconstruction.pop("results")
+    reconstruction["elapsed_s"] = round(time.monotonic() - t0, 2)
+    report["reconstruction"] = reconstruction
+    outputs.write_reconstruction(frames_3d, frames_3d[-1].mirrors if frames_3d else ())
+    return frames_3d
+
+
+def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
+                   progress: bool) -> tuple[dict, list[Markers2D]]:
+    """Paper section 3 over every frame of ``src``: the tracker core, one frame at a time."""
+    total = src.frame_count
+    if total is not None:
+        total = max(0, total - src.start_frame)
+        if max_frames:
+            total = min(total, max_frames)
+    tracker = MarkerTracker(session)
+    bar = Progress(total, "facecap process: tracking") if progress else None
+    frames: list[Markers2D] = []
+    t_core, t_start = 0.0, time.monotonic()
+    for frame in src:
+        if max_frames and len(frames) >= max_frames:
+            break
+        stamp = frame.stamp_ns if frame.stamp_ns is not None else \
+            _nominal_stamp(frame.index, src.fps)
+        t0 = time.perf_counter()
+        m = tracker.update(frame.image, stamp)
+        t_core += time.perf_counter() - t0
+        outputs.write_tracking(frame.image, m)
+        frames.append(m)
+        if bar is not None:
+            bar.update(len(frames))
+    if bar is not None:
+        bar.close()
+    if not frames:
+        raise FacecapError(f"{src.name}: no frames to process")
+    report = tracking_report(frames, session, src.fps)
+    report.update({"frames": len(frames), "elapsed_s": round(time.monotonic() - t_start, 2),
+                   "core_ms_per_frame": round(1000 * t_core / len(frames), 3)})
+    return report, frames
+
+
+def _animation_pass(session: Session, frames_3d: list, outputs: Outputs) -> dict:
+    """Paper section 5 and the blendshapes over every frame with facial motion: the face stage
+    core per frame, then ``face.glb`` and ``blendshapes.csv``."""
+    from facecap_animator.arkit import ARKIT_NAMES
+    from facecap_animator.export_gltf import export_glb
+    from facecap_animator.face_stage import FaceStage
+
+    t0 = time.monotonic()
+    motions = [r.facial_motion for r in frames_3d if r.facial_motion is not None]
+    if not motions:
+        return {"frames": 0, "note": "no facial motion (no head pose): nothing to animate"}
+    stage = FaceStage(session)
+    meshes, weights = [], []
+    with BlendshapesWriter(outputs.out / "blendshapes.csv", ARKIT_NAMES) as csv_b:
+        for motion in motions:
+            mesh, b = stage.update(motion)
+            csv_b.write(motion.frame, motion.stamp_ns, b.weights)
+            outputs.write_face(mesh, b, stage.model)
+            meshes.append(mesh.vertices_m)
+            weights.append(b.weights)
+    glb = export_glb(outputs.out / "face.glb", stage.model, np.array(meshes),
+                     [m.stamp_ns for m in motions])
+    w = np.array(weights)
+    return {"frames": len(motions), "markers_attached": int(stage.attachment.attached.sum()),
+            "glb": {k: glb[k] for k in ("frames", "morph_targets", "max_error_m", "bytes")
+                    if k in glb},
+            "blendshapes_peak": {n: round(float(v), 3) for n, v in
+                                 zip(ARKIT_NAMES, w.max(axis=0)) if v >= BLENDSHAPE_REPORTED},
+            "elapsed_s": round(time.monotonic() - t0, 2)}
+
+
+def _nominal_stamp(index: int, fps: float | None) -> int:
+    """A stamp for a source without one (video, folder): frame index at the nominal rate."""
+    return int(round(index * 1e9 / (fps or 30.0)))
+
+
+def tracking_report(results: list[Markers2D], session: Session, fps: float | None) -> dict:
+    """Per view: marker tracks placed, measured / predicted share, tracks lost by the end."""
+    status = np.stack([m.status for m in results])          # (F, V, N)
+    placed = np.isfinite(session.initial_positions()[..., 0])  # (V, N)
+    views = {}
+    for v, name in enumerate(VIEWS):
+        if not placed[v].any():
+            continue
+        s = status[:, v, placed[v]]
+        views[name] = {"tracks": int(placed[v].sum()),
+                       "measured_share": round(float((s == 0).mean()), 4),
+                       "predicted_share": round(float((s == 1).mean()), 4),
+                       "lost_at_end": int((s[-1] == 2).sum())}
+    return {"fps": fps, "views": views}
+
+
+def _truth_markers_2d(input_uri, n_markers: int) -> dict[int, Markers2D] | None:
+    """The ground truth markers_2d of a rig bag by stamp, or None for any other input."""
+    path = Path(str(input_uri))
+    if path.suffix.lower() != ".mcap" or not path.is_file():
+        return None
+    from facecap_common.bag import BagReader
+    from facecap_common.wire.markers import markers_2d_from_msg
+
+    reader = BagReader(path)
+    if GT_MARKERS_2D_TOPIC not in reader.topics():
+        return None
+    truth = {}
+    for _, msg, _, _ in reader.messages(topics=[GT_MARKERS_2D_TOPIC]):
+        m = markers_2d_from_msg(msg, n_markers)
+        truth[m.stamp_ns] = m
+    return truth
+
+
+def tracking_accuracy(results: list[Markers2D], truth: dict[int, Markers2D]) -> dict:
+    """Measured positions against the ground truth of the same stamp: RMS, p99, max, gross
+    errors and coverage (measured share of the visible marker-views)."""
+    errors, visible, measured = [], 0, 0
+    for m in results:
+        t = truth.get(m.stamp_ns)
+        if t is None:
+            continue
+        vis = t.measured                                   # truth: MEASURED where visible
+        ok = vis & m.measured
+        visible += int(vis.sum())
+        measured += int(ok.sum())
+        errors.append(np.linalg.norm(m.uv[ok] - t.uv[ok], axis=1))
+    if not errors:
+        return {"frames_matched": 0}
+    e = np.concatenate(errors)
+    return {"frames_matched": len(errors), "rms_px": round(float(np.sqrt(np.mean(e ** 2))), 4),
+            "p99_px": round(float(np.percentile(e, 99)), 4), "max_px": round(float(e.max()), 4),
+            "gross_share": round(float(np.mean(e > GROSS_ERROR_PX)), 5),
+            "coverage": round(measured / visible, 4) if visible else None}

@@ -1,0 +1,121 @@
+"""``facecap process``: the offline pipeline on the sample bag and on a rendered video (issue 5,
+section 3): the files of DESIGN.md's "Offline files" table, deterministic, checked against the
+ground truth; refuses to replace an earlier run without --force."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from facecap_bringup.cli import main as facecap
+from facecap_common.csvfiles import MARKERS_2D_HEADER, read_markers_2d
+
+SAMPLE = REPO / "bags" / "sample.mcap"
+FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("process")
+    assert facecap(["process", str(SAMPLE), "--out", str(out), "--max-frames", str(FRAMES),
+                    "--quiet"]) == 0
+    return out
+
+
+def test_process_writes_the_files_of_every_stage(processed):
+    for name in ("markers_2d.csv", "capture.mcap", "facecap.rrd", "report.json",
+                 "markers_3d.csv", "facial_motion.csv", "head_pose.csv", "mirrors.yaml"):
+        assert (processed / name).stat().st_size > 0, name
+    header = (processed / "markers_2d.csv").read_text().splitlines()[0]
+    assert header == ",".join(MARKERS_2D_HEADER)
+
+
+def test_process_tracks_the_sample_against_its_ground_truth(processed):
+    report = json.loads((processed / "report.json").read_text())
+    assert report["frames"] == FRAMES
+    acc = report["tracking_accuracy"]
+    assert acc["frames_matched"] == FRAMES
+    assert acc["rms_px"] < 1.0 and acc["coverage"] > 0.9 and acc["gross_share"] < 0.01
+
+
+def test_process_bag_carries_the_stage_topics_and_the_csv_matches_it(processed):
+    from facecap_common.bag import BagReader
+    from facecap_common.bag.session import session_from_bag
+    from facecap_common.wire.markers import markers_2d_from_msg
+
+    session = session_from_bag(SAMPLE)
+    counts = BagReader(processed / "capture.mcap").message_counts()
+    assert counts["/facecap/markers_2d"] == FRAMES
+    assert counts["/facecap/image_raw/compressed"] == FRAMES
+    csv = read_markers_2d(processed / "markers_2d.csv", session.marker_names)
+    bag = [markers_2d_from_msg(msg, len(session.markers)) for _, msg, _, _ in
+           BagReader(processed / "capture.mcap").messages(topics=["/facecap/markers_2d"])]
+    for a, b in zip(csv, bag):
+        assert a.stamp_ns == b.stamp_ns
+        assert np.array_equal(a.status, b.status)
+        np.testing.assert_allclose(a.uv, b.uv, atol=2e-3)
+
+
+def test_process_is_deterministic(processed, tmp_path):
+    assert facecap(["process", str(SAMPLE), "--out", str(tmp_path), "--max-frames",
+                    str(FRAMES), "--quiet", "--no-bag", "--no-rrd"]) == 0
+    assert (tmp_path / "markers_2d.csv").read_bytes() == \
+        (processed / "markers_2d.csv").read_bytes()
+
+
+def test_process_refuses_to_replace_an_earlier_run(processed, capsys):
+    before = (processed / "markers_2d.csv").read_bytes()
+    assert facecap(["process", str(SAMPLE), "--out", str(processed), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "markers_2d.csv" in err and "--force" in err
+    assert (processed / "markers_2d.csv").read_bytes() == before
+
+
+def test_process_a_video_with_its_session(tmp_path):
+    sim = tmp_path / "sim"
+    assert facecap(["sim", "--out", str(sim), "--frames", "12", "--seed", "3"]) == 0
+    out = tmp_path / "out"
+    assert facecap(["process", str(sim / "capture.mkv"), "--session", str(sim / "session.yaml"),
+                    "--out", str(out), "--quiet", "--no-rrd"]) == 0
+    truth = np.load(sim / "ground_truth.npz")
+    from facecap_common.session import load_session
+    session = load_session(sim / "session.yaml")
+    frames = read_markers_2d(out / "markers_2d.csv", session.marker_names)
+    assert len(frames) == 12
+    errors = []
+    for f, m in enumerate(frames):
+        ok = truth["visible"][f] & m.measured
+        errors.append(np.linalg.norm(m.uv[ok] - truth["uv"][f][ok], axis=1))
+    assert np.sqrt(np.mean(np.concatenate(errors) ** 2)) < 1.0
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["process", "nowhere.mkv", "--session", "s.yaml", "--out", "o"], "s.yaml"),
+    (["process", "nowhere.mkv", "--out", "o"], "--session is required"),
+])
+def test_process_input_errors_are_one_line(tmp_path, monkeypatch, capsys, argv, match):
+    monkeypatch.chdir(tmp_path)
+    assert facecap(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and match in err
+
+
+def test_process_rrd_has_the_image_and_each_views_tracks(processed):
+    from rerun.chunk import RrdReader
+
+    rows: dict = {}
+    for chunk in RrdReader(str(processed / "facecap.rrd")).stream().filter(
+            content="/world/**").to_chunks():
+        batch = chunk.to_record_batch()
+        entity = chunk.entity_path
+        for name in batch.schema.names:
+            key = (entity, name)
+            rows[key] = rows.get(key, 0) + batch.num_rows
+    assert rows[("/world/camera/image", "EncodedImage:blob")] == FRAMES
+    for view in ("front", "mirror_left", "mirror_right"):
+        measured = ("/world/camera/image/tracked/" + view + "/measured", "Points2D:positions")
+        assert rows[measured] == FRAMES, sorted(rows)
+        assert rows[("/world/camera/image/tracked/" + view + "/tracks",
+                     "LineStrips2D:strips")] >= FRAMES - 1

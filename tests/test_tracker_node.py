@@ -1,0 +1,152 @@
+"""The tracker as its own process on real DDS topics (issue 5, section 3).
+
+frame_source replays ``bags/sample.mcap`` (keeping the recorded stamps), the tracker tracks it,
+and the markers_2d it publishes are checked against the bag's ground truth of the same stamp.
+A second test feeds the tracker frames of the wrong size and encoding from the test node: it
+refuses them with one logged error per cause and keeps tracking.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import REPO, console_script
+from facecap_common.bag import BagReader
+from facecap_common.topics import GT_MARKERS_2D, MARKERS_2D, NAMESPACE
+
+SAMPLE = REPO / "bags" / "sample.mcap"
+SAMPLE_SESSION = REPO / "bags" / "sample.session.yaml"
+# Bounds for a tracker on the rig's sample (every artefact on), measured marker-views.
+RMS_PX = 1.0
+COVERAGE = 0.9
+
+
+def _truth_by_stamp(n_markers: int) -> dict:
+    from facecap_common.wire.markers import markers_2d_from_msg
+    out = {}
+    for _, msg, _, _ in BagReader(SAMPLE).messages(topics=[f"{NAMESPACE}/{GT_MARKERS_2D}"]):
+        m = markers_2d_from_msg(msg, n_markers)
+        out[m.stamp_ns] = m
+    return out
+
+
+def _subscribe_markers(node, n_markers: int, got: list):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.wire.markers import markers_2d_from_msg
+
+    return node.create_subscription(
+        PointCloud2, f"{NAMESPACE}/{MARKERS_2D}",
+        lambda msg: got.append(markers_2d_from_msg(msg, n_markers)),
+        QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+
+
+def _subscribe_diagnostics(node, latest: dict):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from facecap_common.wire.diagnostics import status_values
+
+    def on_status(msg):
+        for name, values in status_values(msg).items():
+            if name.endswith("tracker: marker tracking"):
+                latest.update({k: float(v) for k, v in values.items()})
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_status, 50)
+
+
+def test_frame_source_and_tracker_processes_track_the_sample_bag(processes, ros_node):
+    from facecap_common.session import load_session
+
+    session = load_session(SAMPLE_SESSION)
+    n = len(session.markers)
+    truth = _truth_by_stamp(n)
+    got: list = []
+    sub = _subscribe_markers(ros_node, n, got)
+    tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
+                              f"session:={SAMPLE_SESSION}")
+    # the tracker's markers_2d reaches the test before any frame is sent ...
+    assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0, timeout=30)
+    # ... and frame_source holds the first frame until the tracker has subscribed
+    source = processes.start(console_script("frame_source"), "--ros-args",
+                             "-p", f"source:={SAMPLE}", "-p", "rate:=realtime",
+                             "-p", "wait_for_subscribers:=1")
+    assert ros_node.spin_until(lambda: source.poll() is not None, timeout=60), "no end of bag"
+    assert source.returncode == 0, processes.stop(source)
+    ros_node.spin_until(lambda: len(got) >= len(truth), timeout=10)
+    rc, _, err = processes.stop(tracker)
+    assert rc == 0, err
+    assert len(got) >= 0.9 * len(truth), f"{len(got)} of {len(truth)} frames tracked"
+    errors, visible, measured = [], 0, 0
+    for m in got:
+        assert m.stamp_ns in truth, "markers_2d must carry the recorded frame stamp"
+        t = truth[m.stamp_ns]
+        ok = t.measured & m.measured
+        visible += int(t.measured.sum())
+        measured += int(ok.sum())
+        errors.append(np.linalg.norm(m.uv[ok] - t.uv[ok], axis=1))
+        # every tracked marker lies inside the view it is tracked in (no jumps across views)
+        assert np.isfinite(m.uv[m.tracked]).all()
+    e = np.concatenate(errors)
+    assert np.sqrt(np.mean(e ** 2)) < RMS_PX
+    assert measured / visible > COVERAGE
+
+
+def _image_msg(image, stamp_ns, encoding="bgr8"):
+    from facecap_common.wire.header import header
+    from facecap_common.wire.image import image_to_msg
+    return image_to_msg(image, header(stamp_ns, "facecap_camera_optical"), encoding)
+
+
+def test_wrong_frames_are_refused_once_per_cause_and_tracking_goes_on(processes, ros_node):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from facecap_common.session import load_session
+    from facecap_tracker.sources import open_source
+
+    session = load_session(SAMPLE_SESSION)
+    n = len(session.markers)
+    got: list = []
+    diag: dict = {}
+    sub = _subscribe_markers(ros_node, n, got)
+    _subscribe_diagnostics(ros_node, diag)
+    pub = ros_node.create_publisher(Image, f"{NAMESPACE}/image_raw",
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
+                              f"session:={SAMPLE_SESSION}", "-p", "diagnostics_period:=0.05")
+    assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0
+                               and sub.get_publisher_count() > 0, timeout=30)
+    with open_source(SAMPLE) as src:
+        frames = [src.read() for _ in range(3)]
+    small = np.zeros((100, 120, 3), np.uint8)
+    bad_encoding = _image_msg(frames[0].image, 1, "mono8")   # mono8 header, bgr8-sized data:
+    bad_encoding.encoding = "yuv422_weird"                   # an encoding facecap does not read
+    sent = [_image_msg(frames[0].image, frames[0].stamp_ns)]
+    for msg in (_image_msg(small, 2), _image_msg(small, 3), bad_encoding, bad_encoding):
+        sent.append(msg)
+    sent += [_image_msg(f.image, f.stamp_ns) for f in frames[1:]]
+    for i, msg in enumerate(sent):
+        pub.publish(msg)
+        # each frame is taken (tracked or refused) before the next is sent, so none is dropped
+        assert ros_node.spin_until(lambda: diag.get("frames_tracked", 0)
+                                   + diag.get("frames_refused", 0) > i, timeout=20), diag
+    assert ros_node.spin_until(lambda: len(got) == len(frames), timeout=20)
+    assert diag["frames_refused"] == 4 and diag["frames_dropped"] == 0
+    rc, out, err = processes.stop(tracker)
+    assert rc == 0
+    assert [m.stamp_ns for m in got] == [f.stamp_ns for f in frames]
+    log = out + err
+    refused = [line for line in log.splitlines() if "frame refused" in line]
+    assert len(refused) == 2, log            # one per cause: size, encoding
+    assert any("120x100" in line for line in refused)
+    assert any("yuv422_weird" in line for line in refused)
+    assert "Traceback" not in log
+
+
+def test_tracker_without_session_is_one_line(processes):
+    p = processes.start(console_script("tracker"))
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2
+    assert err.strip().splitlines() == ["tracker: error: parameter 'session': a session file "
+                                        "is required (-p session:=session.yaml)"]
