@@ -45,6 +45,17 @@ def test_wire_layouts_round_trip():
     for a, b in zip(got, mirrors):
         assert a.view == b.view and np.allclose(a.u, b.u) and np.isclose(a.d_m, b.d_m)
 
+    from scipy.spatial.transform import Rotation
+
+    from facecap_common.wire.tf import transform_stamped
+    R = Rotation.from_euler("xyz", [5, -10, 3], degrees=True).as_matrix()
+    tf = transform_stamped(R, [0.0, -0.01, 0.58], header(7, "facecap_camera_optical"),
+                           "facecap_head")
+    q = tf.transform.rotation
+    assert tf.child_frame_id == "facecap_head" and tf.header.frame_id == "facecap_camera_optical"
+    assert np.allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), R)
+    assert np.isclose(tf.transform.translation.z, 0.58)
+
 
 def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, processes,
                                                                    ros_node):
@@ -60,7 +71,7 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
 
     sim, session = capture
     proc = processes.start(console_script("reconstructor"), "--ros-args", "-p",
-                           f"session:={session}")
+                           f"session:={session}", "-p", "diagnostics_period:=0.2")
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     got = {"3d": {}, "pose": {}, "motion": 0, "mirrors": None}
     n = sim.rig.n_markers
@@ -75,6 +86,17 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     subs.append(ros_node.create_subscription(
         PointCloud2, "/facecap/facial_motion",
         lambda m: got.__setitem__("motion", got["motion"] + 1), reliable))
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from facecap_common.wire.diagnostics import status_values
+    diag = {}
+
+    def on_diag(msg):
+        for name, values in status_values(msg).items():
+            if name.endswith("reconstructor: reconstruction"):
+                diag.update(values)
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     ros_node.create_subscription(
         MarkerArray, "/facecap/mirrors", lambda m: got.__setitem__("mirrors", m),
         QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -91,12 +113,14 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     for m in frames:
         pub.publish(markers_2d_to_msg(m, "facecap_camera_optical"))
     ok = ros_node.spin_until(lambda: len(got["3d"]) >= N_FRAMES and got["mirrors"] is not None
-                             and len(got["pose"]) >= N_FRAMES and got["motion"] >= N_FRAMES,
-                             60)
+                             and len(got["pose"]) >= N_FRAMES and got["motion"] >= N_FRAMES
+                             and diag.get("frames_published") == str(N_FRAMES), 60)
     assert proc.poll() is None, "the node must keep running after refusing messages"
     rc, out, err = processes.stop(proc)
     assert ok, err[-2000:]
     assert "field 'marker' is missing" in err and "some_other_camera" in err
+    assert diag["messages_refused"] == "2" and diag["planes"] == "refined"
+    assert diag["frames_received"] == str(N_FRAMES)
     _, truth = observations(sim, range(N_FRAMES))
     errs = []
     for f, m in enumerate(frames):
