@@ -145,3 +145,18 @@ def test_calibrate_verb_writes_camera_info_and_refuses_to_overwrite(checker_view
     _check(CameraIntrinsics.load(out))
     assert main(argv) == 2
     assert "exists" in capsys.readouterr().err
+
+
+def test_calibrate_verb_reads_a_video(checker_views, tmp_path, capsys):
+    video = tmp_path / "board.mkv"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 10.0, (W, H))
+    assert w.isOpened()
+    for _, img in checker_views:
+        w.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    w.release()
+    out = tmp_path / "cam.yaml"
+    assert main(["calibrate", str(video), "--cols", "9", "--rows", "6", "--square-mm", "30",
+                 "--every", "1", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "board.mkv#11" in text and f"{len(checker_views)} of {len(checker_views)} views" in text
+    _check(CameraIntrinsics.load(out))
