@@ -9,7 +9,7 @@ clock of this machine). Two set-ups:
 
 - ``hop``: ``blendshapes`` (JointState) in -> ``vmc_sender`` (OSC bundles; the frame's last
   bundle counts), ``livelink_sender`` (one packet), ``face_joints`` (JointState out);
-- ``chain``: ``facial_motion`` (the rig's motion, PointCloud2) in -> ``blendshape_solver`` ->
+- ``chain``: ``facial_motion`` (the rig's motion, PointCloud2) in -> ``animator`` ->
   ``blendshapes`` -> ``vmc_sender`` / ``livelink_sender`` / ``face_joints``.
 
 The first ``WARM_UP_S`` seconds of frames are not counted (the solver attaches the markers to
@@ -143,7 +143,7 @@ def run(setup: str, seconds: float, rate: int, workdir: Path) -> list[tuple[str,
         import yaml
         session = workdir / "session.yaml"
         session.write_text(yaml.safe_dump(session_dict(sim, sim.truth(0), None)))
-        procs.append(start("blendshape_solver", env, session=session))
+        procs.append(start("animator", env, session=session, publish_marker="false"))
     ensure_dds_profile()
     rclpy.init()
     node = rclpy.create_node("bench_streaming", namespace=topics.NAMESPACE)

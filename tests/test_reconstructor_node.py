@@ -119,7 +119,7 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     rc, out, err = processes.stop(proc)
     assert ok, err[-2000:]
     assert "field 'marker' is missing" in err and "some_other_camera" in err
-    assert diag["messages_refused"] == "2" and diag["planes"] == "refined"
+    assert diag["frames_refused"] == "2" and diag["planes"] == "refined"
     assert diag["frames_received"] == str(N_FRAMES)
     _, truth = observations(sim, range(N_FRAMES))
     errs = []

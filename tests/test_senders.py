@@ -376,8 +376,9 @@ def test_face_joints(processes, ros_node):
 
 
 # ------------------------------------------------------------------------------ solver node
-def test_blendshape_solver_node(processes, ros_node, tmp_path):
-    """Rig facial motion in (head frame, metres, ruler markers NaN), ARKit weights out."""
+def test_animator_publishes_blendshapes(processes, ros_node, tmp_path):
+    """Rig facial motion in (head frame, metres, ruler markers NaN), ARKit weights out of the
+    animator (the FaceStage: the mesh's blinks are the weights' eyeBlinks)."""
     import yaml
     from sensor_msgs.msg import JointState, PointCloud2
 
@@ -400,7 +401,7 @@ def test_blendshape_solver_node(processes, ros_node, tmp_path):
                                  lambda m: got.append(blendshapes_from_msg(m)), qos.DATA_QOS)
     pub = ros_node.create_publisher(PointCloud2, f"/facecap/{topics.FACIAL_MOTION}",
                                     qos.DATA_QOS)
-    proc = start(processes, "blendshape_solver", session=session)
+    proc = start(processes, "animator", session=session, publish_marker="false")
     assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, TIMEOUT_S)
     frames = 90     # 3 s: a blink or two (mean interval 2.5 s)
     truth = []

@@ -129,7 +129,7 @@ def test_wrong_frames_are_refused_once_per_cause_and_tracking_goes_on(processes,
     for i, msg in enumerate(sent):
         pub.publish(msg)
         # each frame is taken (tracked or refused) before the next is sent, so none is dropped
-        assert ros_node.spin_until(lambda: diag.get("frames_tracked", 0)
+        assert ros_node.spin_until(lambda: diag.get("frames_published", 0)
                                    + diag.get("frames_refused", 0) > i, timeout=20), diag
     assert ros_node.spin_until(lambda: len(got) == len(frames), timeout=20)
     assert diag["frames_refused"] == 4 and diag["frames_dropped"] == 0

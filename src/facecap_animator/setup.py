@@ -23,7 +23,6 @@ setup(
             "vmc_sender = facecap_animator.vmc_sender_node:main",
             "livelink_sender = facecap_animator.livelink_sender_node:main",
             "face_joints = facecap_animator.face_joints_node:main",
-            "blendshape_solver = facecap_animator.blendshape_solver_node:main",
         ],
     },
 )

@@ -23,23 +23,19 @@ malformed or inconsistent message is refused with one logged error per cause (co
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from facecap_common import qos, topics
 from facecap_common.errors import FacecapError
-from facecap_common.node import declare_parameters, param, run_node
-from facecap_common.session import load_session
+from facecap_common.node import param, run_node
+from facecap_common.stage_node import StageNode
 from facecap_common.wire.camera_info import camera_info_from_msg
-from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
 from facecap_common.wire.header import header
 from facecap_common.wire.markers import (facial_motion_to_msg, markers_2d_from_msg,
                                          markers_3d_stage_to_msg)
@@ -50,8 +46,6 @@ from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 from .reconstructor import Reconstructor
 
 NODE_NAME = "reconstructor"
-# History depth of the /diagnostics publisher (one message per period: a few suffice).
-DIAGNOSTICS_DEPTH = 10
 # markers_2d queue: the plane estimate (~1 s, once) must not lose the frames arriving meanwhile
 # (100 frames: 3 s at 30 Hz).
 MARKERS_QUEUE_DEPTH = 100
@@ -75,14 +69,10 @@ class ReconstructorParams:
                                       minimum=0.0, exclusive_minimum=True)
 
 
-class ReconstructorNode(Node):
+class ReconstructorNode(StageNode):
     def __init__(self):
-        super().__init__(NODE_NAME, namespace=topics.NAMESPACE)
-        p = self.params = declare_parameters(self, ReconstructorParams())
-        if not p.session:
-            raise FacecapError("parameter 'session': a session file is required "
-                               "(-p session:=session.yaml)")
-        self.session = load_session(p.session)
+        super().__init__(NODE_NAME, ReconstructorParams(), "reconstruction")
+        p = self.params
         self.config = self.session.reconstruction
         if p.mirrors_file:
             self.config = replace(self.config, mirrors_file=p.mirrors_file)
@@ -99,8 +89,6 @@ class ReconstructorNode(Node):
         else:
             self.get_logger().warning("tf2_msgs is not installed: /tf is not published "
                                       "(head_pose carries the same transform)")
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                              DIAGNOSTICS_DEPTH)
         depth = QoSProfile(depth=MARKERS_QUEUE_DEPTH, reliability=qos.DATA_QOS.reliability,
                            durability=qos.DATA_QOS.durability, history=qos.DATA_QOS.history)
         self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, self._on_markers,
@@ -108,15 +96,10 @@ class ReconstructorNode(Node):
         self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO,
                                                  self._on_camera_info, qos.LATCHED_QOS)
         self.frames = 0                   # markers_2d messages accepted (the frame index)
-        self.published = 0
-        self.refused = 0
-        self._refusals_logged: set[str] = set()
         self._mirrors_sent = None
-        self._window = (time.monotonic(), 0)
         self._sums = {"points": 0, "rejected": 0, "single_view": 0, "held": 0, "frames": 0}
         self._residuals: list[float] = []
         self._camera_checked = False
-        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         if self.rec.planes is not None:
             self._publish_mirrors()
         planes = (f"from {self.config.mirrors_file}" if self.config.mirrors_file else
@@ -130,7 +113,7 @@ class ReconstructorNode(Node):
         try:
             cam = camera_info_from_msg(msg)
         except Exception as e:  # noqa: BLE001 - a malformed message must not stop the node
-            self._refuse("camera_info", f"{self.sub_info.topic_name}: refused: {e}")
+            self.refuse("camera_info", f"{self.sub_info.topic_name}: refused: {e}")
             return
         current = self.rec.camera
         same = (cam.width, cam.height) == (current.width, current.height) \
@@ -138,7 +121,7 @@ class ReconstructorNode(Node):
             and np.allclose(np.resize(cam.D, 5), np.resize(current.D, 5), atol=1e-9)
         if same or self._camera_checked:
             if not same:
-                self._refuse("camera_info changed", f"{self.sub_info.topic_name}: the "
+                self.refuse("camera_info changed", f"{self.sub_info.topic_name}: the "
                              f"intrinsics changed after reconstruction started; ignored")
             return
         self._camera_checked = True
@@ -152,14 +135,14 @@ class ReconstructorNode(Node):
 
     def _on_markers(self, msg: PointCloud2) -> None:
         if msg.header.frame_id and msg.header.frame_id != self.frame_id:
-            self._refuse(f"frame_id {msg.header.frame_id}",
+            self.refuse(f"frame_id {msg.header.frame_id}",
                          f"{self.sub.topic_name}: frame_id '{msg.header.frame_id}' is not the "
                          f"session's camera frame '{self.frame_id}': refused")
             return
         try:
             m2d = markers_2d_from_msg(msg, len(self.session.markers), frame=self.frames)
         except ValueError as e:           # PointCloudLayoutError: wrong fields / indices
-            self._refuse(f"layout {type(e).__name__}: {str(e)[:40]}",
+            self.refuse(f"layout {type(e).__name__}: {str(e)[:40]}",
                          f"{self.sub.topic_name}: message refused: {e}")
             return
         self.frames += 1
@@ -167,11 +150,11 @@ class ReconstructorNode(Node):
         try:
             result = self.rec.update(m2d)
         except FacecapError as e:         # e.g. no ruler visible in the plane frames
-            self._refuse(f"stage {type(e).__name__}", f"reconstruction: {e} (will try again "
+            self.refuse(f"stage {type(e).__name__}", f"reconstruction: {e} (will try again "
                                                       f"with the next frames)")
             return
         except Exception as e:  # noqa: BLE001 - one bad frame must not stop the node
-            self._refuse(f"stage {type(e).__name__}", f"{self.sub.topic_name}: frame "
+            self.refuse(f"stage {type(e).__name__}", f"{self.sub.topic_name}: frame "
                                                       f"{self.frames - 1} refused: "
                                                       f"reconstruction failed ({e})")
             return
@@ -196,7 +179,7 @@ class ReconstructorNode(Node):
                                                                   topics.HEAD_FRAME)]))
         if r.facial_motion is not None:
             self.pub_motion.publish(facial_motion_to_msg(r.facial_motion, topics.HEAD_FRAME))
-        self.published += 1
+        self.published()
         s = self._sums
         s["frames"] += 1
         s["points"] += int(r.markers_3d.valid.sum())
@@ -216,35 +199,19 @@ class ReconstructorNode(Node):
                            for m in self.rec.mirrors)
         self.get_logger().info(f"mirror planes ({self.rec.report.method}): {planes}")
 
-    def _refuse(self, cause: str, problem: str) -> None:
-        self.refused += 1
-        if cause not in self._refusals_logged:   # one logged error per cause
-            self._refusals_logged.add(cause)
-            self.get_logger().error(problem + " (further ones are counted in /diagnostics)")
-
-    def _publish_diagnostics(self) -> None:
-        t_prev, n_prev = self._window
-        now = time.monotonic()
-        self._window = (now, self.published)
-        rate = (self.published - n_prev) / (now - t_prev) if now > t_prev else 0.0
+    def status(self, frames: int):
         s, self._sums = self._sums, dict.fromkeys(self._sums, 0)
         res, self._residuals = self._residuals, []
         per = max(s["frames"], 1)
         median = f"{np.median(res):.3f}" if res else "nan"
         planes = "pending" if self.rec.planes is None else self.rec.report.method
-        values = {"frames_received": self.frames, "frames_published": self.published,
-                  "rate_hz": f"{rate:.2f}", "messages_refused": self.refused,
-                  "points_per_frame": f"{s['points'] / per:.1f}",
+        values = {"frames_received": self.frames, "points_per_frame": f"{s['points'] / per:.1f}",
                   "dropped_residual_per_frame": f"{s['rejected'] / per:.2f}",
                   "single_view_per_frame": f"{s['single_view'] / per:.2f}",
                   "residual_px_median": median, "head_pose_held": s["held"],
                   "planes": planes, "max_residual_px": self.config.max_residual_px}
-        level = WARN if self.refused or s["held"] or s["rejected"] else OK
-        self.pub_diag.publish(status_to_msg(
-            f"{self.get_fully_qualified_name()}: reconstruction",
-            f"{rate:.1f} Hz, {s['points'] / per:.0f} points per frame, planes {planes}",
-            values, self.get_clock().now().nanoseconds, level=level,
-            hardware_id=self.session.name))
+        return (f"{s['points'] / per:.0f} points per frame, planes {planes}", values,
+                bool(s["held"] or s["rejected"]))
 
 
 def main(args=None):

@@ -220,7 +220,10 @@ def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str | Non
         "rulers": [{"markers": ["ruler_left", "ruler_centre"],
                     "length_mm": float(rig.cfg.ruler_spacing_mm)},
                    {"markers": ["ruler_centre", "ruler_right"],
-                    "length_mm": float(rig.cfg.ruler_spacing_mm)}],
+                    "length_mm": float(rig.cfg.ruler_spacing_mm)},
+                   # the outer pair too: a mirror that sees the centre dot edge-on still scales
+                   {"markers": ["ruler_left", "ruler_right"],
+                    "length_mm": 2.0 * float(rig.cfg.ruler_spacing_mm)}],
         "source": ({"uri": source_uri} if source_uri is not None else {})
         | {"rate": "realtime", "loop": False, "start_frame": 0},
         # the rig's camera is interlaced like the paper's DV camera: say so to the tracker

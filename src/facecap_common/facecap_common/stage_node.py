@@ -1,0 +1,112 @@
+"""The skeleton every stage node shares (tracker, reconstructor, animator).
+
+A stage node (ros2/demos style: a few dozen lines that wire topics to a core) subclasses
+:class:`StageNode`, which gives it
+
+- its parameters (a dataclass of :func:`~facecap_common.node.param` fields, one of them
+  ``session``, which is required and loaded; ``diagnostics_period``),
+- optionally a :class:`~facecap_common.worker.LatestWorker` for the heavy step (``start_worker``:
+  a subscription callback hands it the newest message, drops are counted),
+- :meth:`refuse`: a malformed message is counted and logged once per cause, and the node goes on,
+- :meth:`published`, and a ``/diagnostics`` status every ``diagnostics_period`` with the rate,
+  the published / refused / dropped counts and the values of the subclass's :meth:`status`,
+- a clean ``destroy_node`` (the worker stopped first).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from . import topics
+from .errors import FacecapError
+from .node import declare_parameters
+from .session import load_session
+from .worker import LatestWorker
+from .wire.diagnostics import OK, WARN, status_to_msg
+
+# History depth of the /diagnostics publisher (one message per period: a few suffice).
+DIAGNOSTICS_DEPTH = 10
+
+
+class StageNode(Node):
+    """Base of the stage nodes; see the module docstring. ``what`` names the stage in the
+    diagnostics status (e.g. "marker tracking")."""
+
+    def __init__(self, name: str, params, what: str):
+        super().__init__(name, namespace=topics.NAMESPACE)
+        p = self.params = declare_parameters(self, params)
+        if not p.session:
+            raise FacecapError("parameter 'session': a session file is required "
+                               "(-p session:=session.yaml)")
+        self.session = load_session(p.session)
+        self.what = what
+        self.worker: LatestWorker | None = None
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              DIAGNOSTICS_DEPTH)
+        self._lock = threading.Lock()
+        self._published = 0
+        self._refused = 0
+        self._refusals_logged: set[str] = set()
+        self._window = (time.monotonic(), 0)
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
+
+    # -- for subclasses ------------------------------------------------------------------------
+    def start_worker(self, process) -> LatestWorker:
+        """A worker thread running ``process(msg)`` on the newest message handed to
+        ``self.worker.submit`` (a subscription callback); an exception it raises is refused."""
+        self.worker = LatestWorker(process, name=self.get_name(),
+                                   on_error=lambda e: self.refuse(
+                                       type(e).__name__, f"{self.what} failed: {e}"))
+        return self.worker
+
+    def refuse(self, cause: str, problem: str) -> None:
+        """Count a refused input; log ``problem`` the first time of each ``cause``."""
+        with self._lock:
+            self._refused += 1
+            first = cause not in self._refusals_logged
+            self._refusals_logged.add(cause)
+        if first:   # one logged error per cause; the count is in /diagnostics
+            self.get_logger().error(f"{problem} (further inputs like it are counted in "
+                                    f"/diagnostics)")
+
+    def published(self, n: int = 1) -> None:
+        """Count ``n`` outputs (frames) published."""
+        with self._lock:
+            self._published += n
+
+    @property
+    def published_count(self) -> int:
+        with self._lock:
+            return self._published
+
+    def status(self, frames: int) -> tuple[str, dict, bool]:
+        """The stage's own part of the diagnostics over the last period (``frames`` published):
+        a short message, extra key/values and whether it is a warning. Override."""
+        return "", {}, False
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            published, refused = self._published, self._refused
+        t_prev, n_prev = self._window
+        now = time.monotonic()
+        self._window = (now, published)
+        frames = published - n_prev
+        rate = frames / (now - t_prev) if now > t_prev else 0.0
+        message, extra, warn = self.status(frames)
+        values = {"frames_published": published, "rate_hz": f"{rate:.2f}",
+                  "frames_dropped": self.worker.dropped if self.worker else 0,
+                  "frames_refused": refused, **extra}
+        self.pub_diag.publish(status_to_msg(
+            f"{self.get_fully_qualified_name()}: {self.what}",
+            f"{rate:.1f} Hz" + (f", {message}" if message else ""), values,
+            self.get_clock().now().nanoseconds, level=WARN if refused or warn else OK,
+            hardware_id=self.session.name))
+
+    def destroy_node(self):
+        if self.worker is not None:
+            self.worker.stop()
+        return super().destroy_node()
