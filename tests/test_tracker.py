@@ -229,6 +229,22 @@ def test_initialisation_snaps_the_clicks_to_the_dots(rig_capture, rig_tracks):
     assert np.all(status[np.isfinite(clicks[..., 0])] != MarkerStatus.LOST)
 
 
+def test_the_ruler_is_measured_in_every_view(rig_capture, rig_tracks):
+    """The ruler's dots fix the scale of the reconstruction, which needs them MEASURED in the
+    mirrors: its green centre dot is a faint blob there (dark ruler body, dim mirror), and must
+    be snapped and tracked, not left PREDICTED from frame 0."""
+    session = rig_capture["session"]
+    names = [m.name for m in session.markers]
+    ruler = [names.index(n) for r in session.rulers for n in r.markers]
+    uv, status = rig_tracks[1]
+    vis = rig_capture["visible"][:, :, ruler]
+    meas = (status[:, :, ruler] == MarkerStatus.MEASURED) & vis
+    assert np.all(meas[0] == vis[0])
+    assert meas.sum() >= 0.9 * vis.sum()
+    err = np.linalg.norm(uv[:, :, ruler] - rig_capture["uv"][:, :, ruler], axis=-1)
+    assert np.all(err[meas] < 1.5)
+
+
 def _id_switches(uv, status, uv_true, visible):
     """(frame, view, marker, other) where a MEASURED position of marker sits on the true dot
     of another (within 1.5 px) and not on its own (> 3 px)."""

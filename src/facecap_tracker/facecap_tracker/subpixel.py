@@ -81,6 +81,19 @@ def chroma_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -
     return np.clip(f, 0.0, 1.0)
 
 
+def chroma_shift(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """(M, S, S) the chromaticity shift of each pixel of ``patches`` (M, S, S, 3) from
+    ``background`` (M, 3) along the unit direction toward the chromaticity of ``dot`` (M, 3), in
+    chromaticity units (not a fraction of the dot's: a mirror's dim, desaturated image of a dot
+    shifts the chromaticity by a few hundredths where the printed colour shifts it by ~0.5)."""
+    def chroma(c):
+        return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+    cb = chroma(background.astype(np.float32))
+    d = chroma(dot.astype(np.float32)) - cb
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
+    return np.einsum("mijc,mc->mij", chroma(patches) - cb[:, None, None], d)
+
+
 def colour_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
     """(M, S-2, S-2) mean over each 3x3 neighbourhood of :func:`chroma_match` of ``patches``
     (M, S, S, 3): about the covered fraction of a dot of colour ``dot`` (M, 3) on

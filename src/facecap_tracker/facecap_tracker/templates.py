@@ -32,6 +32,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 #: cannot correlate well (rho stays well below 1 and its cost high) and noise patterns do not
 #: produce confident matches; for a dot of normal contrast rho is unchanged to ~1 %.
 NOISE_DN = 3.0
+#: A template whose noise alone would cost more than this (a sliver barely above the noise) is
+#: judged as if it cost this: its matches are not trusted more loosely than a dim dot's.
+MAX_NOISE_COST = 0.5
 
 
 def patch_offsets(half: int) -> np.ndarray:
@@ -81,12 +84,24 @@ class Templates:
         self._zero_mean = np.zeros_like(self.initial)   # current minus its channel means
         self._norm = np.ones((n, 3), np.float32)        # |T_c - mean| per channel
         self._weight = np.full((n, 3), 1 / 3, np.float32)
+        # eq. 3 of a perfect match in independent noise of NOISE_DN, from the initial template:
+        # rho_c = (E_c - n N^2) / (E_c + n N^2) for a channel of zero-mean energy E_c (which
+        # holds the noise once)
+        self._noise_cost = np.zeros(n)
 
     def set(self, index, patches: np.ndarray) -> None:
         """Take ``patches`` (k, S, S, 3) as the initial and current templates of ``index``."""
         self.initial[index] = patches
         self.current[index] = patches
         self._derive(index)
+        # the noise cost is the marker's at initialisation: adaptation toward a fainter patch
+        # must not loosen the tracker's acceptance of it (that would feed a drift)
+        z = self._zero_mean[index]
+        var = np.einsum("mijc,mijc->mc", z, z)
+        nn = z.shape[1] * z.shape[2] * NOISE_DN ** 2
+        rho = np.maximum(var - nn, 0.0) / (var + nn)
+        self._noise_cost[index] = np.minimum(
+            np.einsum("kc,kc->k", self._weight[index], 1.0 - rho), MAX_NOISE_COST)
 
     def adapt(self, index, patches: np.ndarray, rate: float, anchor: float) -> None:
         """Blend the templates ``index`` toward ``patches`` (k, S, S, 3) by ``rate`` and back
@@ -103,6 +118,13 @@ class Templates:
         self._zero_mean[index] = z
         self._norm[index] = np.sqrt(var + z.shape[1] * z.shape[2] * NOISE_DN ** 2)
         self._weight[index] = var / np.maximum(var.sum(axis=1, keepdims=True), 1e-12)
+
+    def noise_cost(self, index) -> np.ndarray:
+        """(k,) eq. 3 expected of a perfect match of the templates ``index`` in image noise of
+        ``NOISE_DN`` (capped at ``MAX_NOISE_COST``): ~0 for a dot of normal contrast, ~0.5 for
+        a dim dot in a mirror. The tracker judges ``(Cost - c0) / (1 - c0)``, the cost beyond
+        what the noise explains, so faint dots are not rejected for being faint."""
+        return self._noise_cost[index]
 
     def weights(self, index) -> np.ndarray:
         """(k, 3) channel weights w_c of eq. 3 (sum 1)."""

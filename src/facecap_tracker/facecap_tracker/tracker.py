@@ -36,7 +36,7 @@ from facecap_common.session import VIEWS, Session, TrackerConfig
 from facecap_common.stages import Markers2D, MarkerStatus
 
 from .kalman import BatchedKalman
-from .subpixel import (chroma_match, colour_match, dot_and_background, intensity_centroid,
+from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -62,8 +62,17 @@ UNIQUE_RADIUS_PX = 2.5
 EXCLUDED_DOTS = 8
 #: A dot held by another track excludes candidates within this many min_separation_px.
 EXCLUSION_SCALE = 2.0
-#: Covered pixels (summed coverage in the 3x3 around the best pixel) for a snapped dot.
-SNAP_MIN_DOT_PX = 1.0
+#: Mean chromaticity shift toward the marker's colour over the 3x3 around a snapped dot's
+#: centre: about 4 x the noise of a 3x3 mean of chromaticity (3 DN on a grey of ~220 summed DN
+#: gives ~0.004). A dim mirror image of a green dot on the dark ruler shifts it by ~0.02, the
+#: printed colours by ~0.5, so the threshold is absolute, not a fraction of the nominal colour.
+SNAP_MIN_CHROMA = 0.015
+#: A dot whose 3x3 mean chromaticity shift reaches this fraction of the printed colour's is found
+#: whatever its shape (the 1 px-covered 3x3 of a normal dot).
+SNAP_MIN_FRACTION = 1.0 / 9.0
+#: A fainter dot is found only where its chromaticity blob is round: minor / major second moment
+#: in the 5x5 around it (a facing dot ~0.8; edge-on slivers past 70 deg ~0.3-0.45).
+SNAP_MIN_ROUNDNESS = 0.6
 #: Floor of a dot's initial colour match (a dot seen edge-on is mostly skin).
 MIN_DOTNESS = 0.2
 
@@ -109,6 +118,7 @@ class MarkerTracker:
         self._dot = np.zeros((n, 3), np.float32)  # the dot's seen colour (BGR) ...
         self._bg = np.zeros((n, 3), np.float32)   # ... and the skin's around it
         self._dotness = np.ones(n)                # colour_match of the dot at initialisation
+        self._faint = np.zeros(n, bool)           # a full dot seen faintly (dim mirror)
         self._neighbours = np.zeros((n, 0), np.int64)
         self._pending: dict[int, np.ndarray] = {}
         self._gate = np.full(n, np.nan)           # search window half-size of the last step
@@ -174,8 +184,9 @@ class MarkerTracker:
     def _start(self, image, idx: np.ndarray, uv: np.ndarray, field) -> None:
         """(Re)start tracks ``idx`` at the dots nearest to ``uv`` (k, 2)."""
         cfg = self.config
-        pos, found = snap(image, uv, self._nominal[idx], int(cfg.snap_px), int(cfg.centroid_px),
-                          field)
+        pos, found, faint = snap(image, uv, self._nominal[idx], int(cfg.snap_px),
+                                 int(cfg.centroid_px), field, with_faint=True)
+        self._faint[idx] = faint
         centre = np.rint(pos).astype(np.int64)
         self.templates.set(idx, extract(image, centre, int(cfg.template_px), field))
         self._offset[idx] = pos - centre
@@ -241,9 +252,15 @@ class MarkerTracker:
         self._gate[:] = np.nan
         self._gate[act] = gate
 
+        # a faint round dot (a dim mirror image of a full dot: the ruler's green on its dark
+        # body costs ~0.5 at its true place) is judged beyond what the image noise explains:
+        # threshold t becomes c0 + (1 - c0) t; faint slivers (edge-on) are not relaxed
+        c0 = np.where(self._faint[act], self.templates.noise_cost(act), 0.0)
+        lost_cost = c0 + (1.0 - c0) * cfg.lost_cost
+
         # pass 1: around the prediction
         z, cost, rim, best = self._search(image, act, pred, gate, field)
-        ok = inside & (cost <= cfg.lost_cost) & ~rim
+        ok = inside & (cost <= lost_cost) & ~rim
         # pass 2: around the prediction moved by the measured neighbours' mean innovation
         retry = inside & ~ok & was_measured
         if retry.any():
@@ -256,7 +273,7 @@ class MarkerTracker:
                 keep = c2 < cost[sel]
                 z[better], cost[better], rim[better], best[better] = \
                     z2[keep], c2[keep], r2[keep], b2[keep]
-        limit = np.where(was_measured, cfg.lost_cost, cfg.reacquire_cost)
+        limit = np.where(was_measured, lost_cost, c0 + (1.0 - c0) * cfg.reacquire_cost)
         accept = inside & (cost <= limit) & ~rim & self._inside_views(act, z)
         # pass 3: a track whose dot a neighbour holds with priority looks again without it
         free = self._exclusive(act, z, cost, accept, was_measured, pred, gate)
@@ -322,7 +339,7 @@ class MarkerTracker:
         self._cost[act] = np.where(accept, cost, np.nan)
         self._last[act] = kf.position[act]
 
-        good = accept & (cost <= cfg.adapt_cost)
+        good = accept & (cost <= c0 + (1.0 - c0) * cfg.adapt_cost)
         if good.any() and cfg.template_rate > 0:
             # cut where the template matched best (measured: better than centring on the
             # measured dot, docs/tracking.md); the position comes from the dot itself
@@ -499,21 +516,47 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return (crosses.sum(axis=1) % 2 == 1) & np.isfinite(points).all(axis=1)
 
 
+def _chroma(c: np.ndarray) -> np.ndarray:
+    c = np.asarray(c, np.float32)
+    return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+
+
+def _roundness(f: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(M,) minor / major second moment of the positive weights ``f`` (M, S, S) in the 5x5
+    centred at rows ``i``, columns ``j`` (M,) (1: a round blob, ~0: a line)."""
+    o = np.arange(-2, 3)
+    w = f[np.arange(len(f))[:, None, None], (i[:, None] + o)[:, :, None],
+          (j[:, None] + o)[:, None, :]]
+    w = np.maximum(w - 0.1 * w.max(axis=(1, 2), keepdims=True), 0.0)
+    tot = np.maximum(w.sum(axis=(1, 2)), 1e-9)
+    x, y = o[None, None, :], o[None, :, None]
+    mx, my = (w * x).sum((1, 2)) / tot, (w * y).sum((1, 2)) / tot
+    sxx = (w * x * x).sum((1, 2)) / tot - mx ** 2
+    syy = (w * y * y).sum((1, 2)) / tot - my ** 2
+    sxy = (w * x * y).sum((1, 2)) / tot - mx * my
+    half_tr, det = 0.5 * (sxx + syy), sxx * syy - sxy ** 2
+    root = np.sqrt(np.maximum(half_tr ** 2 - det, 0.0))
+    return np.where(half_tr > 0, (half_tr - root) / np.maximum(half_tr + root, 1e-9), 0.0)
+
+
 def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius: int,
-         centroid_px: int = 2, field=None) -> tuple:
+         centroid_px: int = 2, field=None, with_faint: bool = False) -> tuple:
     """Dot centres (M, 2) nearest to user ``clicks`` (M, 2) (paper step 1, made robust to a
     click 1-2 px off): within ``radius`` px of the click, the pixel whose 3x3 neighbourhood is
-    most covered by the nominal colour ``nominal_bgr`` (M, 3) (:func:`.subpixel.coverage`
-    against the surrounding skin), discounted by its distance to the click; then the sub-pixel
-    centroid of the dot around it. Returns the positions (M, 2) and (M,) True where a dot was
-    found; a click with no dot near it stays where it is."""
+    most shifted toward the chromaticity of the nominal colour ``nominal_bgr`` (M, 3)
+    (:func:`.subpixel.chroma_shift` against the surrounding skin), discounted by its distance
+    to the click; then the sub-pixel centroid of the dot around it. A dot is found where its
+    colour stands out (``SNAP_MIN_FRACTION``) or it is a faint round blob (``SNAP_MIN_CHROMA``,
+    ``SNAP_MIN_ROUNDNESS``). Returns the positions (M, 2) and (M,) True where a dot was
+    found; a click with no dot near it stays where it is. ``with_faint``: also (M,) True where
+    the dot was found only as a faint round blob (a dim mirror image of a full dot)."""
     c = np.rint(clicks).astype(np.int64)
     half = radius + 1
     p = extract(image, c, half + 2, field)                      # (M, S, S, 3)
     bg = np.median(p.reshape(len(p), -1, 3), axis=1)            # the skin dominates
-    f = chroma_match(p, nominal_bgr, bg)       # dot-coloured, not merely darker than skin
+    f = np.maximum(chroma_shift(p, nominal_bgr, bg), 0.0)   # dot-coloured, not merely dark
     s = p.shape[1]
-    box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3))  # 3x3 sums
+    box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
     box = box[:, 1:-1, 1:-1]                                     # (M, 2h+1, 2h+1) around c
     off = np.arange(-half, half + 1)
     dx = c[:, 0, None] + off - clicks[:, 0, None]
@@ -523,7 +566,16 @@ def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius:
     flat = score.reshape(len(c), -1).argmax(axis=1)
     i, j = np.divmod(flat, 2 * half + 1)
     best = c + np.stack([off[j], off[i]], axis=1)
-    found = box.reshape(len(c), -1)[np.arange(len(c)), flat] >= SNAP_MIN_DOT_PX
+    shift = box.reshape(len(c), -1)[np.arange(len(c)), flat]
+    fraction = shift / np.maximum(np.linalg.norm(
+        _chroma(nominal_bgr) - _chroma(bg), axis=1), 1e-6)
+    # a dot whose colour stands out, or a faint (dim mirror) image that is a round blob of the
+    # dot's chromaticity, clear of the noise; not a faint sliver seen edge-on
+    faint = (fraction < SNAP_MIN_FRACTION) & (shift >= SNAP_MIN_CHROMA) & (
+        _roundness(f, i + 2, j + 2) >= SNAP_MIN_ROUNDNESS)
+    found = (fraction >= SNAP_MIN_FRACTION) | faint
     pos, _ = intensity_centroid(image, best, centroid_px, field)
     ok = found & np.isfinite(pos).all(axis=1)
+    if with_faint:
+        return np.where(ok[:, None], pos, clicks), ok, ok & faint
     return np.where(ok[:, None], pos, clicks), ok
