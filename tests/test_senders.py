@@ -110,19 +110,28 @@ def osc():
 
 
 class UdpReceiver:
-    def __init__(self, port: int = 0):
+    """A UDP socket on a free loopback port; with ``prefix``, datagrams that do not start with
+    it (strays from another test's sender that had the port before) are counted, not kept."""
+
+    def __init__(self, port: int = 0, prefix: bytes = b""):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
+        self.prefix = prefix
         self.packets: list[bytes] = []
+        self.strays = 0
 
     def poll(self) -> int:
         while True:
             try:
-                self.packets.append(self.sock.recv(65536))
+                data = self.sock.recv(65536)
             except BlockingIOError:
                 return len(self.packets)
+            if data.startswith(self.prefix):
+                self.packets.append(data)
+            else:
+                self.strays += 1
 
     def close(self):
         self.sock.close()
@@ -228,7 +237,8 @@ def test_vmc_sender(processes, ros_node, osc, naming):
 def test_livelink_sender(processes, ros_node):
     from facecap_animator.arkit import UNREAL_INDEX
 
-    rx = UdpReceiver()
+    # a Live Link v6 packet of this sender: version, then the length-prefixed device id
+    rx = UdpReceiver(prefix=b"\x06" + struct.pack(">i", len(b"test-device")) + b"test-device")
     try:
         proc = start(processes, "livelink_sender", host="127.0.0.1", port=rx.port,
                      subject_name="facecap_test", device_id="test-device")
