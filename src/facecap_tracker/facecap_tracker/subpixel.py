@@ -22,6 +22,10 @@ from .templates import extract, patch_offsets
 #: A pixel's colour may leave the (dot - background) line by this fraction of |dot - bg| and
 #: still count fully; beyond, its coverage weight falls off (neighbours of another colour).
 OFF_AXIS_TOLERANCE = 0.35
+#: A chromaticity shift may leave the direction toward the dot's by this fraction of its
+#: along-dot part and keep most of its weight (a dim dot in a mirror: ~0.4; grey background
+#: past the face's silhouette, against skin: ~3).
+CHROMA_OFF_AXIS = 1.0
 #: Coverage below this is treated as background (noise and JPEG ringing around the dot).
 COVERAGE_FLOOR = 0.1
 #: Width of the ring around the centroid window whose median colour is the local background.
@@ -66,32 +70,37 @@ def dot_and_background(patches: np.ndarray, dot_rgb_bgr: np.ndarray) -> tuple:
     return dot, bg
 
 
+def _chroma(c: np.ndarray) -> np.ndarray:
+    return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+
+
+def chroma_shift(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> tuple:
+    """The chromaticity shift of each pixel of ``patches`` (M, S, S, 3) from ``background``
+    (M, 3) toward the chromaticity of ``dot`` (M, 3) (chroma(c) = c / (c_b + c_g + c_r)): (M, S,
+    S) the shift along the unit direction toward the dot, in chromaticity units (a mirror's
+    dim image of a dot shifts it by a few hundredths where the printed colour shifts it by
+    ~0.5), discounted where the shift leaves that direction (a mix of dot and skin lies on the
+    line between their chromaticities; the grey background past a silhouette, or a neighbour of
+    another colour, leaves it: weight exp(-(perp / (CHROMA_OFF_AXIS * along))^2)); and (M,)
+    the distance |chroma(dot) - chroma(bg)|. Shading and shadows scale a colour and keep its
+    chromaticity, so a shadow or a dark silhouette edge scores ~0."""
+    cb = _chroma(background.astype(np.float32))
+    d = _chroma(dot.astype(np.float32)) - cb
+    dn = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+    u = d / dn[:, None]
+    q = _chroma(patches) - cb[:, None, None]
+    along = np.einsum("mijc,mc->mij", q, u)
+    perp2 = np.maximum(np.einsum("mijc,mijc->mij", q, q) - along ** 2, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        keep = np.exp(-perp2 / np.maximum(CHROMA_OFF_AXIS * along, 1e-9) ** 2)
+    return np.where(along > 0, along * keep, along), dn
+
+
 def chroma_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
-    """(M, S, S) how much each pixel of ``patches`` (M, S, S, 3) has the dot's chromaticity:
-    the projection of chroma(p) - chroma(bg) onto chroma(dot) - chroma(bg), chroma(c) =
-    c / (c_b + c_g + c_r), clipped to [0, 1]. Shading and shadows scale a colour and keep its
-    chromaticity, so a shadow or a dark silhouette edge scores ~0 where a plain colour
-    projection would call it a dark dot."""
-    def chroma(c):
-        return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
-    cb = chroma(background.astype(np.float32))
-    d = chroma(dot.astype(np.float32)) - cb
-    dd = np.maximum(np.einsum("mc,mc->m", d, d), 1e-6)[:, None, None]
-    f = np.einsum("mijc,mc->mij", chroma(patches) - cb[:, None, None], d) / dd
-    return np.clip(f, 0.0, 1.0)
-
-
-def chroma_shift(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
-    """(M, S, S) the chromaticity shift of each pixel of ``patches`` (M, S, S, 3) from
-    ``background`` (M, 3) along the unit direction toward the chromaticity of ``dot`` (M, 3), in
-    chromaticity units (not a fraction of the dot's: a mirror's dim, desaturated image of a dot
-    shifts the chromaticity by a few hundredths where the printed colour shifts it by ~0.5)."""
-    def chroma(c):
-        return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
-    cb = chroma(background.astype(np.float32))
-    d = chroma(dot.astype(np.float32)) - cb
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
-    return np.einsum("mijc,mc->mij", chroma(patches) - cb[:, None, None], d)
+    """(M, S, S) in [0, 1] how much each pixel of ``patches`` (M, S, S, 3) has the dot's
+    chromaticity: :func:`chroma_shift` as a fraction of the dot's own shift."""
+    along, dn = chroma_shift(patches, dot, background)
+    return np.clip(along / dn[:, None, None], 0.0, 1.0)
 
 
 def colour_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:

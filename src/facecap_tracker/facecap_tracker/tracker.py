@@ -516,11 +516,6 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return (crosses.sum(axis=1) % 2 == 1) & np.isfinite(points).all(axis=1)
 
 
-def _chroma(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, np.float32)
-    return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
-
-
 def _roundness(f: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """(M,) minor / major second moment of the positive weights ``f`` (M, S, S) in the 5x5
     centred at rows ``i``, columns ``j`` (M,) (1: a round blob, ~0: a line)."""
@@ -554,7 +549,8 @@ def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius:
     half = radius + 1
     p = extract(image, c, half + 2, field)                      # (M, S, S, 3)
     bg = np.median(p.reshape(len(p), -1, 3), axis=1)            # the skin dominates
-    f = np.maximum(chroma_shift(p, nominal_bgr, bg), 0.0)   # dot-coloured, not merely dark
+    f, dn = chroma_shift(p, nominal_bgr, bg)
+    f = np.maximum(f, 0.0)                           # dot-coloured, not merely darker than skin
     s = p.shape[1]
     box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
     box = box[:, 1:-1, 1:-1]                                     # (M, 2h+1, 2h+1) around c
@@ -567,8 +563,7 @@ def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius:
     i, j = np.divmod(flat, 2 * half + 1)
     best = c + np.stack([off[j], off[i]], axis=1)
     shift = box.reshape(len(c), -1)[np.arange(len(c)), flat]
-    fraction = shift / np.maximum(np.linalg.norm(
-        _chroma(nominal_bgr) - _chroma(bg), axis=1), 1e-6)
+    fraction = shift / dn
     # a dot whose colour stands out, or a faint (dim mirror) image that is a round blob of the
     # dot's chromaticity, clear of the noise; not a faint sliver seen edge-on
     faint = (fraction < SNAP_MIN_FRACTION) & (shift >= SNAP_MIN_CHROMA) & (
