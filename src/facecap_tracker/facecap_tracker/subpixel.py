@@ -71,7 +71,8 @@ def dot_and_background(patches: np.ndarray, dot_rgb_bgr: np.ndarray) -> tuple:
 
 
 def _chroma(c: np.ndarray) -> np.ndarray:
-    return c / np.maximum(c.sum(axis=-1, keepdims=True), 1.0)
+    total = c[..., :1] + c[..., 1:2] + c[..., 2:]          # faster than a sum over 3 values
+    return c / np.maximum(total, 1.0)
 
 
 def chroma_shift(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> tuple:
@@ -87,10 +88,13 @@ def chroma_shift(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -
     cb = _chroma(background.astype(np.float32))
     d = _chroma(dot.astype(np.float32)) - cb
     dn = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
-    u = d / dn[:, None]
+    u = (d / dn[:, None]).astype(np.float32)
     q = _chroma(patches) - cb[:, None, None]
-    along = np.einsum("mijc,mc->mij", q, u)
-    perp2 = np.maximum(np.einsum("mijc,mijc->mij", q, q) - along ** 2, 0.0)
+    shape = q.shape[:-1]
+    flat = q.reshape(len(q), -1, 3)
+    along = np.matmul(flat, u[:, :, None]).reshape(shape)               # batched: fast
+    perp2 = np.maximum(np.matmul(flat * flat, np.ones((3, 1), np.float32)).reshape(shape)
+                       - along ** 2, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         keep = np.exp(-perp2 / np.maximum(CHROMA_OFF_AXIS * along, 1e-9) ** 2)
     return np.where(along > 0, along * keep, along), dn

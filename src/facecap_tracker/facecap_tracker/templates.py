@@ -88,6 +88,14 @@ class Templates:
         # rho_c = (E_c - n N^2) / (E_c + n N^2) for a channel of zero-mean energy E_c (which
         # holds the noise once)
         self._noise_cost = np.zeros(n)
+        # eq. 3 as one batched matmul per search: a candidate's patch (3 S^2 channel-major
+        # pixels) times this (3 S^2, 6) block matrix gives its 3 channel correlations with the
+        # zero-mean template and its 3 channel sums
+        self._block = np.zeros((n, 3 * s * s, 6), np.float32)
+        self._ones = np.zeros((3 * s * s, 3), np.float32)
+        for c in range(3):
+            self._block[:, c * s * s:(c + 1) * s * s, 3 + c] = 1.0
+            self._ones[c * s * s:(c + 1) * s * s, c] = 1.0
 
     def set(self, index, patches: np.ndarray) -> None:
         """Take ``patches`` (k, S, S, 3) as the initial and current templates of ``index``."""
@@ -116,6 +124,12 @@ class Templates:
         z = t - t.mean(axis=(1, 2), keepdims=True)
         var = np.einsum("mijc,mijc->mc", z, z)
         self._zero_mean[index] = z
+        k, n = z.shape[0], z.shape[1] * z.shape[2]
+        tz = z.transpose(0, 3, 1, 2).reshape(k, 3, n)
+        block = self._block[index]
+        for c in range(3):
+            block[:, c * n:(c + 1) * n, c] = tz[:, c]
+        self._block[index] = block
         self._norm[index] = np.sqrt(var + z.shape[1] * z.shape[2] * NOISE_DN ** 2)
         self._weight[index] = var / np.maximum(var.sum(axis=1, keepdims=True), 1e-12)
 
@@ -132,16 +146,20 @@ class Templates:
 
     def cost_at(self, index, patches: np.ndarray) -> np.ndarray:
         """Eq. 3 (k, M) of M candidate patches (k, M, 3, S, S) (channel first, as
-        ``sliding_window_view`` of a region gives them) for the templates of tracks ``index``."""
+        ``sliding_window_view`` of a region gives them) for the templates of tracks ``index``.
+
+        Two batched matmuls: the patches (k, M, 3 S^2) times the block matrix of the zero-mean
+        templates and ones (channel correlations, channel sums), and their squares times ones
+        (channel energies); the patch variance is energy - sum^2 / n. The patches may carry
+        any offset per track and channel (NCC ignores it); a small one keeps float32 exact."""
         k, m = patches.shape[:2]
         n = patches.shape[-1] * patches.shape[-2]
-        p = patches.reshape(k, m, 3, n)
-        p = p - p.mean(axis=3, keepdims=True)
-        tz = self._zero_mean[index].transpose(0, 3, 1, 2).reshape(k, 3, n)
-        num = np.einsum("kmcn,kcn->kmc", p, tz)
-        pvar = np.einsum("kmcn,kmcn->kmc", p, p) + n * NOISE_DN ** 2
-        rho = num / (self._norm[index][:, None, :] * np.sqrt(pvar))
-        return np.einsum("kc,kmc->km", self._weight[index], 1.0 - rho)
+        p = patches.reshape(k, m, 3 * n)
+        a = np.matmul(p, self._block[index])                                # (k, M, 6)
+        energy = np.matmul(p * p, np.broadcast_to(self._ones, (k,) + self._ones.shape))
+        pvar = np.maximum(energy - a[..., 3:] ** 2 / n, 0.0) + n * NOISE_DN ** 2
+        rho = a[..., :3] / (self._norm[index][:, None, :] * np.sqrt(pvar))
+        return 1.0 - np.einsum("kc,kmc->km", self._weight[index], rho)
 
     def cost_surface(self, index, regions: np.ndarray) -> np.ndarray:
         """Eq. 3 at every candidate: (k, C, C) for ``regions`` (k, C + S - 1, C + S - 1, 3) cut

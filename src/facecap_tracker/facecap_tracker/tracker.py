@@ -413,7 +413,9 @@ class MarkerTracker:
             else:                                 # exhaustive: every candidate of the window
                 cand = np.broadcast_to(np.arange(c * c), (m, c * c))
             ci_, cj_ = np.divmod(cand, c)
-            win = sliding_window_view(region, (2 * s_half + 1,) * 2, axis=(1, 2))
+            # eq. 3 is offset-invariant: a region of small values keeps its float32 sums exact
+            centred = region - region[:, r + th, r + th, None, None]
+            win = sliding_window_view(centred, (2 * s_half + 1,) * 2, axis=(1, 2))
             eq3 = self.templates.cost_at(t, win[rows, ci_, cj_])                # (m, M)
             total = flat_pre[rows, cand] + eq3
             b = total.argmin(axis=1)
