@@ -81,16 +81,28 @@ class Graph:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, object] = {}
 
-    def start(self, spec: NodeSpec) -> subprocess.Popen:
-        params = self.run_dir / f"{spec.name}.params.yaml"
-        params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}},
-                                         sort_keys=False))
-        log = open(self.run_dir / f"{spec.name}.log", "w")
-        self._logs[spec.name] = log
+    def start(self, spec: NodeSpec, *, params_file: Path | None = None,
+              pipe: bool = False) -> subprocess.Popen:
+        """Start (or restart) a node. ``params_file``: a ``--params-file`` shared by the graph
+        (default: one written for ``spec.parameters``). ``pipe``: the node's stdout+stderr go to
+        ``Popen.stdout`` (text lines) for the caller to read, not to the node's log file."""
+        params = Path(params_file) if params_file is not None else \
+            self.run_dir / f"{spec.name}.params.yaml"
+        if params_file is None:
+            params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}},
+                                             sort_keys=False))
         cmd = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
                "-r", f"__ns:={spec.namespace}", "--params-file", str(params)]
-        p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True, preexec_fn=die_with_parent(os.getpid()))
+        if pipe:
+            out, text = subprocess.PIPE, {"text": True, "errors": "replace", "bufsize": 1}
+        else:
+            if spec.name in self._logs:
+                self._logs[spec.name].close()
+            out, text = open(self.run_dir / f"{spec.name}.log", "w"), {}
+            self._logs[spec.name] = out
+        p = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT,
+                             start_new_session=True, preexec_fn=die_with_parent(os.getpid()),
+                             **text)
         self.procs[spec.name] = p
         return p
 
@@ -122,7 +134,8 @@ class Graph:
         return self.procs[name].poll() is None
 
     def last_line(self, name: str) -> str:
-        self._logs[name].flush()
+        if name in self._logs:
+            self._logs[name].flush()
         lines = (self.run_dir / f"{name}.log").read_text(errors="replace").strip().splitlines()
         return lines[-1] if lines else "(no output)"
 

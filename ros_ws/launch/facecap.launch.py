@@ -1,0 +1,68 @@
+"""The facecap node graph for ``ros2 launch`` (a full ROS 2 Jazzy install with ros_ws built).
+
+The same graph as ``facecap launch``: the nodes, executables and parameters come from
+``facecap_bringup.graph_spec`` (one description for both launchers)::
+
+    cd ros_ws && colcon build --symlink-install && source install/setup.bash
+    ros2 launch launch/facecap.launch.py session:=/path/my.session.yaml \\
+        source:=/dev/video0 vmc:=127.0.0.1:39539 [record:=take.mcap] [params_file:=my.yaml]
+
+Nodes are respawned when they exit (``respawn_delay`` = the launcher's first back-off); not
+the recorder (a new one would replace its bag) nor a file or bag frame source (it ends). ``facecap launch`` adds what launch_ros does
+not: the doubling back-off, giving up on a node that keeps dying, and the recorder stopped last.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from facecap_bringup import graph_spec
+from facecap_bringup.supervisor import DEFAULT_BACKOFF_S
+
+#: launch argument -> (default, description)
+ARGUMENTS = {
+    "session": ("", "session YAML (required)"),
+    "source": ("", "camera device, video file, image folder or .mcap (default: the session's)"),
+    "loop": ("false", "replay a file or bag source forever"),
+    "record": ("", "record every stage topic into this .mcap (empty: no recorder)"),
+    "overwrite": ("false", "replace an existing record file"),
+    "vmc": ("", "HOST:PORT of a VMC receiver (empty: no vmc_sender)"),
+    "livelink": ("", "HOST:PORT of a Live Link receiver (empty: no livelink_sender)"),
+    "face_joints": ("", "retarget YAML for face_joints (empty: no face_joints node)"),
+    "params_file": ("", "an edited parameter file (facecap launch --write-params): its values win"),
+}
+
+
+def _options(context) -> graph_spec.LaunchOptions:
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    if not arg["session"]:
+        raise RuntimeError("facecap.launch.py: the session:=FILE argument is required")
+    flag = lambda v: str(v).strip().lower() in ("1", "true", "yes")  # noqa: E731
+    return graph_spec.LaunchOptions(
+        session=arg["session"], source=arg["source"], loop=flag(arg["loop"]),
+        record=arg["record"], overwrite=flag(arg["overwrite"]),
+        vmc=graph_spec.parse_host_port(arg["vmc"], "vmc:=", graph_spec.DEFAULT_VMC_PORT)
+        if arg["vmc"] else None,
+        livelink=graph_spec.parse_host_port(arg["livelink"], "livelink:=",
+                                            graph_spec.DEFAULT_LIVELINK_PORT)
+        if arg["livelink"] else None,
+        face_joints=arg["face_joints"])
+
+
+def _nodes(context, *_, **__):
+    opt = _options(context)
+    nodes = graph_spec.graph(opt)
+    params_file = LaunchConfiguration("params_file").perform(context)
+    if params_file:
+        nodes = graph_spec.merge_params_file(nodes, params_file, opt)
+    return [Node(package=n.package, executable=n.executable, name=n.name,
+                 namespace=graph_spec.NAMESPACE, parameters=[n.parameters], output="screen",
+                 emulate_tty=True, respawn=graph_spec.respawn(n, opt), respawn_delay=DEFAULT_BACKOFF_S)
+            for n in nodes]
+
+
+def generate_launch_description():
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text)
+         for name, (default, text) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])

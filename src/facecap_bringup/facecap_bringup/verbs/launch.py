@@ -1,0 +1,363 @@
+"""``facecap launch``: the node graph as separate processes, supervised, from a session file.
+
+Starts the recorder (``--record``), the requested senders, animator, reconstructor and tracker,
+waits until each is visible in the ROS graph, then starts frame_source (it holds its first frame
+until the tracker and the recorder subscribed). Every node gets ONE ``--params-file``
+(``RUN/facecap.params.yaml``; ``--write-params FILE`` writes it and exits, ``--params-file FILE``
+starts from an edited one). Each node's output is forwarded prefixed with ``[name]`` (and kept in
+``RUN/<name>.log``). A node that dies is restarted with a doubling back-off
+(:mod:`facecap_bringup.supervisor`); a node that exits 0 by itself (frame_source at the end of a
+file) has finished. Ctrl-C / SIGTERM: SIGINT to every node, SIGKILL after a timeout, the recorder
+last so its bag is closed with its summary; exit 0.
+"""
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+
+from facecap_common.errors import FacecapError
+from facecap_common.outputs import check_output
+
+from .. import graph_spec
+from ..graph_spec import LaunchOptions, NodeEntry
+from ..launch import Graph, NodeSpec, signal_group
+from ..supervisor import (DEFAULT_BACKOFF_CAP_S, DEFAULT_BACKOFF_S, DEFAULT_MAX_FAILURES,
+                          DEFAULT_STABLE_S, Action, RestartPolicy)
+
+PREFIX = "facecap launch"
+#: Seconds every node may take to appear in the ROS graph (2 busy cores: rclpy start ~1-3 s).
+DEFAULT_STARTUP_TIMEOUT_S = 60.0
+#: How often the ROS graph is looked at while waiting for nodes to appear (s).
+GRAPH_POLL_S = 0.1
+#: After SIGINT, how long each node may take to shut down before SIGKILL (s).
+SHUTDOWN_TIMEOUT_S = 10.0
+#: The recorder may take longer: it writes its last chunk and the summary.
+RECORDER_SHUTDOWN_TIMEOUT_S = 20.0
+#: How long the launcher waits for a dead node's last output lines before quoting them (s).
+READER_DRAIN_TIMEOUT_S = 2.0
+PARAMS_NAME = "facecap.params.yaml"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("launch", help="run the node graph (camera/file/bag -> avatar) supervised",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--session", required=True, help="session YAML (facecap check-session)")
+    p.add_argument("--source", default="", help="camera device (/dev/video0 or an index), "
+                   "video file, image folder or .mcap bag (default: the session's source)")
+    p.add_argument("--loop", action="store_true", help="replay a file or bag source forever")
+    p.add_argument("--record", default="", metavar="OUT.mcap",
+                   help="record every stage topic and the compressed frames into this bag")
+    p.add_argument("--force", action="store_true", help="replace an existing --record file")
+    p.add_argument("--vmc", default="", metavar="HOST:PORT",
+                   help=f"stream VMC (OSC) to an avatar app (port default "
+                        f"{graph_spec.DEFAULT_VMC_PORT})")
+    p.add_argument("--livelink", default="", metavar="HOST:PORT",
+                   help=f"stream Live Link Face to Unreal (port default "
+                        f"{graph_spec.DEFAULT_LIVELINK_PORT})")
+    p.add_argument("--face-joints", default="", metavar="RETARGET.yaml",
+                   help="publish face_joint_commands for a robot face")
+    p.add_argument("--params-file", default="", metavar="FILE",
+                   help="an edited parameter file (from --write-params): its values win")
+    p.add_argument("--write-params", default="", metavar="FILE",
+                   help="write the graph's parameter file for these options and exit")
+    p.add_argument("--run-dir", default="", help="folder for the logs and the parameter file "
+                   "(default: runs/launch-<time>)")
+    p.add_argument("--no-restart", action="store_true", help="leave a node that dies dead")
+    p.add_argument("--restart-backoff", type=float, default=DEFAULT_BACKOFF_S, metavar="S",
+                   help=f"seconds before the first restart, doubled per death in a row up to "
+                        f"{DEFAULT_BACKOFF_CAP_S:g} (default {DEFAULT_BACKOFF_S:g})")
+    p.add_argument("--max-restarts", type=int, default=DEFAULT_MAX_FAILURES, metavar="N",
+                   help=f"give a node up after N restarts in a row (default "
+                        f"{DEFAULT_MAX_FAILURES})")
+    p.add_argument("--startup-timeout", type=float, default=DEFAULT_STARTUP_TIMEOUT_S,
+                   metavar="S", help="seconds every node may take to come up")
+    p.set_defaults(func=run)
+
+
+# ------------------------------------------------------------------------------ the options
+def options_from_args(args) -> LaunchOptions:
+    """The checked options; anything wrong is one-line FacecapError (exit 2), nothing started."""
+    from facecap_common.session import load_session
+
+    session = Path(args.session).expanduser()
+    if not session.is_file():
+        raise FacecapError(f"--session {args.session}: no such file")
+    load_session(session)   # SessionError: one line naming the key
+    source = args.source
+    if source and not graph_spec.is_device(source):
+        if not Path(source).expanduser().exists():
+            raise FacecapError(f"--source {source}: no such file, folder or device")
+        source = str(Path(source).expanduser().resolve())
+    record = ""
+    if args.record:
+        record = str(check_output(args.record, args.force, "--record bag").resolve())
+    if args.face_joints and not Path(args.face_joints).expanduser().is_file():
+        raise FacecapError(f"--face-joints {args.face_joints}: no such retarget file")
+    if args.restart_backoff <= 0 or args.max_restarts < 0 or args.startup_timeout <= 0:
+        raise FacecapError("--restart-backoff and --startup-timeout must be > 0, "
+                           "--max-restarts >= 0")
+    return LaunchOptions(
+        session=str(session.resolve()), source=source, loop=bool(args.loop), record=record,
+        overwrite=bool(args.force),
+        vmc=graph_spec.parse_host_port(args.vmc, "--vmc", graph_spec.DEFAULT_VMC_PORT)
+        if args.vmc else None,
+        livelink=graph_spec.parse_host_port(args.livelink, "--livelink",
+                                            graph_spec.DEFAULT_LIVELINK_PORT)
+        if args.livelink else None,
+        face_joints=str(Path(args.face_joints).expanduser().resolve()) if args.face_joints
+        else "")
+
+
+def build_graph(args) -> tuple[LaunchOptions, list[NodeEntry]]:
+    opt = options_from_args(args)
+    nodes = graph_spec.graph(opt)
+    if args.params_file:
+        nodes = graph_spec.merge_params_file(nodes, args.params_file, opt)
+    return opt, nodes
+
+
+def run(args) -> int:
+    opt, nodes = build_graph(args)
+    if args.write_params:
+        out = check_output(args.write_params, args.force, "--write-params file")
+        out.write_text(graph_spec.dump_params(nodes, f"# facecap launch --session "
+                                                     f"{opt.session}: keep and edit; use with "
+                                                     f"--params-file\n"))
+        print(f"{PREFIX}: wrote {out} ({len(nodes)} nodes); launch with --params-file {out}")
+        return 0
+    run_dir = Path(args.run_dir or Path("runs") / datetime.now().strftime("launch-%Y%m%d-%H%M%S"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    params = run_dir / PARAMS_NAME
+    params.write_text(graph_spec.dump_params(nodes))
+    policy = RestartPolicy(restart=not args.no_restart, backoff_s=args.restart_backoff,
+                           stable_s=DEFAULT_STABLE_S, max_failures=args.max_restarts)
+    return Launcher(nodes, run_dir, params, policy, args.startup_timeout).run()
+
+
+# ------------------------------------------------------------------------------ the launcher
+class Launcher:
+    """Starts, watches, restarts and stops the nodes. Runs in the main thread: a node's death
+    signal (PR_SET_PDEATHSIG) is tied to the thread that started it. Waits in ``select`` on one
+    wake-up pipe that the signal handlers (``signal.set_wakeup_fd``) and the per-node reader
+    threads (a node's output ended: it exited) write to."""
+
+    def __init__(self, nodes: list[NodeEntry], run_dir: Path, params: Path,
+                 policy: RestartPolicy, startup_timeout: float):
+        self.nodes = {n.name: n for n in nodes}
+        self.run_dir, self.params, self.policy = run_dir, params, policy
+        self.startup_timeout = startup_timeout
+        self.graph = Graph(run_dir)
+        self.started_at: dict[str, float] = {}
+        self.finished: set[str] = set()          # done or given up
+        self.restart_due: dict[str, float] = {}
+        self.exits: deque = deque()               # (name, Popen) whose output ended
+        self.print_lock = threading.Lock()
+        self.stop_signal: int | None = None
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        os.set_blocking(self._wake_r, False)
+        self._ros = None
+        self.readers: dict[str, threading.Thread] = {}
+
+    # -- output ----------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        with self.print_lock:
+            print(f"{PREFIX}: {text}", flush=True)
+
+    def _forward(self, name: str, p: subprocess.Popen) -> None:
+        """Reader thread: the node's lines to the terminal and its log; then report the exit."""
+        with open(self.run_dir / f"{name}.log", "a") as log:
+            for line in p.stdout:
+                log.write(line)
+                log.flush()
+                with self.print_lock:
+                    sys.stdout.write(f"[{name}] {line if line.endswith(chr(10)) else line + chr(10)}")
+                    sys.stdout.flush()
+        p.wait()
+        self.exits.append((name, p))
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except BlockingIOError:
+            pass   # the pipe is full: the main loop is already due to wake up
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.stop_signal = signum    # the wake-up fd makes select return
+
+    # -- processes -------------------------------------------------------------------------
+    def _start(self, name: str) -> subprocess.Popen:
+        n = self.nodes[name]
+        p = self.graph.start(NodeSpec(n.name, n.module, n.parameters), params_file=self.params,
+                             pipe=True)
+        self.started_at[name] = time.monotonic()
+        reader = self.readers[name] = threading.Thread(
+            target=self._forward, args=(name, p), name=f"log-{name}", daemon=True)
+        reader.start()
+        return p
+
+    def _visible(self) -> set[str]:
+        return {f"{ns.rstrip('/')}/{n}" for n, ns in self._ros.get_node_names_and_namespaces()}
+
+    def _wait(self, timeout: float | None) -> None:
+        try:
+            select.select([self._wake_r], [], [], timeout)
+        except InterruptedError:
+            pass
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+
+    def _wait_up(self, names: list[str]) -> bool:
+        """Wait until every node of ``names`` is in the ROS graph. False if interrupted; raises
+        FacecapError (after the caller's shutdown) when one exits or the timeout passes."""
+        deadline = time.monotonic() + self.startup_timeout
+        want = {self.nodes[n].fqn: n for n in names}
+        while True:
+            if self.stop_signal is not None:
+                return False
+            for name in names:
+                p = self.graph.procs[name]
+                if p.poll() is not None:
+                    self.readers[name].join(READER_DRAIN_TIMEOUT_S)   # its last line logged
+                    raise FacecapError(f"{name} {exit_text(p.returncode)} while starting: "
+                                       f"{self.graph.last_line(name)}")
+            missing = [n for fqn, n in want.items() if fqn not in self._visible()]
+            if not missing:
+                return True
+            if time.monotonic() > deadline:
+                raise FacecapError(f"{', '.join(missing)} not in the ROS graph after "
+                                   f"{self.startup_timeout:g} s (logs: {self.run_dir})")
+            self._wait(GRAPH_POLL_S)
+
+    # -- the run ---------------------------------------------------------------------------
+    def run(self) -> int:
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from facecap_common.dds import ensure_dds_profile
+
+        ensure_dds_profile()
+        self.graph.env.update(os.environ)   # the profile's variables reach the nodes
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        old_fd = signal.set_wakeup_fd(self._wake_w)
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        self._ros = rclpy.create_node("facecap_launch", namespace=graph_spec.NAMESPACE,
+                                      context=ctx)
+        code = 0
+        try:
+            code = self._supervise()
+        except FacecapError as e:
+            print(f"{PREFIX}: error: {' '.join(str(e).split())}", file=sys.stderr, flush=True)
+            code = 1
+        finally:
+            self._shutdown()
+            self._ros.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+            signal.set_wakeup_fd(old_fd)
+            for s, h in old.items():
+                signal.signal(s, h)
+        return code
+
+    def _supervise(self) -> int:
+        self.say(f"run folder {self.run_dir} (parameters: {self.params}, logs: <node>.log)")
+        first = [n for n, e in self.nodes.items() if not e.source]
+        sources = [n for n, e in self.nodes.items() if e.source]
+        for stage in (first, sources):
+            for name in stage:
+                self._start(name)
+            if not self._wait_up(stage):
+                return 0
+        self.say("every node is up: " + ", ".join(
+            f"{n} (pid {self.graph.procs[n].pid})" for n in self.nodes))
+        self._print_outputs()
+        while self.stop_signal is None:
+            now = time.monotonic()
+            due = [n for n, t in self.restart_due.items() if t <= now]
+            for name in due:
+                del self.restart_due[name]
+                p = self._start(name)
+                self.say(f"{name} restarted (pid {p.pid})")
+            while self.exits:
+                self._on_exit(*self.exits.popleft())
+            if self.stop_signal is not None:
+                break
+            if len(self.finished) == len(self.nodes):
+                self.say("every node has finished")
+                return 0
+            timeout = (max(0.0, min(self.restart_due.values()) - time.monotonic())
+                       if self.restart_due else None)
+            self._wait(timeout)
+        self.say(f"{signal.Signals(self.stop_signal).name}: stopping every node")
+        return 0
+
+    def _on_exit(self, name: str, p: subprocess.Popen) -> None:
+        if self.graph.procs.get(name) is not p or self.stop_signal is not None:
+            return
+        uptime = time.monotonic() - self.started_at[name]
+        d = self.policy.on_exit(name, p.returncode, uptime, self.nodes[name].restart)
+        self.say(d.describe(name, p.returncode))
+        if d.action is Action.RESTART:
+            self.restart_due[name] = time.monotonic() + d.delay_s
+        else:
+            self.finished.add(name)
+            if d.action is Action.GIVE_UP:
+                self.say(f"{name}: last line: {self.graph.last_line(name)}")
+
+    def _print_outputs(self) -> None:
+        n = self.nodes
+        lines = [f"topics under {graph_spec.NAMESPACE}/ (image_raw, markers_2d, markers_3d, "
+                 f"head_pose, face_mesh, blendshapes, ...); /diagnostics"]
+        if "recorder" in n:
+            lines.append(f"recording to {n['recorder'].parameters.get('output')}")
+        for sender, what in (("vmc_sender", "VMC (OSC/UDP)"),
+                             ("livelink_sender", "Live Link Face (UDP)")):
+            if sender in n:
+                prm = n[sender].parameters
+                lines.append(f"{what} to {prm.get('host')}:{prm.get('port')}")
+        if "face_joints" in n:
+            lines.append(f"robot face joints on {graph_spec.NAMESPACE}/face_joint_commands")
+        lines.append("Ctrl-C stops everything")
+        for line in lines:
+            self.say(line)
+
+    def _shutdown(self) -> None:
+        """SIGINT to every node (the recorder last, once the others are gone), then SIGKILL."""
+        self.restart_due.clear()
+        procs = self.graph.procs
+        others = [n for n in procs if n != "recorder"]
+        for group, timeout in ((others, SHUTDOWN_TIMEOUT_S),
+                               ([n for n in procs if n == "recorder"],
+                                RECORDER_SHUTDOWN_TIMEOUT_S)):
+            for name in group:
+                if procs[name].poll() is None:
+                    signal_group(procs[name], signal.SIGINT)
+            deadline = time.monotonic() + timeout
+            for name in group:
+                p = procs[name]
+                try:
+                    p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.say(f"{name} did not stop within {timeout:g} s: SIGKILL")
+                    signal_group(p, signal.SIGKILL)
+                    p.wait()
+                signal_group(p, signal.SIGKILL)   # anything the node left in its group
+        self.say("stopped")
+
+
+def exit_text(returncode: int) -> str:
+    from ..supervisor import exit_description
+
+    return exit_description(returncode)
