@@ -31,6 +31,7 @@ from facecap_tracker.tracker import MarkerTracker
 #: files of ``facecap process`` (DESIGN.md, "Offline files"), by stage
 TRACKING_FILES = ("markers_2d.csv",)
 ANIMATION_FILES = ("face.glb", "blendshapes.csv")
+EXPORT_FILES = ("markers.c3d",)
 # Ground-truth topic of a rig bag (facecap sim --bag) compared against the tracker in the report.
 GT_MARKERS_2D_TOPIC = "/facecap/ground_truth/markers_2d"
 # Measured-vs-truth distance above which a marker-view counts as a gross error (px).
@@ -96,7 +97,10 @@ class Outputs:
         self._bag = None
         if self.bag:
             from facecap_common.bag import BagWriter
+            from facecap_common.bag.session import attach_session
             self._bag = self._keep(BagWriter(self.out / "capture.mcap"))
+            # the bag is self-contained: facecap export / process / frame_source read its session
+            attach_session(self._bag, s.to_dict())
         self._rrd = None
         if self.rrd:
             from .rerun_log import RerunLog
@@ -201,7 +205,7 @@ class Outputs:
 def output_names(bag: bool = True, rrd: bool = True) -> list[str]:
     """The files a run writes into its output folder."""
     return list(TRACKING_FILES) + list(RECONSTRUCTION_FILES) + list(ANIMATION_FILES) + \
-        ["report.json"] + \
+        list(EXPORT_FILES) + ["report.json"] + \
         (["capture.mcap"] if bag else []) + (["facecap.rrd"] if rrd else [])
 
 
@@ -249,6 +253,13 @@ def _reconstruction_pass(session: Session, frames_2d: list[Markers2D], outputs: 
     reconstruction["elapsed_s"] = round(time.monotonic() - t0, 2)
     report["reconstruction"] = reconstruction
     outputs.write_reconstruction(frames_3d, frames_3d[-1].mirrors if frames_3d else ())
+    if frames_3d:
+        from .exports import write_c3d
+        from .verbs.export import rate_of
+        stamps = np.array([r.stamp_ns for r in frames_3d], np.int64)
+        report["c3d"] = write_c3d(outputs.out / "markers.c3d",
+                                  np.array([r.markers_3d.xyz_m for r in frames_3d]),
+                                  session.marker_names, rate_of(stamps))
     return frames_3d
 
 
