@@ -15,14 +15,13 @@ CSV layouts are :mod:`facecap_common.csvfiles`'.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from facecap_common.camera import CameraIntrinsics
 from facecap_common.csvfiles import HeadPoseWriter, Points3DWriter
-from facecap_common.errors import FacecapError
+from facecap_common.outputs import prepare_output_dir
 from facecap_common.session import ReconstructionConfig, Session
 
 from .mirrors_file import save_mirrors
@@ -32,35 +31,13 @@ OUTPUT_FILES = ("markers_3d.csv", "facial_motion.csv", "head_pose.csv", "mirrors
                 "reconstruction.json")
 
 
-class OutputError(FacecapError):
-    """An output would be overwritten (without --force) or cannot be written."""
-
-
-def check_outputs(out_dir, force: bool, names=OUTPUT_FILES) -> Path:
-    """Create ``out_dir`` if needed; refuse when one of ``names`` exists (unless ``force``)."""
-    out = Path(out_dir).expanduser()
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: not a folder")
-    existing = [n for n in names if (out / n).exists()]
-    if existing and not force:
-        raise OutputError(f"{out}: would overwrite {', '.join(existing)}; not overwriting (use "
-                          f"--force to replace, or choose another folder)")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"{out}: cannot create the output folder ({e.strerror})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise OutputError(f"{out}: folder is not writable")
-    return out
-
-
 def write_reconstruction(session: Session, frames, out_dir, *, force: bool = False,
                          camera: CameraIntrinsics | None = None,
                          config: ReconstructionConfig | None = None) -> dict:
     """Reconstruct ``frames`` (a list of :class:`~facecap_common.stages.Markers2D`) and write
     the stage's files to ``out_dir``; returns the report (also ``reconstruction.json``) and the
     results under ``"results"`` (not in the file)."""
-    out = check_outputs(out_dir, force)
+    out = prepare_output_dir(out_dir, OUTPUT_FILES, force)
     results, rec = reconstruct_frames(session, frames, camera, config)
     names = session.marker_names
     posed = 0
