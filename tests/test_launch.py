@@ -1,0 +1,341 @@
+"""``facecap launch``: the supervised graph of node processes, its restart policy, its parameter
+file and the ``launch_ros`` description in ros_ws/ that names the same graph.
+
+The two process tests run the real launcher on bags/sample.mcap in the test's own ROS domain and
+wait on its output lines (every node up, a node finished / restarted) and on messages.
+"""
+from __future__ import annotations
+
+import ast
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import REPO, console_script
+from facecap_bringup import graph_spec
+from facecap_bringup.supervisor import Action, RestartPolicy
+
+SAMPLE = REPO / "bags" / "sample.mcap"
+SESSION = REPO / "bags" / "sample.session.yaml"
+LAUNCH_FILE = REPO / "ros_ws" / "launch" / "facecap.launch.py"
+PARAMS_FILE = REPO / "ros_ws" / "config" / "facecap.params.yaml"
+UP = re.compile(r"every node is up: (.*)$")
+PID = re.compile(r"(\w+) \(pid (\d+)\)")
+
+
+# ------------------------------------------------------------------------------ the launcher
+class Output:
+    """The launcher's stdout+stderr lines, read on a thread; wait for a line by pattern."""
+
+    def __init__(self, p: subprocess.Popen):
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._read, args=(p,), daemon=True)
+        self._thread.start()
+
+    def _read(self, p) -> None:
+        for line in p.stdout:
+            with self._cond:
+                self.lines.append(line.rstrip("\n"))
+                self._cond.notify_all()
+        with self._cond:
+            self.lines.append(None)    # end of output
+            self._cond.notify_all()
+
+    def wait_for(self, pattern: str, timeout: float, start: int = 0) -> re.Match:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            i = start
+            while True:
+                while i < len(self.lines):
+                    line = self.lines[i]
+                    if line is None:
+                        pytest.fail(f"launcher ended without {pattern!r}:\n" + self.text())
+                    m = rx.search(line)
+                    if m:
+                        return m
+                    i += 1
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._cond.wait(left):
+                    if i >= len(self.lines):
+                        pytest.fail(f"no {pattern!r} within {timeout} s:\n" + self.text())
+
+    def text(self) -> str:
+        return "\n".join(line for line in self.lines[-60:] if line is not None)
+
+
+def _launch(processes, tmp_path, *args) -> tuple[subprocess.Popen, Output, dict[str, int]]:
+    p = processes.start(console_script("facecap"), "launch", "--session", SESSION,
+                        "--source", SAMPLE, "--run-dir", tmp_path / "run", *args,
+                        stderr=subprocess.STDOUT)
+    out = Output(p)
+    pids = {name: int(pid) for name, pid in PID.findall(out.wait_for(UP.pattern, 60).group(1))}
+    return p, out, pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, processes,
+                                                                   ros_node):
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.bag import BagReader
+    from facecap_common.qos import DATA_QOS
+
+    got_3d: list = []
+    ros_node.create_subscription(PointCloud2, "/facecap/markers_3d",
+                                 lambda m: got_3d.append(m), DATA_QOS)
+    bag = tmp_path / "take.mcap"
+    p, out, pids = _launch(processes, tmp_path, "--record", bag)
+    assert set(pids) == {"recorder", "animator", "reconstructor", "tracker", "frame_source"}
+    assert out.wait_for(r"recording to (.*)$", 5).group(1) == str(bag)
+    # the end of the file is the source finishing, not a death: it is not restarted
+    out.wait_for(r"frame_source finished \(exit code 0\)", 60)
+    assert not any("frame_source restarted" in (line or "") for line in out.lines)
+    assert out.wait_for(r"\[tracker\] .*tracking", 1)            # node lines are forwarded
+    # the reconstructor publishes once it has estimated the mirror planes from the first frames
+    assert ros_node.spin_until(lambda: got_3d, 30), out.text()
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=40) == 0, out.text()
+    out._thread.join(5)
+    assert "facecap launch: stopped" in out.lines
+    assert [pid for pid in pids.values() if _alive(pid)] == []   # no process of the run left
+    reader = BagReader(bag)                                      # closed with its summary
+    counts: dict[str, int] = {}
+    for topic, *_ in reader.messages():
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts.get("/facecap/image_raw/compressed") == 75
+    assert counts.get("/facecap/markers_2d", 0) > 0 and counts.get("/facecap/markers_3d", 0) > 0
+    # the run folder holds the one parameter file every node was given, and each node's log
+    run = tmp_path / "run"
+    doc = yaml.safe_load((run / "facecap.params.yaml").read_text())
+    assert set(doc) == {f"/facecap/{n}" for n in pids}
+    assert all((run / f"{n}.log").read_text() for n in pids)
+
+
+def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes, ros_node):
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.qos import DATA_QOS
+
+    stamps: list[float] = []
+    ros_node.create_subscription(PointCloud2, "/facecap/markers_2d",
+                                 lambda m: stamps.append(time.monotonic()), DATA_QOS)
+    p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
+    assert ros_node.spin_until(lambda: len(stamps) >= 3, 30), out.text()
+    mark = len(out.lines)
+    os.kill(pids["tracker"], signal.SIGKILL)
+    out.wait_for(r"tracker killed by SIGKILL; restarting in 0\.2 s", 10, start=mark)
+    new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 10, start=mark).group(1))
+    assert new_pid != pids["tracker"]
+    restarted = time.monotonic()
+    assert ros_node.spin_until(lambda: stamps and stamps[-1] > restarted + 0.5 and
+                               sum(s > restarted for s in stamps) >= 3, 20), out.text()
+    assert not any("frame_source finished" in (line or "") for line in out.lines)  # it loops
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=40) == 0, out.text()
+    assert not any(_alive(pid) for pid in [*pids.values(), new_pid])
+
+
+# ------------------------------------------------------------------------------ bad input
+def _facecap(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([str(console_script("facecap")), "launch", *map(str, args)],
+                          capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize("case", ["no_session", "bad_session", "bad_vmc", "vmc_port",
+                                  "existing_record", "record_folder", "missing_source",
+                                  "bad_params_section"])
+def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, case):
+    from facecap_bringup.cli import main
+
+    existing = tmp_path / "take.mcap"
+    existing.write_bytes(b"x")
+    bad_session = tmp_path / "bad.yaml"
+    bad_session.write_text("version: 1\ncamera: 3\n")
+    params = tmp_path / "p.yaml"
+    params.write_text("/facecap/trackr:\n  ros__parameters: {session: x}\n")
+    extra = {"no_session": ["--session", tmp_path / "none.yaml"],
+             "bad_session": ["--session", bad_session],
+             "bad_vmc": ["--vmc", "localhost:port"],
+             "vmc_port": ["--vmc", "127.0.0.1:70000"],
+             "existing_record": ["--record", existing],
+             "record_folder": ["--record", tmp_path / "no" / "take.mcap"],
+             "missing_source": ["--source", tmp_path / "nothing.mkv"],
+             "bad_params_section": ["--params-file", params]}[case]
+    args = ["launch", "--session", SESSION, "--run-dir", tmp_path / "run"]
+    code = main([str(a) for a in args + extra])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("facecap launch: error: "), err
+    assert "Traceback" not in err
+    assert not (tmp_path / "run").exists()   # nothing started
+    if case == "existing_record":
+        assert existing.read_bytes() == b"x" and "--force" in err
+
+
+# ------------------------------------------------------------------------------ the policy
+def test_restart_backoff_doubles_to_the_cap_resets_when_stable_and_gives_up():
+    pol = RestartPolicy(backoff_s=1.0, backoff_cap_s=5.0, stable_s=10.0, max_failures=5)
+    delays = [pol.on_exit("tracker", -9, uptime_s=0.5) for _ in range(5)]
+    assert [d.action for d in delays] == [Action.RESTART] * 5
+    assert [d.delay_s for d in delays] == [1.0, 2.0, 4.0, 5.0, 5.0]
+    gave_up = pol.on_exit("tracker", 1, uptime_s=0.5)
+    assert gave_up.action is Action.GIVE_UP and "giving up" in gave_up.describe("tracker", 1)
+    # a node that stayed up for stable_s starts again at the first back-off
+    assert pol.on_exit("animator", 1, 0.1).delay_s == 1.0
+    assert pol.on_exit("animator", 1, 0.1).delay_s == 2.0
+    assert pol.on_exit("animator", 1, 12.0).delay_s == 1.0
+    # a clean exit is finished (a file source at its end), not restarted
+    done = pol.on_exit("frame_source", 0, 2.0)
+    assert done.action is Action.DONE and done.describe("frame_source", 0) == \
+        "frame_source finished (exit code 0)"
+    # the recorder (not restartable) and --no-restart give up at the first death
+    assert pol.on_exit("recorder", -9, 30.0, restartable=False).action is Action.GIVE_UP
+    assert RestartPolicy(restart=False).on_exit("tracker", -9, 1.0).action is Action.GIVE_UP
+    assert "killed by SIGKILL" in delays[0].describe("tracker", -9)
+
+
+# ------------------------------------------------------------------------------ one graph
+def _stub_launch_modules(monkeypatch) -> dict:
+    """Stand-ins for launch / launch_ros (not installed here) that record what is built."""
+    made: dict = {"nodes": [], "arguments": {}}
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context[self.name]
+
+    class DeclareLaunchArgument:
+        def __init__(self, name, default_value="", description=""):
+            made["arguments"][name] = default_value
+
+    class OpaqueFunction:
+        def __init__(self, function):
+            self.function = function
+
+    class Node:
+        def __init__(self, **kw):
+            made["nodes"].append(kw)
+
+    mods = {"launch": types.ModuleType("launch"),
+            "launch.actions": types.ModuleType("launch.actions"),
+            "launch.substitutions": types.ModuleType("launch.substitutions"),
+            "launch_ros": types.ModuleType("launch_ros"),
+            "launch_ros.actions": types.ModuleType("launch_ros.actions")}
+    mods["launch"].LaunchDescription = list
+    mods["launch.actions"].DeclareLaunchArgument = DeclareLaunchArgument
+    mods["launch.actions"].OpaqueFunction = OpaqueFunction
+    mods["launch.substitutions"].LaunchConfiguration = LaunchConfiguration
+    mods["launch_ros.actions"].Node = Node
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    return made
+
+
+def _entry_points() -> dict[str, str]:
+    """console script -> module, from every package's setup.py."""
+    found = {}
+    for setup in (REPO / "src").glob("*/setup.py"):
+        for text in re.findall(r'"(\w+ = [\w.]+:main)"', setup.read_text()):
+            name, target = (s.strip() for s in text.split("="))
+            found[name] = target.split(":")[0]
+    return found
+
+
+def _launch_file_nodes(monkeypatch, **arguments) -> tuple[list[dict], dict]:
+    made = _stub_launch_modules(monkeypatch)
+    namespace: dict = {"__file__": str(LAUNCH_FILE), "__name__": "facecap_launch_file"}
+    exec(compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec"), namespace)
+    description = namespace["generate_launch_description"]()
+    context = {**made["arguments"], **arguments}
+    for action in description:
+        if hasattr(action, "function"):
+            action.function(context)
+    return made["nodes"], made["arguments"]
+
+
+@pytest.mark.parametrize("options", [
+    {},
+    {"record": "take.mcap", "vmc": "127.0.0.1:39539", "livelink": "10.0.0.2:11111",
+     "face_joints": "retarget.yaml", "loop": True, "source": "/dev/video0"}])
+def test_the_launch_file_names_the_same_executables_and_parameters_as_the_verb(
+        tmp_path, monkeypatch, capsys, options):
+    from facecap_bringup.cli import main
+
+    ast.parse(LAUNCH_FILE.read_text())
+    (tmp_path / "retarget.yaml").write_text("{}\n")
+    monkeypatch.chdir(tmp_path)
+    session = str(SESSION)
+    args = ["launch", "--session", session, "--write-params", "graph.yaml"]
+    for key, value in options.items():
+        args += [f"--{key.replace('_', '-')}"] + ([] if value is True else [value])
+    assert main(args) == 0, capsys.readouterr().err
+    verb = yaml.safe_load((tmp_path / "graph.yaml").read_text())
+
+    # the verb resolves paths; the launch file gets them as the user typed them, resolved here
+    launch_args = {"session": session, **{k: str(v).lower() if v is True else str(v)
+                                          for k, v in options.items()}}
+    for key in ("record", "face_joints"):
+        if key in launch_args:
+            launch_args[key] = str(tmp_path / launch_args[key])
+    nodes, declared = _launch_file_nodes(monkeypatch, **launch_args)
+    assert set(declared) >= {"session", "source", "record", "vmc", "livelink", "face_joints",
+                             "params_file", "loop"}
+    from_file = {f"{n['namespace']}/{n['name']}": {"ros__parameters": n["parameters"][0]}
+                 for n in nodes}
+    assert from_file == verb
+    scripts = _entry_points()
+    for n in nodes:   # every executable exists, in the package that installs it
+        package, executable, module = graph_spec.EXECUTABLES[n["name"]]
+        assert (n["package"], n["executable"]) == (package, executable)
+        assert scripts[executable] == module
+        assert (REPO / "src" / package / "setup.py").read_text().count(f'"{executable} = ')
+        console_script(executable)
+    respawned = {n["name"] for n in nodes if n["respawn"]}
+    assert "recorder" not in respawned and "tracker" in respawned
+    assert ("frame_source" in respawned) == (options.get("source") == "/dev/video0")
+
+
+def test_an_edited_params_file_adds_its_nodes_and_its_values_win(tmp_path, capsys):
+    from facecap_bringup.cli import main
+
+    written = tmp_path / "mine.yaml"
+    assert main(["launch", "--session", str(SESSION), "--vmc", "127.0.0.1:39539",
+                 "--write-params", str(written)]) == 0
+    doc = yaml.safe_load(written.read_text())
+    doc["/facecap/vmc_sender"]["ros__parameters"]["port"] = 40000
+    doc["/facecap/tracker"]["ros__parameters"]["diagnostics_period"] = 2.0
+    written.write_text(yaml.safe_dump(doc))
+    again = tmp_path / "again.yaml"
+    assert main(["launch", "--session", str(SESSION), "--params-file", str(written),
+                 "--write-params", str(again)]) == 0
+    out = yaml.safe_load(again.read_text())
+    assert out["/facecap/vmc_sender"]["ros__parameters"]["port"] == 40000
+    assert out["/facecap/tracker"]["ros__parameters"]["diagnostics_period"] == 2.0
+    assert list(out) == list(doc)   # the same nodes in the start order, frame_source last
+    assert list(out)[-1] == "/facecap/frame_source"
+
+
+def test_the_default_params_file_in_ros_ws_is_the_graph_spec():
+    assert PARAMS_FILE.read_text() == graph_spec.default_params_text()
+    doc = yaml.safe_load(PARAMS_FILE.read_text())
+    assert {k.rsplit("/", 1)[1] for k in doc} == set(graph_spec.EXECUTABLES)
