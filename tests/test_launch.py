@@ -190,6 +190,20 @@ def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsy
         assert existing.read_bytes() == b"x" and "--force" in err
 
 
+def test_a_node_refusing_its_parameters_stops_the_launch_with_its_line(tmp_path, processes):
+    params = tmp_path / "edited.yaml"
+    params.write_text("/facecap/vmc_sender:\n  ros__parameters: {host: 127.0.0.1, port: 0}\n")
+    p = processes.start(console_script("facecap"), "launch", "--session", SESSION,
+                        "--params-file", params, "--run-dir", tmp_path / "run")
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 2, err
+    errors = [line for line in err.splitlines() if line.startswith("facecap launch: error")]
+    assert errors == ["facecap launch: error: vmc_sender exited with code 2 while starting: "
+                      "vmc_sender: error: parameter 'port': 0 is out of range (valid: 1..65535)"]
+    assert "Traceback" not in out + err          # nodes still importing were killed quietly
+    assert "facecap launch: stopped" in out
+
+
 # ------------------------------------------------------------------------------ the policy
 def test_restart_backoff_doubles_to_the_cap_resets_when_stable_and_gives_up():
     pol = RestartPolicy(backoff_s=1.0, backoff_cap_s=5.0, stable_s=10.0, max_failures=5)

@@ -24,6 +24,7 @@ from datetime import datetime
 from pathlib import Path
 
 from facecap_common.errors import FacecapError
+from facecap_common.node import EXIT_RUNTIME_ERROR, EXIT_USAGE_ERROR
 from facecap_common.outputs import check_output
 
 from .. import graph_spec
@@ -143,6 +144,14 @@ def run(args) -> int:
 
 
 # ------------------------------------------------------------------------------ the launcher
+class StartError(FacecapError):
+    """A node exited before it came up; a node's bad input (its exit 2) is the launcher's."""
+
+    def __init__(self, message: str, returncode: int):
+        super().__init__(message)
+        self.returncode = returncode
+
+
 class Launcher:
     """Starts, watches, restarts and stops the nodes. Runs in the main thread: a node's death
     signal (PR_SET_PDEATHSIG) is tied to the thread that started it. Waits in ``select`` on one
@@ -166,6 +175,7 @@ class Launcher:
         os.set_blocking(self._wake_r, False)
         self._ros = None
         self.readers: dict[str, threading.Thread] = {}
+        self.up: set[str] = set()                # seen in the ROS graph once
 
     # -- output ----------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -231,9 +241,11 @@ class Launcher:
                 p = self.graph.procs[name]
                 if p.poll() is not None:
                     self.readers[name].join(READER_DRAIN_TIMEOUT_S)   # its last line logged
-                    raise FacecapError(f"{name} {exit_text(p.returncode)} while starting: "
-                                       f"{self.graph.last_line(name)}")
-            missing = [n for fqn, n in want.items() if fqn not in self._visible()]
+                    raise StartError(f"{name} {exit_text(p.returncode)} while starting: "
+                                     f"{self.graph.last_line(name)}", p.returncode)
+            visible = self._visible()
+            self.up.update(n for fqn, n in want.items() if fqn in visible)
+            missing = [n for fqn, n in want.items() if fqn not in visible]
             if not missing:
                 return True
             if time.monotonic() > deadline:
@@ -261,7 +273,8 @@ class Launcher:
             code = self._supervise()
         except FacecapError as e:
             print(f"{PREFIX}: error: {' '.join(str(e).split())}", file=sys.stderr, flush=True)
-            code = 1
+            code = EXIT_USAGE_ERROR if getattr(e, "returncode", None) == EXIT_USAGE_ERROR \
+                else EXIT_RUNTIME_ERROR
         finally:
             self._shutdown()
             self._ros.destroy_node()
@@ -334,7 +347,9 @@ class Launcher:
             self.say(line)
 
     def _shutdown(self) -> None:
-        """SIGINT to every node (the recorder last, once the others are gone), then SIGKILL."""
+        """SIGINT to every node (the recorder last, once the others are gone), then SIGKILL.
+        A node never seen in the ROS graph (still importing: it has nothing to close) is
+        killed at once, which spares the terminal its KeyboardInterrupt traceback."""
         self.restart_due.clear()
         procs = self.graph.procs
         others = [n for n in procs if n != "recorder"]
@@ -343,7 +358,8 @@ class Launcher:
                                 RECORDER_SHUTDOWN_TIMEOUT_S)):
             for name in group:
                 if procs[name].poll() is None:
-                    signal_group(procs[name], signal.SIGINT)
+                    signal_group(procs[name], signal.SIGINT if name in self.up or
+                                 name == "recorder" else signal.SIGKILL)
             deadline = time.monotonic() + timeout
             for name in group:
                 p = procs[name]
