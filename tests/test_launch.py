@@ -137,16 +137,24 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
     stamps: list[float] = []
     ros_node.create_subscription(PointCloud2, "/facecap/markers_2d",
                                  lambda m: stamps.append(time.monotonic()), DATA_QOS)
+    started = time.monotonic()
     p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
+    print(f"\nlaunch -> every node up {time.monotonic() - started:.2f} s")
     assert ros_node.spin_until(lambda: len(stamps) >= 3, 30), out.text()
     mark = len(out.lines)
+    killed = time.monotonic()
     os.kill(pids["tracker"], signal.SIGKILL)
-    out.wait_for(r"tracker killed by SIGKILL; restarting in 0\.2 s", 10, start=mark)
-    new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 10, start=mark).group(1))
+    # spinning meanwhile delivers what the killed tracker had sent: later messages are new
+    assert ros_node.spin_until(lambda: any("tracker restarted" in (line or "")
+                                           for line in out.lines[mark:]), 10), out.text()
+    out.wait_for(r"tracker killed by SIGKILL; restarting in 0\.2 s", 1, start=mark)
+    new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 1, start=mark).group(1))
     assert new_pid != pids["tracker"]
     restarted = time.monotonic()
-    assert ros_node.spin_until(lambda: stamps and stamps[-1] > restarted + 0.5 and
-                               sum(s > restarted for s in stamps) >= 3, 20), out.text()
+    assert ros_node.spin_until(lambda: sum(s > restarted for s in stamps) >= 3, 20), out.text()
+    first = min(s for s in stamps if s > restarted)
+    print(f"\nkill -> restart line {restarted - killed:.2f} s, -> first markers_2d "
+          f"{first - killed:.2f} s (back-off 0.2 s)")
     assert not any("frame_source finished" in (line or "") for line in out.lines)  # it loops
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=40) == 0, out.text()
