@@ -21,6 +21,7 @@ visible marker-views), ms per frame of the core (decoding and rendering excluded
 A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK.
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
+        [--seeds N] [--variants tracker/frames,...] [--profile]
 """
 from __future__ import annotations
 
@@ -58,13 +59,16 @@ TRACKER_VARIANTS = (
 LK_LEVELS = 2
 
 
-def render(rig_name: str, frames: int, cache: Path | None) -> dict:
-    """Frames, truth and session of one capture with every artefact on (cached as .npz)."""
-    path = cache / f"{rig_name}_{frames}.npz" if cache else None
+def render(rig_name: str, frames: int, cache: Path | None, seed: int = 0) -> dict:
+    """Frames, truth and session of one capture with every artefact on (cached as .npz);
+    ``seed`` another realisation of the capture (noise, motion)."""
+    tag = f"{rig_name}_s{seed}" if seed else rig_name
+    path = cache / f"{tag}_{frames}.npz" if cache else None
     if path is not None and path.exists():
         z = np.load(path, allow_pickle=True)
         return {k: z[k] for k in z.files} | {"session": z["session"].item()}
-    cfg = SimConfig(frames=frames, rig=RIG_PRESETS[rig_name], artefacts=ArtefactConfig())
+    cfg = SimConfig(frames=frames, rig=RIG_PRESETS[rig_name], artefacts=ArtefactConfig(),
+                    seed=seed)
     sim = Simulator(cfg)
     images, uv, vis, angle = [], [], [], []
     truths = []
@@ -256,20 +260,29 @@ def main(argv=None) -> None:
     ap.add_argument("--cache", type=Path, default=None,
                     help="folder for rendered captures (rendering is ~0.25 s/frame)")
     ap.add_argument("--profile", action="store_true", help="print the tracker's profile")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="captures per rig preset (seeds 0..N-1): single threshold decisions "
+                         "change whole tracks, so compare settings over several")
+    ap.add_argument("--variants", default=None,
+                    help="comma-separated labels of TRACKER_VARIANTS to run (default: all)")
     args = ap.parse_args(argv)
+    variants = [v for v in TRACKER_VARIANTS
+                if args.variants is None or v[0] in args.variants.split(",")]
     rows = []
     first = None
-    for rig in args.rigs.split(","):
-        cap = render(rig, args.frames, args.cache)
+    for rig, seed in [(r, k) for r in args.rigs.split(",") for k in range(args.seeds)]:
+        cap = render(rig, args.frames, args.cache, seed)
+        name = f"{rig} s{seed}" if args.seeds > 1 else rig
         session = parse_session(cap["session"])
         images, uv_t, vis, ang = cap["images"], cap["uv"], cap["visible"], cap["angle"]
+        profile_here = args.profile and first is None     # the first capture's first run
         first = first or (images, session)
-        for label, kw in TRACKER_VARIANTS:
-            uv, meas, dt, prof = run_tracker(session, images, args.profile and
-                                             label == TRACKER_VARIANTS[0][0], **kw)
+        for label, kw in variants:
+            uv, meas, dt, prof = run_tracker(session, images, profile_here
+                                             and label == variants[0][0], **kw)
             r = metrics(uv, meas, uv_t, vis, ang)
             r["ms/frame"] = dt * 1e3
-            rows.append((f"{rig} / {label}", r))
+            rows.append((f"{name} / {label}", r))
             if prof:
                 s = io.StringIO()
                 pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
@@ -278,11 +291,11 @@ def main(argv=None) -> None:
         uv, meas, dt = run_floor(images, uv_t, vis, colours)
         r = metrics(uv, meas, uv_t, vis, ang)
         r["ms/frame"] = dt * 1e3
-        rows.append((f"{rig} / floor (true position)", r))
+        rows.append((f"{name} / floor (true position)", r))
         uv, meas, dt = run_lk(images, session.initial_positions())
         r = metrics(uv, meas, uv_t, vis, ang)
         r["ms/frame"] = dt * 1e3
-        rows.append((f"{rig} / LK", r))
+        rows.append((f"{name} / LK", r))
     print(f"\n{args.frames} frames per capture, every artefact on; errors in px; angle bins in "
           f"degrees between disc normal and (virtual) camera ray\n")
     print_table(rows)

@@ -477,9 +477,11 @@ class MarkerTracker:
     def _same_view_distances(self, act, z) -> np.ndarray:
         """(k, k) distances between the points ``z`` (k, 2) of tracks ``act`` in the same
         view; inf across views, on the diagonal and for NaN points."""
-        d = np.linalg.norm(z[:, None] - z[None], axis=2)
+        x, y = z[:, 0], z[:, 1]
+        d = np.sqrt((x[:, None] - x[None]) ** 2 + (y[:, None] - y[None]) ** 2)
         v = self._view[act]
-        d[(v[:, None] != v[None]) | ~np.isfinite(d)] = np.inf
+        d = np.where(v[:, None] == v[None], d, np.inf)
+        d[np.isnan(d)] = np.inf
         np.fill_diagonal(d, np.inf)
         return d
 
