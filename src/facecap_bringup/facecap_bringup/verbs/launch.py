@@ -70,7 +70,7 @@ def add_parser(sub) -> None:
     p.add_argument("--write-params", default="", metavar="FILE",
                    help="write the graph's parameter file for these options and exit")
     p.add_argument("--run-dir", default="", help="folder for the logs and the parameter file "
-                   "(default: runs/launch-<time>)")
+                   "(default: out/launch-<time>)")
     p.add_argument("--no-restart", action="store_true", help="leave a node that dies dead")
     p.add_argument("--restart-backoff", type=float, default=DEFAULT_BACKOFF_S, metavar="S",
                    help=f"seconds before the first restart, doubled per death in a row up to "
@@ -134,7 +134,7 @@ def run(args) -> int:
                                                      f"--params-file\n"))
         print(f"{PREFIX}: wrote {out} ({len(nodes)} nodes); launch with --params-file {out}")
         return 0
-    run_dir = Path(args.run_dir or Path("runs") / datetime.now().strftime("launch-%Y%m%d-%H%M%S"))
+    run_dir = Path(args.run_dir or Path("out") / datetime.now().strftime("launch-%Y%m%d-%H%M%S"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params = run_dir / PARAMS_NAME
     params.write_text(graph_spec.dump_params(nodes))
