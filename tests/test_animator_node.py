@@ -86,16 +86,27 @@ def test_animator_process_answers_each_facial_motion(processes, ros_node, expect
         lambda m: got_mesh.__setitem__(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
                                        m), qos_in)
     pub = ros_node.create_publisher(PointCloud2, f"{NAMESPACE}/{FACIAL_MOTION}", qos.DATA_QOS)
+    refused = {"n": 0}
+
+    def on_diag(msg):
+        from facecap_common.wire.diagnostics import status_values
+        for name, values in status_values(msg).items():
+            if name.startswith(f"{NAMESPACE}/animator"):
+                refused["n"] = int(values["frames_refused"])
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     node = processes.start(console_script("animator"), "--ros-args", "-p",
-                           f"session:={SAMPLE_SESSION}")
+                           f"session:={SAMPLE_SESSION}", "-p", "diagnostics_period:=0.05")
     assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
 
     n = len(session.markers)
     bad_count = FacialMotion(0, 5, np.zeros((n - 3, 3)), np.zeros((n - 3, 3)))
     for i, m in enumerate(motions):
-        if i == 3:        # malformed in between: refused, no answer, the node keeps running
-            pub.publish(facial_motion_to_msg(bad_count, HEAD_FRAME))
-            pub.publish(facial_motion_to_msg(bad_count, HEAD_FRAME))
+        if i == 3:        # malformed in between: refused, no answer, the node keeps running;
+            for k in (1, 2):   # each taken before the next (the worker takes the newest)
+                pub.publish(facial_motion_to_msg(bad_count, HEAD_FRAME))
+                assert ros_node.spin_until(lambda: refused["n"] >= k, timeout=30)
         pub.publish(facial_motion_to_msg(m, HEAD_FRAME))
         assert ros_node.spin_until(lambda: m.stamp_ns in got_vertices and m.stamp_ns in got_mesh,
                                    timeout=30), f"no face mesh for frame {i}"

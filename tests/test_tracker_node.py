@@ -19,6 +19,7 @@ SAMPLE_SESSION = REPO / "bags" / "sample.session.yaml"
 # Bounds for a tracker on the rig's sample (every artefact on), measured marker-views.
 RMS_PX = 1.0
 COVERAGE = 0.9
+TEST_RATE_HZ = 10.0
 
 
 def _truth_by_stamp(n_markers: int) -> dict:
@@ -67,16 +68,18 @@ def test_frame_source_and_tracker_processes_track_the_sample_bag(processes, ros_
                               f"session:={SAMPLE_SESSION}")
     # the tracker's markers_2d reaches the test before any frame is sent ...
     assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0, timeout=30)
-    # ... and frame_source holds the first frame until the tracker has subscribed
+    # ... and frame_source holds the first frame until the tracker has subscribed; 10 Hz
+    # leaves the tracker headroom on a loaded 2-core machine (its speed is bench/tracker.py's
+    # business; here every frame must be answered, correctly and with its recorded stamp)
     source = processes.start(console_script("frame_source"), "--ros-args",
-                             "-p", f"source:={SAMPLE}", "-p", "rate:=realtime",
+                             "-p", f"source:={SAMPLE}", "-p", f"rate:={TEST_RATE_HZ}",
                              "-p", "wait_for_subscribers:=1")
     assert ros_node.spin_until(lambda: source.poll() is not None, timeout=60), "no end of bag"
     assert source.returncode == 0, processes.stop(source)
     ros_node.spin_until(lambda: len(got) >= len(truth), timeout=10)
     rc, _, err = processes.stop(tracker)
     assert rc == 0, err
-    assert len(got) >= 0.9 * len(truth), f"{len(got)} of {len(truth)} frames tracked"
+    assert len(got) == len(truth), f"{len(got)} of {len(truth)} frames tracked"
     errors, visible, measured = [], 0, 0
     for m in got:
         assert m.stamp_ns in truth, "markers_2d must carry the recorded frame stamp"
