@@ -161,6 +161,16 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
     assert not any(_alive(pid) for pid in [*pids.values(), new_pid])
 
 
+def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path, processes):
+    from facecap_bringup.launch import wait_until
+
+    p, out, pids = _launch(processes, tmp_path, "--loop")
+    p.send_signal(signal.SIGKILL)            # no handler runs: the kernel's death signal does it
+    p.wait(timeout=10)
+    assert wait_until(lambda: not any(_alive(pid) for pid in pids.values()), 20), \
+        [pid for pid in pids.values() if _alive(pid)]
+
+
 # ------------------------------------------------------------------------------ bad input
 def _facecap(*args) -> subprocess.CompletedProcess:
     return subprocess.run([str(console_script("facecap")), "launch", *map(str, args)],
