@@ -1,4 +1,4 @@
-"""``facecap launch``: the node graph as separate processes, supervised, from a session file.
+"""``facecap launch``: run the node graph as separate, supervised processes from a session.
 
 Starts the recorder (``--record``), the requested senders, animator, reconstructor and tracker,
 waits until each is visible in the ROS graph, then starts frame_source (it holds its first frame
@@ -31,7 +31,7 @@ from .. import graph_spec
 from ..graph_spec import LaunchOptions, NodeEntry
 from ..launch import Graph, NodeSpec, signal_group
 from ..supervisor import (DEFAULT_BACKOFF_CAP_S, DEFAULT_BACKOFF_S, DEFAULT_MAX_FAILURES,
-                          DEFAULT_STABLE_S, Action, RestartPolicy)
+                          DEFAULT_STABLE_S, Action, RestartPolicy, exit_description)
 
 PREFIX = "facecap launch"
 #: Seconds every node may take to appear in the ROS graph (2 busy cores: rclpy start ~1-3 s).
@@ -186,11 +186,11 @@ class Launcher:
         """Reader thread: the node's lines to the terminal and its log; then report the exit."""
         with open(self.run_dir / f"{name}.log", "a") as log:
             for line in p.stdout:
-                log.write(line)
+                line = line.rstrip("\n")
+                log.write(line + "\n")
                 log.flush()
                 with self.print_lock:
-                    sys.stdout.write(f"[{name}] {line if line.endswith(chr(10)) else line + chr(10)}")
-                    sys.stdout.flush()
+                    print(f"[{name}] {line}", flush=True)
         p.wait()
         self.exits.append((name, p))
         self._wake()
@@ -241,7 +241,7 @@ class Launcher:
                 p = self.graph.procs[name]
                 if p.poll() is not None:
                     self.readers[name].join(READER_DRAIN_TIMEOUT_S)   # its last line logged
-                    raise StartError(f"{name} {exit_text(p.returncode)} while starting: "
+                    raise StartError(f"{name} {exit_description(p.returncode)} while starting: "
                                      f"{self.graph.last_line(name)}", p.returncode)
             visible = self._visible()
             self.up.update(n for fqn, n in want.items() if fqn in visible)
@@ -371,9 +371,3 @@ class Launcher:
                     p.wait()
                 signal_group(p, signal.SIGKILL)   # anything the node left in its group
         self.say("stopped")
-
-
-def exit_text(returncode: int) -> str:
-    from ..supervisor import exit_description
-
-    return exit_description(returncode)
