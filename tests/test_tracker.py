@@ -222,9 +222,9 @@ def test_initialisation_snaps_the_clicks_to_the_dots(rig_capture, rig_tracks):
     measured = vis & (status == MarkerStatus.MEASURED)
     e_click = np.linalg.norm(clicks - uv_t, axis=-1)[measured]
     e_snap = np.linalg.norm(uv - uv_t, axis=-1)[measured]
-    assert measured.sum() > 0.85 * vis.sum()
+    assert measured.sum() > 0.92 * vis.sum()      # 0.94 (faint round dots found too)
     assert np.median(e_snap) < 0.5 * np.median(e_click)
-    assert np.median(e_snap) < 0.35
+    assert np.median(e_snap) < 0.25               # 0.16 px
     # a click with no dot under it is not reported as measured
     assert np.all(status[np.isfinite(clicks[..., 0])] != MarkerStatus.LOST)
 
@@ -243,6 +243,18 @@ def test_the_ruler_is_measured_in_every_view(rig_capture, rig_tracks):
     assert meas.sum() >= 0.9 * vis.sum()
     err = np.linalg.norm(uv[:, :, ruler] - rig_capture["uv"][:, :, ruler], axis=-1)
     assert np.all(err[meas] < 1.5)
+
+
+def test_rig_accuracy_every_artefact_on(rig_capture, rig_tracks):
+    """Per-frame mode on the rig with every artefact on: measured positions within bounds of
+    what the tracker achieves (RMS 0.88 px, 1.4 % gross, coverage 0.86 on these 28 frames;
+    docs/tracking.md has the 150-frame bench)."""
+    uv, status = rig_tracks[1]
+    meas = (status == MarkerStatus.MEASURED) & rig_capture["visible"]
+    err = np.linalg.norm(uv - rig_capture["uv"], axis=-1)[meas]
+    assert np.sqrt(np.mean(err ** 2)) < 1.3
+    assert (err > 3.0).mean() < 0.025
+    assert meas.sum() > 0.8 * rig_capture["visible"].sum()
 
 
 def _id_switches(uv, status, uv_true, visible):
@@ -300,7 +312,7 @@ def test_interlace_is_neither_derailing_nor_biased(rig_capture, rig_tracks):
         along = np.einsum("...i,...i->...", err, vel / np.maximum(speed, 1e-9)[..., None])
         bias[mode] = float(np.mean(along[ok]))
         cover = ((status == MarkerStatus.MEASURED) & vis).sum() / vis.sum()
-        assert cover > 0.6, (mode, cover)
+        assert cover > 0.8, (mode, cover)
     assert abs(bias[1]) < 0.25, bias
     assert abs(bias[2]) < 0.25, bias
     assert bias[0] > abs(bias[1]), bias
