@@ -88,14 +88,14 @@ class Templates:
         # rho_c = (E_c - n N^2) / (E_c + n N^2) for a channel of zero-mean energy E_c (which
         # holds the noise once)
         self._noise_cost = np.zeros(n)
-        # eq. 3 as one batched matmul per search: a candidate's patch (3 S^2 channel-major
-        # pixels) times this (3 S^2, 6) block matrix gives its 3 channel correlations with the
-        # zero-mean template and its 3 channel sums
+        # eq. 3 as one batched matmul per search: a candidate's patch (S^2 pixels x 3 channels,
+        # the image's own memory order) times this (3 S^2, 6) block matrix gives its 3 channel
+        # correlations with the zero-mean template and its 3 channel sums
         self._block = np.zeros((n, 3 * s * s, 6), np.float32)
         self._ones = np.zeros((3 * s * s, 3), np.float32)
         for c in range(3):
-            self._block[:, c * s * s:(c + 1) * s * s, 3 + c] = 1.0
-            self._ones[c * s * s:(c + 1) * s * s, c] = 1.0
+            self._block[:, c::3, 3 + c] = 1.0
+            self._ones[c::3, c] = 1.0
 
     def set(self, index, patches: np.ndarray) -> None:
         """Take ``patches`` (k, S, S, 3) as the initial and current templates of ``index``."""
@@ -128,7 +128,7 @@ class Templates:
         tz = z.transpose(0, 3, 1, 2).reshape(k, 3, n)
         block = self._block[index]
         for c in range(3):
-            block[:, c * n:(c + 1) * n, c] = tz[:, c]
+            block[:, c::3, c] = tz[:, c]
         self._block[index] = block
         self._norm[index] = np.sqrt(var + z.shape[1] * z.shape[2] * NOISE_DN ** 2)
         self._weight[index] = var / np.maximum(var.sum(axis=1, keepdims=True), 1e-12)
@@ -154,7 +154,8 @@ class Templates:
         any offset per track and channel (NCC ignores it); a small one keeps float32 exact."""
         k, m = patches.shape[:2]
         n = patches.shape[-1] * patches.shape[-2]
-        p = patches.reshape(k, m, 3 * n)
+        # pixel-major, channel-minor: the memory order of windows cut from an image (a view)
+        p = patches.transpose(0, 1, 3, 4, 2).reshape(k, m, 3 * n)
         a = np.matmul(p, self._block[index])                                # (k, M, 6)
         energy = np.matmul(p * p, np.broadcast_to(self._ones, (k,) + self._ones.shape))
         pvar = np.maximum(energy - a[..., 3:] ** 2 / n, 0.0) + n * NOISE_DN ** 2
