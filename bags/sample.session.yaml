@@ -401,7 +401,9 @@ rulers:
   length_mm: 40.0
 - markers: [ruler_centre, ruler_right]
   length_mm: 40.0
+- markers: [ruler_left, ruler_right]
+  length_mm: 80.0
 source: {uri: sample.mcap, rate: realtime, loop: false, start_frame: 0}
-tracker: {}
+tracker: {interlace: 1}
 reconstruction: {}
 animation: {}

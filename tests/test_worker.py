@@ -45,3 +45,25 @@ def test_errors_are_reported_and_the_worker_goes_on():
         assert seen == ["good"] and [str(e) for e in errors] == ["bad item"]
     finally:
         w.stop()
+
+
+def test_a_deeper_queue_keeps_order_and_drops_the_oldest():
+    gate, seen = threading.Event(), []
+    first_taken = threading.Event()
+
+    def process(item):
+        seen.append(item)
+        first_taken.set()
+        gate.wait(10)
+
+    w = LatestWorker(process, name="test", depth=3)
+    try:
+        w.submit(0)
+        assert first_taken.wait(10)
+        assert [w.submit(i) for i in (1, 2, 3, 4)] == [False, False, False, True]  # 1 dropped
+        gate.set()
+        assert w.wait_idle(10)
+        assert seen == [0, 2, 3, 4] and w.dropped == 1
+    finally:
+        gate.set()
+        w.stop()

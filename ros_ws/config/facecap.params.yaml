@@ -17,7 +17,6 @@
     - /facecap/head_pose
     - /facecap/facial_motion
     - /facecap/mirrors
-    - /facecap/face_mesh
     - /facecap/face_mesh/vertices
     - /facecap/blendshapes
     - /facecap/face_joint_commands

@@ -11,7 +11,7 @@ all with the input's stamp, and a ``/diagnostics`` status.
 The node only converts messages: :class:`~facecap_animator.face_stage.FaceStage` (the same
 object ``facecap process`` runs) attaches the markers to the model from the first message's
 neutral positions (or reads ``attachment``), deforms the model and solves the blendshapes, on a
-worker thread that always takes the newest message. A malformed message is refused with one
+worker thread (``queue_depth`` messages may wait). A malformed message is refused with one
 logged error per cause and the node keeps running.
 
     animator --ros-args -p session:=session.yaml [-p model:=head.obj] [-p attachment:=att.json]
@@ -57,6 +57,10 @@ class AnimatorParams:
     publish_marker: bool = param(True, "Publish face_mesh (Marker TRIANGLE_LIST) besides "
                                        "face_mesh/vertices.")
     publish_blendshapes: bool = param(True, "Publish the ARKit-52 weights on blendshapes.")
+    queue_depth: int = param(64, "Facial motion messages that may wait while the animator is "
+                                 "busy (the reconstructor hands over its plane-estimate frames "
+                                 "at once; the first message also attaches the markers); the "
+                                 "oldest is dropped beyond that.", minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
 
@@ -77,14 +81,14 @@ class AnimatorNode(StageNode):
         self.stage = FaceStage(self.session, model, attachment)
         self.pub_mesh = self.create_publisher(Marker, topics.FACE_MESH, qos.DATA_QOS)
         self.pub_vertices = self.create_publisher(PointCloud2, topics.FACE_MESH_VERTICES,
-                                                  qos.DATA_QOS)
-        self.pub_blend = self.create_publisher(JointState, topics.BLENDSHAPES, qos.DATA_QOS) \
+                                                  qos.BURST_QOS)
+        self.pub_blend = self.create_publisher(JointState, topics.BLENDSHAPES, qos.BURST_QOS) \
             if p.publish_blendshapes else None
         self._missing_lock = threading.Lock()
         self._missing = 0
-        worker = self.start_worker(self._animate)
+        worker = self.start_worker(self._animate, self.params.queue_depth)
         self.sub = self.create_subscription(PointCloud2, topics.FACIAL_MOTION, worker.submit,
-                                            qos.DATA_QOS)
+                                            qos.BURST_QOS)
         model = self.stage.model
         self.get_logger().info(
             f"{self.session.name}: animating model {model.name!r} ({model.n_vertices} "

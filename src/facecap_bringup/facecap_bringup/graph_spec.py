@@ -42,9 +42,11 @@ START_ORDER = ("recorder", "face_joints", "livelink_sender", "vmc_sender", "anim
 
 #: What the recorder of a launched graph records: every stage topic and the compressed frames
 #: (raw bgr8 frames would be ~31 MB/s at 720x480x30; the jpeg stream is what a bag replays).
+#: face_mesh (the TRIANGLE_LIST Marker, ~1.2 MB a frame: 36 MB/s) is left out: it is the
+#: recorded face_mesh/vertices expanded by the model's fixed triangles.
 RECORDED_TOPICS = [f"{NAMESPACE}/{t}" for t in (
     topics.IMAGE_COMPRESSED, topics.CAMERA_INFO, topics.MARKERS_2D, topics.MARKERS_3D,
-    topics.HEAD_POSE, topics.FACIAL_MOTION, topics.MIRRORS, topics.FACE_MESH,
+    topics.HEAD_POSE, topics.FACIAL_MOTION, topics.MIRRORS,
     topics.FACE_MESH_VERTICES, topics.BLENDSHAPES, topics.FACE_JOINT_COMMANDS)] \
     + [topics.DIAGNOSTICS]
 

@@ -161,6 +161,30 @@ def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
     return bool(predicate())
 
 
+def wait_for_subscriptions(domain_id: int, wanted: dict[str, int], timeout: float,
+                           alive=lambda: True) -> bool:
+    """Until every topic of ``wanted`` has at least its number of subscriptions in the ROS
+    graph of ``domain_id`` (the consumers of a graph are up before its source starts), at most
+    ``timeout`` s, or until ``alive()`` says the graph died; returns whether they all are."""
+    import rclpy
+
+    from facecap_common.dds import ensure_dds_profile
+
+    ensure_dds_profile()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        node = rclpy.create_node("facecap_graph_probe", context=ctx)
+        try:
+            return wait_until(lambda: not alive() or all(
+                node.count_subscribers(t) >= n for t, n in wanted.items()), timeout) \
+                and alive()
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 def private_domain_id() -> int:
     """A domain id for a self-contained run (demo, process) unless the user chose one."""
     value = os.environ.get("ROS_DOMAIN_ID", "").strip()

@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
+from facecap_common import qos
 from facecap_common.bag import BagWriter
 from facecap_common.bag.qos import request_qos
 from facecap_common.bag.reader import message_class
@@ -129,7 +130,7 @@ class RecorderNode(Node):
                 continue
             self._subs[topic] = self.create_subscription(
                 cls, topic, self._callback(topic, type_name, stamp, offered),
-                request_qos(offered), raw=True)
+                request_qos(offered, min_depth=qos.BURST_QOS.depth), raw=True)
             self._counts[topic] = 0
             self._publisher_counts[topic] = len(offered)
             self.get_logger().info(f"recording {topic} ({type_name})")

@@ -54,10 +54,11 @@ class StageNode(Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
 
     # -- for subclasses ------------------------------------------------------------------------
-    def start_worker(self, process) -> LatestWorker:
-        """A worker thread running ``process(msg)`` on the newest message handed to
-        ``self.worker.submit`` (a subscription callback); an exception it raises is refused."""
-        self.worker = LatestWorker(process, name=self.get_name(),
+    def start_worker(self, process, depth: int = 1) -> LatestWorker:
+        """A worker thread running ``process(msg)`` on the messages handed to
+        ``self.worker.submit`` (a subscription callback), at most ``depth`` waiting (1: only the
+        newest); an exception it raises is refused."""
+        self.worker = LatestWorker(process, name=self.get_name(), depth=depth,
                                    on_error=lambda e: self.refuse(
                                        type(e).__name__, f"{self.what} failed: {e}"))
         return self.worker
@@ -109,4 +110,10 @@ class StageNode(Node):
     def destroy_node(self):
         if self.worker is not None:
             self.worker.stop()
+        with self._lock:
+            published, refused = self._published, self._refused
+        dropped = self.worker.dropped if self.worker else 0
+        received = self.worker.submitted if self.worker else published + refused
+        self.get_logger().info(f"{self.what}: {received} inputs, {published} published, "
+                               f"{refused} refused, {dropped} dropped")
         return super().destroy_node()

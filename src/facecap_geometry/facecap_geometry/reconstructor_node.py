@@ -10,10 +10,10 @@ Subscribes ``markers_2d`` (the tracker's PointCloud2) and ``camera_info``; publi
 median residual, held head poses, plane state).
 
 The node only converts messages: :class:`~facecap_geometry.reconstructor.Reconstructor` (the
-object ``facecap reconstruct`` / ``facecap process`` run) does the work, in the subscription
-callback (well under a millisecond per frame). The one-off plane estimate after the first
-``plane_frames`` frames takes about a second: the subscription's queue
-(:data:`MARKERS_QUEUE_DEPTH`) holds the frames arriving meanwhile, and the frames received before
+object ``facecap reconstruct`` / ``facecap process`` run) does the work, on a worker thread
+(well under a millisecond per frame). The one-off plane estimate after the first
+``plane_frames`` frames takes one to several seconds: the executor keeps taking messages
+meanwhile and the worker's queue (``queue_depth``) holds them, and the frames received before
 the planes are published once they are known (``publish_backfill``), with their own stamps. A
 malformed or inconsistent message is refused with one logged error per cause (counted in
 /diagnostics) and the node keeps running.
@@ -46,11 +46,9 @@ from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 from .reconstructor import Reconstructor
 
 NODE_NAME = "reconstructor"
-# markers_2d queue: the plane estimate (~1 s, once) must not lose the frames arriving meanwhile
-# (100 frames: 3 s at 30 Hz).
+# markers_2d DDS queue: the executor takes them at once into the worker's queue; this covers a
+# stalled executor on a loaded machine.
 MARKERS_QUEUE_DEPTH = 100
-# Output queues: the backfill publishes up to plane_frames messages at once.
-OUTPUT_DEPTH = 100
 # camera_info differing from the session's by more than this (pixels in K) is "another camera".
 CAMERA_TOLERANCE_PX = 1e-3
 
@@ -65,6 +63,9 @@ class ReconstructorParams:
                                          "known once they are (with their own stamps).")
     use_camera_info: bool = param(True, "Take the intrinsics from camera_info when it arrives "
                                         "before the first markers_2d (else the session's).")
+    queue_depth: int = param(600, "markers_2d messages that may wait for the worker (the plane "
+                                  "estimate takes seconds once: 600 is 20 s at 30 Hz); the "
+                                  "oldest is dropped beyond that.", minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
 
@@ -78,20 +79,21 @@ class ReconstructorNode(StageNode):
             self.config = replace(self.config, mirrors_file=p.mirrors_file)
         self.rec = Reconstructor(self.session, config=self.config)
         self.frame_id = self.session.camera_frame_id
-        self.pub_3d = self.create_publisher(PointCloud2, topics.MARKERS_3D, OUTPUT_DEPTH)
-        self.pub_pose = self.create_publisher(PoseStamped, topics.HEAD_POSE, OUTPUT_DEPTH)
-        self.pub_motion = self.create_publisher(PointCloud2, topics.FACIAL_MOTION, OUTPUT_DEPTH)
+        self.pub_3d = self.create_publisher(PointCloud2, topics.MARKERS_3D, qos.BURST_QOS)
+        self.pub_pose = self.create_publisher(PoseStamped, topics.HEAD_POSE, qos.BURST_QOS)
+        self.pub_motion = self.create_publisher(PointCloud2, topics.FACIAL_MOTION, qos.BURST_QOS)
         self.pub_mirrors = self.create_publisher(MarkerArray, topics.MIRRORS, qos.LATCHED_QOS)
         self.pub_tf = None
         if tf_available():
             from tf2_msgs.msg import TFMessage
-            self.pub_tf = self.create_publisher(TFMessage, "/tf", OUTPUT_DEPTH)
+            self.pub_tf = self.create_publisher(TFMessage, "/tf", qos.BURST_QOS)
         else:
             self.get_logger().warning("tf2_msgs is not installed: /tf is not published "
                                       "(head_pose carries the same transform)")
         depth = QoSProfile(depth=MARKERS_QUEUE_DEPTH, reliability=qos.DATA_QOS.reliability,
                            durability=qos.DATA_QOS.durability, history=qos.DATA_QOS.history)
-        self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, self._on_markers,
+        worker = self.start_worker(self._on_markers, p.queue_depth)
+        self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, worker.submit,
                                             depth)
         self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO,
                                                  self._on_camera_info, qos.LATCHED_QOS)

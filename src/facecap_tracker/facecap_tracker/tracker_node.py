@@ -7,8 +7,8 @@ status (rate, measured/predicted/lost marker-views, dropped and refused frames).
 
 The node only converts messages: :class:`~facecap_tracker.tracker.MarkerTracker` (the same
 object ``facecap process`` runs) does the tracking, on a worker thread that always takes the
-newest frame. A frame that arrives while the worker is busy replaces the waiting one and is
-counted as dropped: frames are never queued without bound. A frame of the wrong size or
+newest frame (``queue_depth`` frames may wait; beyond that the oldest is dropped and counted):
+frames are never queued without bound. A frame of the wrong size or
 encoding is refused with one logged error per cause, and the node keeps running.
 
     tracker --ros-args -p session:=session.yaml
@@ -40,6 +40,10 @@ class TrackerParams:
                              "view polygons and the tracker section.")
     compressed: bool = param(False, "Subscribe image_raw/compressed (jpeg/png) instead of "
                                     "image_raw.")
+    queue_depth: int = param(1, "Frames that may wait while the tracker is busy; the oldest is "
+                                "dropped beyond that. 1 (live): always the newest frame; a "
+                                "recording's length: nothing is dropped, latency grows instead.",
+                             minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
 
@@ -50,12 +54,12 @@ class TrackerNode(StageNode):
         self.tracker = MarkerTracker(self.session)
         compressed = self.params.compressed
         self._decode = compressed_from_msg if compressed else image_from_msg
-        self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.DATA_QOS)
+        self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
         self._status_sum = [0, 0, 0]            # measured, predicted, lost since the last status
         kind, topic = ((CompressedImage, topics.IMAGE_COMPRESSED) if compressed
                        else (Image, topics.IMAGE_RAW))
-        worker = self.start_worker(self._track)
+        worker = self.start_worker(self._track, self.params.queue_depth)
         self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS)
         cam = self.session.camera
         self.get_logger().info(
