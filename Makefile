@@ -1,5 +1,5 @@
 # facecap: two commands on a fresh machine.
-#   make demo   - create .venv (once), render/replay the bundled sample through the graph, write out/
+#   make demo   - create .venv (once), play the bundled sample through the node graph, write out/
 #   make test   - create .venv (once), run the whole test suite
 PYTHON   ?= python3
 VENV     := .venv
@@ -28,7 +28,8 @@ $(STAMP): $(DEPS)
 	touch $@
 
 demo: $(STAMP)
-	$(VENV)/bin/facecap demo --out out
+	@# out/ is make demo's own (git-ignored) folder: a second run replaces it
+	$(VENV)/bin/facecap demo --out out --force
 
 test: $(STAMP) $(GLTF_VALIDATOR)
 	$(PY) -m pytest tests $(PYTEST_ARGS)
