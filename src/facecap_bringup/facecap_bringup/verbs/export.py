@@ -15,6 +15,8 @@ import numpy as np
 from facecap_common.errors import FacecapError
 from facecap_common.outputs import check_output
 
+from .process import session_for
+
 FORMATS = ("c3d", "trc", "csv", "glb")
 
 
@@ -31,17 +33,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace PATH if it exists")
     p.set_defaults(func=run)
     return p
-
-
-def _session(bag: str, session_path: str | None):
-    from facecap_common.session import load_session
-    if session_path:
-        return load_session(session_path)
-    from facecap_common.bag.session import session_from_bag
-    session = session_from_bag(bag)
-    if session is None:
-        raise FacecapError(f"{bag}: the bag carries no session: give --session")
-    return session
 
 
 def _messages(bag: str, topic: str):
@@ -73,7 +64,7 @@ def run(args) -> int:
     from ..exports import write_c3d, write_trc
 
     out = check_output(args.out, args.force, f"{args.to} export")
-    session = _session(args.bag, args.session)
+    session = session_for(args.bag, args.session)
     names = session.marker_names
     if args.to == "glb":
         from facecap_animator.export_gltf import export_glb

@@ -38,7 +38,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def session_for(input_uri: str, session_path: str | None):
-    """The session to use: the file given, else the one stored in a bag input."""
+    """The session to use: the file given, else the one stored in a bag input (``process``,
+    ``export``)."""
     if session_path:
         return load_session(session_path)
     if Path(input_uri).suffix.lower() == ".mcap" and Path(input_uri).is_file():
