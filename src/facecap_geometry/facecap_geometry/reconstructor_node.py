@@ -92,11 +92,12 @@ class ReconstructorNode(StageNode):
                                       "(head_pose carries the same transform)")
         depth = QoSProfile(depth=MARKERS_QUEUE_DEPTH, reliability=qos.DATA_QOS.reliability,
                            durability=qos.DATA_QOS.durability, history=qos.DATA_QOS.history)
-        worker = self.start_worker(self._on_markers, p.queue_depth)
+        # camera_info goes through the same worker: the reconstructor's state has one thread
+        worker = self.start_worker(self._on_message, p.queue_depth)
         self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, worker.submit,
                                             depth)
-        self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO,
-                                                 self._on_camera_info, qos.LATCHED_QOS)
+        self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO, worker.submit,
+                                                 qos.LATCHED_QOS)
         self.frames = 0                   # markers_2d messages accepted (the frame index)
         self._mirrors_sent = None
         self._sums = {"points": 0, "rejected": 0, "single_view": 0, "held": 0, "frames": 0}
@@ -111,6 +112,12 @@ class ReconstructorNode(StageNode):
             f"{self.sub.topic_name} ({self.config.method}; planes {planes})")
 
     # -- inputs --------------------------------------------------------------------------------
+    def _on_message(self, msg) -> None:
+        if isinstance(msg, CameraInfo):
+            self._on_camera_info(msg)
+        else:
+            self._on_markers(msg)
+
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
             cam = camera_info_from_msg(msg)

@@ -74,11 +74,11 @@ def run(args) -> int:
     domain_id = private_domain_id()  # a bad ROS_DOMAIN_ID fails before anything starts
     if args.frames < 0:
         raise FacecapError(f"--frames must be >= 0, got {args.frames}")
+    out = prepare_output_dir(args.out, DEMO_OUTPUTS, args.force)    # before any work
     session = session_from_bag(args.bag)
     if session is None:
         raise FacecapError(f"{args.bag}: the bag carries no session (facecap sim --bag makes "
                            f"one that does)")
-    out = prepare_output_dir(args.out, DEMO_OUTPUTS, args.force)
     session_path = out / "session.yaml"
     session_path.write_text(session_yaml(session.to_dict(), "# the session carried by "
                                                             f"{args.bag}\n"))
