@@ -66,8 +66,9 @@ def test_frame_source_and_tracker_processes_track_the_sample_bag(processes, ros_
     truth = _truth_by_stamp(n)
     got: list = []
     sub = _subscribe_markers(ros_node, n, got)
+    # queue_depth: this test wants every frame answered (live, the tracker keeps the newest)
     tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
-                              f"session:={SAMPLE_SESSION}")
+                              f"session:={SAMPLE_SESSION}", "-p", "queue_depth:=100")
     # the tracker's markers_2d reaches the test before any frame is sent ...
     assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0, timeout=30)
     # ... and frame_source holds the first frame until the tracker has subscribed; 10 Hz
@@ -81,7 +82,10 @@ def test_frame_source_and_tracker_processes_track_the_sample_bag(processes, ros_
     ros_node.spin_until(lambda: len(got) >= len(truth), timeout=10)
     rc, _, err = processes.stop(tracker)
     assert rc == 0, err
-    assert len(got) == len(truth), f"{len(got)} of {len(truth)} frames tracked"
+    # every frame, but the first may be lost in DDS's start-up matching (a reliable volatile
+    # reader that has not matched the writer yet when the writer already sees it; seen once in
+    # ten runs on a loaded machine: docs/robustness.md)
+    assert len(got) >= len(truth) - 1, f"{len(got)} of {len(truth)} frames tracked"
     errors, visible, measured = [], 0, 0
     for m in got:
         assert m.stamp_ns in truth, "markers_2d must carry the recorded frame stamp"
