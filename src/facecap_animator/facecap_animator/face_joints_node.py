@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 
 from facecap_common import qos, topics
 from facecap_common.node import declare_parameters, param, run_node
+from facecap_common.refusals import Refusals
 from facecap_common.wire.blendshapes import (JointStateLayoutError, blendshapes_from_msg,
                                              joint_commands_to_msg)
 from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
@@ -53,8 +54,8 @@ class FaceJointsNode(Node):
         self.retargeter = Retargeter(load_retarget(path))
         self._arkit = ArkitVector()
         self._ypr: np.ndarray | None = None
-        self._refusals_logged: set[str] = set()
-        self.frames = self.refused = 0
+        self.refusals = Refusals(self.get_logger().error)
+        self.frames = 0
         self._window = (time.monotonic(), 0)
         self.pub = self.create_publisher(JointState, topics.FACE_JOINT_COMMANDS, qos.DATA_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
@@ -69,12 +70,9 @@ class FaceJointsNode(Node):
                                f"{self.pub.topic_name}")
 
     def _malformed(self, topic: str, error) -> None:
-        self.refused += 1
-        cause = f"{topic}: {type(error).__name__}"
-        if cause not in self._refusals_logged:   # one logged error per cause
-            self._refusals_logged.add(cause)
-            self.get_logger().error(f"{topic}: refused a malformed message ({error}; further "
-                                    f"messages like it are counted in /diagnostics)")
+        self.refusals.refuse(f"{topic}: {type(error).__name__}",   # one logged line per cause
+                             f"{topic}: refused a malformed message ({error}; further "
+                             f"messages like it are counted in /diagnostics)")
 
     def _on_head(self, msg: PoseStamped) -> None:
         try:
@@ -107,8 +105,8 @@ class FaceJointsNode(Node):
         self.pub_diag.publish(status_to_msg(
             f"{self.get_fully_qualified_name()}: face joints", f"{rate:.1f} Hz",
             {"frames": n, "rate_hz": f"{rate:.2f}", "joints": len(self.retargeter.map.names),
-             "messages_refused": self.refused},
-            self.get_clock().now().nanoseconds, level=WARN if self.refused else OK))
+             "messages_refused": self.refusals.count},
+            self.get_clock().now().nanoseconds, level=WARN if self.refusals.count else OK))
 
 
 def main(args=None):

@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 from facecap_common import qos, topics
 from facecap_common.errors import FacecapError
 from facecap_common.node import declare_parameters, param
+from facecap_common.refusals import Refusals
 from facecap_common.wire.blendshapes import JointStateLayoutError, blendshapes_from_msg
 from facecap_common.wire.diagnostics import OK, WARN, status_to_msg
 from facecap_common.wire.header import stamp_ns
@@ -71,10 +72,10 @@ class SenderNode(Node):
         self.configure(p)
         self.link = UdpLink(p.host, p.port, p.local_port)
         self.head: HeadState | None = None
-        self.frames = self.refused = 0
+        self.frames = 0
         self._arkit = ArkitVector()
         self._unknown_warned = False
-        self._refusals_logged: set[str] = set()
+        self.refusals = Refusals(self.get_logger().error)
         self._window = (time.monotonic(), 0)
         self.sub_shapes = self.create_subscription(JointState, topics.BLENDSHAPES,
                                                    self._on_blendshapes, qos.DATA_QOS)
@@ -101,12 +102,9 @@ class SenderNode(Node):
 
     # -- callbacks -----------------------------------------------------------------------------
     def _malformed(self, topic: str, error) -> None:
-        self.refused += 1
-        cause = f"{topic}: {type(error).__name__}"
-        if cause not in self._refusals_logged:   # one logged error per cause
-            self._refusals_logged.add(cause)
-            self.get_logger().error(f"{topic}: refused a malformed message ({error}; further "
-                                    f"messages like it are counted in /diagnostics)")
+        self.refusals.refuse(f"{topic}: {type(error).__name__}",   # one logged line per cause
+                             f"{topic}: refused a malformed message ({error}; further "
+                             f"messages like it are counted in /diagnostics)")
 
     def _on_head(self, msg: PoseStamped) -> None:
         try:
@@ -152,8 +150,8 @@ class SenderNode(Node):
             problem or f"{rate:.1f} Hz", {
                 "destination": self.link.where, "frames": n, "rate_hz": f"{rate:.2f}",
                 "datagrams_sent": self.link.sent, "datagrams_dropped": self.link.failed,
-                "messages_refused": self.refused, "problem": problem or ""},
-            self.get_clock().now().nanoseconds, level=WARN if problem or self.refused else OK))
+                "messages_refused": self.refusals.count, "problem": problem or ""},
+            self.get_clock().now().nanoseconds, level=WARN if problem or self.refusals.count else OK))
 
     def destroy_node(self):
         self.link.close()

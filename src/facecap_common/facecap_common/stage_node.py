@@ -23,6 +23,7 @@ from rclpy.node import Node
 from . import topics
 from .errors import FacecapError
 from .node import declare_parameters
+from .refusals import Refusals
 from .session import load_session
 from .worker import LatestWorker
 from .wire.diagnostics import OK, WARN, status_to_msg
@@ -48,8 +49,7 @@ class StageNode(Node):
                                               DIAGNOSTICS_DEPTH)
         self._lock = threading.Lock()
         self._published = 0
-        self._refused = 0
-        self._refusals_logged: set[str] = set()
+        self.refusals = Refusals(self.get_logger().error)
         self._window = (time.monotonic(), 0)
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
 
@@ -65,12 +65,7 @@ class StageNode(Node):
 
     def refuse(self, cause: str, problem: str) -> None:
         """Count a refused input; log ``problem`` the first time of each ``cause``."""
-        with self._lock:
-            self._refused += 1
-            first = cause not in self._refusals_logged
-            self._refusals_logged.add(cause)
-        if first:   # one logged error per cause; the count is in /diagnostics
-            self.get_logger().error(f"{problem} (further inputs like it are counted in "
+        self.refusals.refuse(cause, f"{problem} (further inputs like it are counted in "
                                     f"/diagnostics)")
 
     def published(self, n: int = 1) -> None:
@@ -91,7 +86,8 @@ class StageNode(Node):
     # -- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         with self._lock:
-            published, refused = self._published, self._refused
+            published = self._published
+        refused = self.refusals.count
         t_prev, n_prev = self._window
         now = time.monotonic()
         self._window = (now, published)
@@ -111,7 +107,8 @@ class StageNode(Node):
         if self.worker is not None:
             self.worker.stop()
         with self._lock:
-            published, refused = self._published, self._refused
+            published = self._published
+        refused = self.refusals.count
         dropped = self.worker.dropped if self.worker else 0
         received = self.worker.submitted if self.worker else published + refused
         self.get_logger().info(f"{self.what}: {received} inputs, {published} published, "
