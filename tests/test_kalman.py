@@ -62,6 +62,16 @@ def test_process_noise_is_the_velocity_change_over_one_frame():
     assert q1[0, 2] == 0 and q1[1, 3] == 0                 # x and y independent
 
 
+@pytest.mark.parametrize("dt", [1.0, 0.5, 0.25])
+def test_process_noise_equals_filterpys_continuous_white_noise(dt):
+    """kalman.py writes filterpy's Q in closed form (the node need not import filterpy)."""
+    from filterpy.common import Q_continuous_white_noise
+
+    want = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=1.7 ** 2, block_size=2,
+                                    order_by_dim=True)
+    np.testing.assert_allclose(process_noise(1.7, dt), want, rtol=1e-12, atol=0)
+
+
 def test_reinitialise_one_track_leaves_the_others():
     kf = BatchedKalman(3, 1.0)
     kf.initialise(np.arange(3), np.array([[1.0, 2], [3, 4], [5, 6]]), 1.0, 1.0,

@@ -8,8 +8,10 @@ Every marker of every view is one track with the paper's 4-state model
                                      [0, 0, 0, 1]]
 
 in pixels and frames (T = 1 frame; T = 1/2 when the two interlaced fields are tracked as
-separate images). The process noise is the change of velocity over the interval, built with
-filterpy's ``Q_continuous_white_noise`` with spectral density ``velocity_sigma_px**2``: the
+separate images). The process noise is the change of velocity over the interval: the closed
+form of filterpy's ``Q_continuous_white_noise`` with spectral density ``velocity_sigma_px**2``
+(tests/test_kalman.py checks it against filterpy; the node does not import filterpy, whose import
+pulls in scipy.stats and costs ~1.5 s of a restarted tracker's start-up): the
 velocity changes by ``velocity_sigma_px`` (1 sigma) over one frame whatever T is, so frame and
 field rates share one setting. The measurement noise is per track and per frame, the paper's
 adaptive sigma_p^2 = sigma_base^2 + alpha * Cost (:mod:`.templates`).
@@ -24,7 +26,6 @@ covariance, equal to ``filterpy.kalman.KalmanFilter`` run per track (tests/test_
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 
 STATE_ORDER = ("x", "vx", "y", "vy")   #: the paper's s = [spx, svx, spy, svy]
 
@@ -46,8 +47,12 @@ def observation() -> np.ndarray:
 def process_noise(velocity_sigma_px: float, dt: float = 1.0) -> np.ndarray:
     """Q (4, 4): white-noise acceleration whose velocity change over one frame has standard
     deviation ``velocity_sigma_px`` (px/frame); states ordered as :data:`STATE_ORDER`."""
-    return Q_continuous_white_noise(dim=2, dt=dt, spectral_density=velocity_sigma_px ** 2,
-                                    block_size=2, order_by_dim=True)
+    q = velocity_sigma_px ** 2
+    block = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0],
+                          [dt ** 2 / 2.0, dt]])
+    Q = np.zeros((4, 4))
+    Q[:2, :2] = Q[2:, 2:] = block
+    return Q
 
 
 class BatchedKalman:
