@@ -12,8 +12,11 @@ DEPS     := requirements/requirements.txt requirements/constraints.txt \
 PYTEST_ARGS ?=
 
 GLTF_VALIDATOR := tools/gltf-validator/node_modules/gltf-validator/package.json
+# Debian's chromium for the facecap label browser tests (Playwright drives it; its own browser
+# download cannot be reached). Installed with apt when missing; the stamp keeps it quiet after.
+CHROMIUM_STAMP := $(VENV)/.chromium-installed
 
-.PHONY: venv demo test bench sample clean gltf-validator
+.PHONY: venv demo test bench sample clean gltf-validator chromium
 
 venv: $(STAMP)
 
@@ -31,7 +34,7 @@ demo: $(STAMP)
 	@# out/ is make demo's own (git-ignored) folder: a second run replaces it
 	$(VENV)/bin/facecap demo --out out --force
 
-test: $(STAMP) $(GLTF_VALIDATOR)
+test: $(STAMP) $(GLTF_VALIDATOR) $(CHROMIUM_STAMP)
 	$(PY) -m pytest tests $(PYTEST_ARGS)
 
 # The Khronos glTF validator (npm, pinned by its package-lock.json) for tests/test_gltf_validator.py
@@ -40,6 +43,16 @@ gltf-validator: $(GLTF_VALIDATOR)
 $(GLTF_VALIDATOR): tools/gltf-validator/package.json tools/gltf-validator/package-lock.json
 	npm ci --prefix tools/gltf-validator --no-audit --no-fund
 	touch $@
+
+chromium: $(CHROMIUM_STAMP)
+
+$(CHROMIUM_STAMP): | $(STAMP)
+	@command -v chromium >/dev/null || { echo "installing Debian's chromium (browser tests)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+	    >/dev/null; }
+	@command -v chromium >/dev/null || { echo "chromium is missing: apt-get install chromium"; \
+	    exit 1; }
+	@touch $@
 
 bench: $(STAMP)
 	$(PY) bench/frame_hop.py
