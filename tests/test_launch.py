@@ -134,9 +134,15 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
 
     from facecap_common.qos import DATA_QOS
 
+    from diagnostic_msgs.msg import DiagnosticArray
+
     stamps: list[float] = []
     ros_node.create_subscription(PointCloud2, "/facecap/markers_2d",
                                  lambda m: stamps.append(time.monotonic()), DATA_QOS)
+    tracker_status: list[str] = []           # for the failure message: what the tracker saw
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: tracker_status.extend(
+        f"{s.message} {[(v.key, v.value) for v in s.values]}" for s in m.status
+        if "tracker" in s.name), 50)
     started = time.monotonic()
     p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
     print(f"\nlaunch -> every node up {time.monotonic() - started:.2f} s")
@@ -151,7 +157,8 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
     new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 1, start=mark).group(1))
     assert new_pid != pids["tracker"]
     restarted = time.monotonic()
-    assert ros_node.spin_until(lambda: sum(s > restarted for s in stamps) >= 3, 20), out.text()
+    assert ros_node.spin_until(lambda: sum(s > restarted for s in stamps) >= 3, 20), \
+        out.text() + "\ntracker diagnostics:\n" + "\n".join(tracker_status[-4:])
     first = min(s for s in stamps if s > restarted)
     print(f"\nkill -> restart line {restarted - killed:.2f} s, -> first markers_2d "
           f"{first - killed:.2f} s (back-off 0.2 s)")

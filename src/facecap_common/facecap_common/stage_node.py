@@ -59,9 +59,13 @@ class StageNode(Node):
         ``self.worker.submit`` (a subscription callback), at most ``depth`` waiting (1: only the
         newest); an exception it raises is refused."""
         self.worker = LatestWorker(process, name=self.get_name(), depth=depth,
-                                   on_error=lambda e: self.refuse(
-                                       type(e).__name__, f"{self.what} failed: {e}"))
+                                   on_error=self._worker_failed)
         return self.worker
+
+    def _worker_failed(self, error: BaseException) -> None:
+        if not self.context.ok():
+            return      # SIGINT/SIGTERM shut the context down under a publish: not an input fault
+        self.refuse(type(error).__name__, f"{self.what} failed: {error}")
 
     def refuse(self, cause: str, problem: str) -> None:
         """Count a refused input; log ``problem`` the first time of each ``cause``."""
@@ -94,7 +98,8 @@ class StageNode(Node):
         frames = published - n_prev
         rate = frames / (now - t_prev) if now > t_prev else 0.0
         message, extra, warn = self.status(frames)
-        values = {"frames_published": published, "rate_hz": f"{rate:.2f}",
+        values = {"frames_received": self.worker.submitted if self.worker else published + refused,
+                  "frames_published": published, "rate_hz": f"{rate:.2f}",
                   "frames_dropped": self.worker.dropped if self.worker else 0,
                   "frames_refused": refused, **extra}
         self.pub_diag.publish(status_to_msg(

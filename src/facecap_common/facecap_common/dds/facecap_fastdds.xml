@@ -32,6 +32,21 @@
           <transport_id>facecap_udp</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <!-- A supervised graph restarts nodes: a participant that died (SIGKILL, crash) is
+             dropped by the others after 5 s instead of Fast DDS's 20 s, and participants
+             re-announce every second instead of every 3 s, so a restarted node (or one whose
+             first announcements were lost on a busy machine) is matched within about a
+             second. Costs one small discovery datagram per participant pair per second. -->
+        <builtin>
+          <discovery_config>
+            <leaseDuration>
+              <sec>5</sec>
+            </leaseDuration>
+            <leaseAnnouncement>
+              <sec>1</sec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
       </rtps>
     </participant>
 
