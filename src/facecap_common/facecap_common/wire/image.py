@@ -66,6 +66,18 @@ def compressed_to_msg(bgr: np.ndarray | bytes, header, fmt: str = "jpeg", qualit
     return msg
 
 
+def compressed_payload(msg: CompressedImage) -> tuple[bytes, str]:
+    """The encoded bytes of a CompressedImage and their media type (``image/jpeg`` or
+    ``image/png``, from ``format``), not decoded: a viewer passes them through."""
+    fmt = msg.format.lower()
+    media = "image/png" if "png" in fmt else "image/jpeg" if ("jpeg" in fmt or "jpg" in fmt
+                                                             or not fmt) else None
+    if media is None:
+        raise ImageEncodingError(f"CompressedImage format '{msg.format}' is neither jpeg nor png")
+    data = msg.data
+    return (data if isinstance(data, bytes) else bytes(data)), media
+
+
 def compressed_from_msg(msg: CompressedImage) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
     if img is None:
