@@ -211,18 +211,36 @@ def output_names(bag: bool = True, rrd: bool = True) -> list[str]:
 
 def process_capture(input_uri, session: Session, out, *, start_frame: int = 0,
                     max_frames: int = 0, bag: bool = True, rrd: bool = True,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, corrections=None) -> dict:
     """Run every stage over the frames of ``input_uri`` and write the files into ``out``
-    (which must exist); returns the report (also written to ``out/report.json``)."""
+    (which must exist); returns the report (also written to ``out/report.json``).
+    ``corrections``: a corrections file (:mod:`facecap_tracker.corrections`) applied in the
+    tracking pass."""
+    from facecap_tracker.corrections import Corrections, load_corrections
+
     out = Path(out)
     src = open_source(input_uri, start_frame=start_frame)
+    fixes = Corrections.empty()
+    if corrections is not None:
+        count = src.frame_count
+        try:
+            fixes = load_corrections(corrections, session, None if count is None
+                                     else max(0, count - start_frame))
+        except FacecapError:
+            src.close()
+            raise
     outputs = Outputs(out, session, bag=bag, rrd=rrd).open()
     report: dict = {}
     try:
         with src:
-            report, frames_2d = _tracking_pass(src, session, outputs, max_frames, progress)
+            report, frames_2d = _tracking_pass(src, session, outputs, max_frames, progress,
+                                               fixes)
         report.update({"input": str(input_uri), "session": str(session.path or session.name),
-                       "outputs": output_names(bag, rrd)})
+                       "start_frame": int(start_frame), "outputs": output_names(bag, rrd)})
+        if corrections is not None:
+            report["corrections"] = {"file": str(Path(corrections).resolve()),
+                                     "entries": len(fixes),
+                                     "applied": int((fixes.frame < len(frames_2d)).sum())}
         truth = _truth_markers_2d(input_uri, len(session.markers))
         if truth is not None:
             report["tracking_accuracy"] = tracking_accuracy(frames_2d, truth)
@@ -264,14 +282,20 @@ def _reconstruction_pass(session: Session, frames_2d: list[Markers2D], outputs: 
 
 
 def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
-                   progress: bool) -> tuple[dict, list[Markers2D]]:
-    """Paper section 3 over every frame of ``src``: the tracker core, one frame at a time."""
+                   progress: bool, corrections=None) -> tuple[dict, list[Markers2D]]:
+    """Paper section 3 over every frame of ``src``: the tracker core, one frame at a time;
+    the user's ``corrections`` re-place markers from their frames on."""
+    from facecap_tracker.corrections import (Corrections, CorrectionSchedule,
+                                             session_with_first_frame)
+
+    corrections = corrections if corrections is not None else Corrections.empty()
+    schedule = CorrectionSchedule(corrections)
     total = src.frame_count
     if total is not None:
         total = max(0, total - src.start_frame)
         if max_frames:
             total = min(total, max_frames)
-    tracker = MarkerTracker(session)
+    tracker = MarkerTracker(session_with_first_frame(session, corrections))
     bar = Progress(total, "facecap process: tracking") if progress else None
     frames: list[Markers2D] = []
     t_core, t_start = 0.0, time.monotonic()
@@ -281,6 +305,7 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
         stamp = frame.stamp_ns if frame.stamp_ns is not None else \
             _nominal_stamp(frame.index, src.fps)
         t0 = time.perf_counter()
+        schedule.apply(tracker, len(frames))
         m = tracker.update(frame.image, stamp)
         t_core += time.perf_counter() - t0
         outputs.write_tracking(frame.image, m)

@@ -30,6 +30,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="first frame to process (default 0)")
     p.add_argument("--max-frames", type=int, default=0, metavar="N",
                    help="process at most N frames (default: all)")
+    p.add_argument("--corrections", metavar="FILE",
+                   help="apply a corrections file (facecap label --review): each corrected "
+                        "marker is re-placed at its frame and tracked on from there")
     p.add_argument("--no-bag", action="store_true", help="do not write DIR/capture.mcap")
     p.add_argument("--no-rrd", action="store_true", help="do not write DIR/facecap.rrd")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -62,7 +65,8 @@ def run(args) -> int:
     try:
         report = process_capture(args.input, session, out, start_frame=args.start_frame,
                                  max_frames=args.max_frames, bag=not args.no_bag,
-                                 rrd=not args.no_rrd, progress=not args.quiet)
+                                 rrd=not args.no_rrd, progress=not args.quiet,
+                                 corrections=args.corrections)
     except StageError as e:
         print(f"facecap process: error: {e} (the files of the earlier stages are in {out})",
               file=sys.stderr)
