@@ -129,16 +129,16 @@ def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, pro
     assert all((run / f"{n}.log").read_text() for n in pids)
 
 
-def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes, ros_node):
+def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes, ros_node):
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
 
     from facecap_common.qos import DATA_QOS
 
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    stamps: list[float] = []
-    ros_node.create_subscription(PointCloud2, "/facecap/markers_2d",
-                                 lambda m: stamps.append(time.monotonic()), DATA_QOS)
+    arrivals: dict[str, list[float]] = {"markers_2d": [], "markers_3d": []}
+    for name, times in arrivals.items():
+        ros_node.create_subscription(PointCloud2, f"/facecap/{name}",
+                                     lambda m, t=times: t.append(time.monotonic()), DATA_QOS)
     tracker_status: list[str] = []           # for the failure message: what the tracker saw
     ros_node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: tracker_status.extend(
         f"{s.message} {[(v.key, v.value) for v in s.values]}" for s in m.status
@@ -146,7 +146,7 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
     started = time.monotonic()
     p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
     print(f"\nlaunch -> every node up {time.monotonic() - started:.2f} s")
-    assert ros_node.spin_until(lambda: len(stamps) >= 3, 30), out.text()
+    assert ros_node.spin_until(lambda: len(arrivals["markers_3d"]) >= 3, 30), out.text()
     mark = len(out.lines)
     killed = time.monotonic()
     os.kill(pids["tracker"], signal.SIGKILL)
@@ -157,11 +157,13 @@ def test_a_killed_tracker_is_restarted_and_markers_2d_resume(tmp_path, processes
     new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 1, start=mark).group(1))
     assert new_pid != pids["tracker"]
     restarted = time.monotonic()
-    assert ros_node.spin_until(lambda: sum(s > restarted for s in stamps) >= 3, 20), \
+    assert ros_node.spin_until(lambda: all(sum(t > restarted for t in times) >= 3
+                                           for times in arrivals.values()), 20), \
         out.text() + "\ntracker diagnostics:\n" + "\n".join(tracker_status[-4:])
-    first = min(s for s in stamps if s > restarted)
+    first = {name: min(t for t in times if t > restarted) - killed
+             for name, times in arrivals.items()}
     print(f"\nkill -> restart line {restarted - killed:.2f} s, -> first markers_2d "
-          f"{first - killed:.2f} s (back-off 0.2 s)")
+          f"{first['markers_2d']:.2f} s, markers_3d {first['markers_3d']:.2f} s (back-off 0.2 s)")
     assert not any("frame_source finished" in (line or "") for line in out.lines)  # it loops
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=40) == 0, out.text()
