@@ -23,6 +23,7 @@ setup(
             "facecap = facecap_bringup.cli:main",
             "recorder = facecap_bringup.recorder_node:main",
             "player = facecap_bringup.player_node:main",
+            "viewer = facecap_bringup.viewer_node:main",
         ],
     },
 )
