@@ -14,18 +14,27 @@ Entity layout (one per concept, as the rerun ``ros_node`` example does):
     /world/mirrors               the mirror planes (static)
     /face/mesh                   the animated face model (head frame; triangles static)
     /blendshapes/<name>          a few ARKit weights as scalar plots (PLOTTED_BLENDSHAPES)
-Timelines: ``frame`` (sequence) and ``stamp`` (the message stamp, integer nanoseconds).
+Timelines: ``frame`` (sequence) and ``stamp`` (the message stamp, integer nanoseconds); the
+live viewer (:mod:`facecap_bringup.viewer_node`) logs on ``stamp`` only (:meth:`RerunLog.set_stamp`:
+a topic message carries no frame index), from one thread per stream (rerun's time is per thread).
+Sinks: an ``.rrd`` file (``save``), a running viewer (``connect``), a spawned native viewer
+(``spawn``) or rerun's gRPC server with its web viewer (``serve``).
 Markers carry class ids = their index in the session, so names and colours come from one static
 annotation context.
 """
 from __future__ import annotations
 
+import os
+import shutil
+import sys
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from facecap_common.errors import FacecapError
 from facecap_common.session import VIEWS, Session
 from facecap_common.stages import MarkerStatus, Markers2D
 
@@ -43,6 +52,38 @@ PLOTTED_BLENDSHAPES = ("jawOpen", "mouthFunnel", "mouthPucker", "mouthSmileLeft"
                        "mouthSmileRight", "browInnerUp", "eyeBlinkLeft", "eyeBlinkRight")
 SKIN_RGBA = (230, 190, 170, 255)
 MIRROR_DRAWN_M = 0.25             # drawn extent of a mirror plane (its glass is not estimated)
+#: rerun's own defaults: the gRPC port a spawned viewer / ``serve`` listens on, the web viewer's
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+
+
+class ViewerError(FacecapError):
+    """A live rerun sink cannot be opened (no viewer binary, no display, port taken)."""
+
+
+def viewer_executable() -> str | None:
+    """The ``rerun`` viewer binary: the one next to this interpreter (the venv's), else PATH."""
+    here = Path(sys.executable).parent / "rerun"
+    return str(here) if here.is_file() else shutil.which("rerun")
+
+
+def check_spawn() -> str:
+    """The viewer binary ``spawn`` would start; :class:`ViewerError` (one line) when there is
+    none or no display to open its window on (a headless machine: use ``serve`` or an .rrd)."""
+    exe = viewer_executable()
+    if exe is None:
+        raise ViewerError("--spawn: no 'rerun' viewer binary next to python nor on PATH "
+                          "(pip install rerun-sdk), or use --serve / --rrd FILE")
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                 or os.environ.get("WAYLAND_DISPLAY")):
+        raise ViewerError("--spawn: no display (DISPLAY and WAYLAND_DISPLAY are unset) to open "
+                          "the rerun viewer on: use --serve (web viewer) or --rrd FILE")
+    return exe
+
+
+def web_viewer_url(grpc_url: str, web_port: int) -> str:
+    """The address of rerun's web viewer showing the stream served at ``grpc_url``."""
+    return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe=':/')}"
 
 
 def default_blueprint() -> rrb.Blueprint:
@@ -61,18 +102,43 @@ def default_blueprint() -> rrb.Blueprint:
 class RerunLog:
     """One rerun recording of a facecap session.
 
-    ``save`` writes an ``.rrd`` file; ``connect`` streams to a running viewer (gRPC url).
+    ``save`` writes an ``.rrd`` file; ``connect`` streams to a running viewer (gRPC url);
+    ``spawn`` starts a native viewer listening on ``grpc_port`` (or joins the one there) and
+    streams to it; ``serve`` hosts rerun's gRPC server on ``grpc_port`` and its web viewer on
+    ``web_port`` (:attr:`url`, :attr:`web_url`). ``plotted``: the blendshape names plotted.
     """
 
     def __init__(self, session: Session, *, save: str | Path | None = None,
-                 connect: str | None = None, recording_id: str | None = None):
+                 connect: str | None = None, spawn: bool = False, serve: bool = False,
+                 grpc_port: int | None = None, web_port: int | None = None,
+                 recording_id: str | None = None,
+                 plotted: tuple[str, ...] = PLOTTED_BLENDSHAPES):
         self.session = session
+        self.plotted = tuple(plotted)
+        self.url: str | None = connect
+        self.web_url: str | None = None
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         if save is not None:
             Path(save).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(save), default_blueprint=default_blueprint())
         elif connect is not None:
             self.rec.connect_grpc(connect, default_blueprint=default_blueprint())
+        elif spawn:
+            port = grpc_port or DEFAULT_GRPC_PORT
+            rr.spawn(port=port, recording=self.rec, executable_path=check_spawn(),
+                     default_blueprint=default_blueprint())
+            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        elif serve:
+            gport = grpc_port or DEFAULT_GRPC_PORT
+            wport = DEFAULT_WEB_PORT if web_port is None else web_port
+            try:
+                self.url = self.rec.serve_grpc(grpc_port=gport,
+                                               default_blueprint=default_blueprint())
+                rr.serve_web_viewer(web_port=wport, open_browser=False, connect_to=self.url)
+            except Exception as e:  # noqa: BLE001 - rerun raises plain errors for a taken port
+                raise ViewerError(f"--serve: cannot serve on gRPC port {gport} / web port "
+                                  f"{wport}: {' '.join(str(e).split())}") from None
+            self.web_url = web_viewer_url(self.url, wport)
         self._tracks: dict[str, list[np.ndarray]] = {}     # source -> last uv (V, N, 2)
         self._mesh_logged = False
         self._log_static()
@@ -97,12 +163,20 @@ class RerunLog:
 
     def set_frame(self, index: int, stamp_ns: int) -> None:
         self.rec.set_time("frame", sequence=int(index))
+        self.set_stamp(stamp_ns)
+
+    def set_stamp(self, stamp_ns: int) -> None:
+        """The ``stamp`` timeline only (live: a message has a stamp, not a frame index); for
+        the calling thread."""
         self.rec.set_time("stamp", timestamp=np.datetime64(int(stamp_ns), "ns"))
 
-    def log_image(self, *, bgr: np.ndarray | None = None, jpeg: bytes | None = None) -> None:
+    def log_image(self, *, bgr: np.ndarray | None = None, jpeg: bytes | None = None,
+                  media_type: str = "image/jpeg") -> None:
+        """The camera frame: encoded bytes passed through (``jpeg``, of ``media_type``) or a
+        BGR array (H, W, 3) uint8."""
         if jpeg is not None:
             self.rec.log("/world/camera/image", rr.EncodedImage(contents=jpeg,
-                                                                media_type="image/jpeg"))
+                                                                media_type=media_type))
         elif bgr is not None:
             self.rec.log("/world/camera/image", rr.Image(bgr, color_model="BGR"))
 
@@ -173,10 +247,10 @@ class RerunLog:
         self.rec.log("/face/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices_m))
 
     def log_blendshapes(self, b) -> None:
-        """The weights of :data:`PLOTTED_BLENDSHAPES` (a :class:`~facecap_common.stages.
-        Blendshapes`), one scalar plot each."""
+        """The weights of :attr:`plotted` (default :data:`PLOTTED_BLENDSHAPES`) of a
+        :class:`~facecap_common.stages.Blendshapes`, one scalar plot each."""
         index = {n: i for i, n in enumerate(b.names)}
-        for name in PLOTTED_BLENDSHAPES:
+        for name in self.plotted:
             if name in index:
                 self.rec.log(f"/blendshapes/{name}", rr.Scalars(float(b.weights[index[name]])))
 
