@@ -241,6 +241,8 @@ class App:
                            f"{' or '.join(sorted(set(allowed)))})")
             r.headers["Allow"] = ", ".join(sorted(set(allowed)))
             return r
+        if request.path == "/favicon.ico":
+            return Response(204, "image/x-icon", b"")
         if request.path == "/" or request.path.startswith("/static/"):
             if request.method not in ("GET", "HEAD"):
                 raise HttpError(405, f"{request.method} is not allowed on {request.path} "

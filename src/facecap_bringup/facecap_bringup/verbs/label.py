@@ -1,6 +1,7 @@
 """``facecap label``: set up a capture, or review a processed take, in the browser (issue 11).
 
-    facecap label SOURCE [--session S] [--frame N] [--out session.yaml] [--port P] [--host H]
+    facecap label SOURCE [--session S] [--camera C] [--frame N] [--out session.yaml]
+                  [--port P] [--host H]
     facecap label --review DIR [--port P] [--host H]
 
 The page is served on 127.0.0.1 (the URL is printed) until Ctrl-C; see docs/label.md.
@@ -32,6 +33,9 @@ def add_parser(sub) -> None:
     p.add_argument("--session", metavar="S",
                    help="session YAML to start from (its markers, polygons, positions); "
                         "default: a bag's own session, else the standard marker layout")
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+                   help="camera intrinsics (a camera_info file, e.g. from facecap calibrate) "
+                        "for the session; default: the session's, else guessed")
     p.add_argument("--frame", type=int, default=0, metavar="N",
                    help="frame to set up on (default 0: the tracker starts there)")
     p.add_argument("--out", metavar="SESSION.yaml",
@@ -61,13 +65,14 @@ def run(args) -> int:
     if not 0 <= args.port <= 65535:
         raise LabelError(f"--port must be within 0..65535, got {args.port}")
     if args.review:
-        if args.source or args.session or args.out:
-            raise LabelError("--review DIR takes no SOURCE, --session or --out")
+        if args.source or args.session or args.out or args.camera:
+            raise LabelError("--review DIR takes no SOURCE, --session, --camera or --out")
         app = _review_app(args.review)
     else:
         if not args.source:
             raise LabelError("give a SOURCE (video, image folder, .mcap bag or device), or "
                              "--review DIR")
         from ..label.setup_app import SetupApp
-        app = SetupApp.open(args.source, session=args.session, frame=args.frame, out=args.out)
+        app = SetupApp.open(args.source, session=args.session, frame=args.frame, out=args.out,
+                            camera=args.camera)
     return serve(app, host=args.host, port=args.port)

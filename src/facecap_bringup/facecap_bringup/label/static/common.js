@@ -189,14 +189,16 @@ const FC = (() => {
   }
 
   // ---------------------------------------------------------------------- keyboard, status
-  /** Keyboard shortcuts: map of key (as KeyboardEvent.key, with "Ctrl+" prefix for Ctrl/Cmd)
-   *  to a function; ignored while typing in a field. */
+  /** Keyboard shortcuts: map of key (KeyboardEvent.key, letters lower case; "Ctrl+" prefix for
+   *  Ctrl/Cmd, "Ctrl+Shift+" with Shift too) to a function; ignored while typing in a field. */
   function shortcuts(map) {
     document.addEventListener("keydown", (e) => {
       const t = e.target;
       if (t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA")) return;
-      const key = ((e.ctrlKey || e.metaKey) ? "Ctrl+" : "") + (e.key.length === 1 ? e.key.toLowerCase() : e.key);
-      const f = map[key] || (e.shiftKey && map["Shift+" + key]);
+      const ctrl = e.ctrlKey || e.metaKey;
+      const key = (ctrl ? "Ctrl+" : "") + (ctrl && e.shiftKey ? "Shift+" : "") +
+                  (e.key.length === 1 ? e.key.toLowerCase() : e.key);
+      const f = map[key];
       if (f) { e.preventDefault(); f(e); }
     });
   }
@@ -216,6 +218,7 @@ const FC = (() => {
       if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
       else if (k === "class") e.className = v;
       else if (k === "dataset") Object.assign(e.dataset, v);
+      else if (k === "style") e.style.cssText = v;        // CSSOM: allowed by the page's CSP
       else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : v);
     }
     for (const c of children) if (c !== null && c !== undefined) e.append(c);
