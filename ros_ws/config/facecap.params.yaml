@@ -21,6 +21,13 @@
     - /facecap/blendshapes
     - /facecap/face_joint_commands
     - /diagnostics
+/facecap/viewer:
+  ros__parameters:
+    session: my.session.yaml
+    mode: rrd
+    image: compressed
+    rrd: facecap.rrd
+    overwrite: false
 /facecap/face_joints:
   ros__parameters:
     retarget_file: retarget.yaml
@@ -47,4 +54,4 @@
     source: /dev/video0
     loop: false
     publish_compressed: true
-    wait_for_subscribers: 2
+    wait_for_subscribers: 3

@@ -29,6 +29,8 @@ ARGUMENTS = {
     "vmc": ("", "HOST:PORT of a VMC receiver (empty: no vmc_sender)"),
     "livelink": ("", "HOST:PORT of a Live Link receiver (empty: no livelink_sender)"),
     "face_joints": ("", "retarget YAML for face_joints (empty: no face_joints node)"),
+    "rerun": ("false", "the rerun viewer node, spawning a native rerun viewer"),
+    "rerun_rrd": ("", "the rerun viewer node, logging into this .rrd (empty: no file)"),
     "params_file": ("", "an edited parameter file (facecap launch --write-params): its values win"),
 }
 
@@ -46,7 +48,7 @@ def _options(context) -> graph_spec.LaunchOptions:
         livelink=graph_spec.parse_host_port(arg["livelink"], "livelink:=",
                                             graph_spec.DEFAULT_LIVELINK_PORT)
         if arg["livelink"] else None,
-        face_joints=arg["face_joints"])
+        face_joints=arg["face_joints"], rerun=flag(arg["rerun"]), rerun_rrd=arg["rerun_rrd"])
 
 
 def _nodes(context, *_, **__):

@@ -33,11 +33,12 @@ EXECUTABLES = {
                         "facecap_animator.livelink_sender_node"),
     "face_joints": ("facecap_animator", "face_joints", "facecap_animator.face_joints_node"),
     "recorder": ("facecap_bringup", "recorder", "facecap_bringup.recorder_node"),
+    "viewer": ("facecap_bringup", "viewer", "facecap_bringup.viewer_node"),
 }
 
-#: The order :func:`graph` starts nodes in: the recorder first (it catches everything), consumers
-#: before producers, the frame source last.
-START_ORDER = ("recorder", "face_joints", "livelink_sender", "vmc_sender", "animator",
+#: The order :func:`graph` starts nodes in: the recorder and the rerun viewer first (they catch
+#: everything), consumers before producers, the frame source last.
+START_ORDER = ("recorder", "viewer", "face_joints", "livelink_sender", "vmc_sender", "animator",
                "reconstructor", "tracker", "frame_source")
 
 #: What the recorder of a launched graph records: every stage topic and the compressed frames
@@ -70,6 +71,12 @@ class LaunchOptions:
     vmc: tuple[str, int] | None = None
     livelink: tuple[str, int] | None = None
     face_joints: str = ""                 #: retarget YAML; empty: no face_joints node
+    rerun: bool = False                   #: the rerun viewer node, spawning a native viewer
+    rerun_rrd: str = ""                   #: the rerun viewer node, into this .rrd instead
+
+    @property
+    def viewer(self) -> bool:
+        return self.rerun or bool(self.rerun_rrd)
 
 
 @dataclass
@@ -102,6 +109,14 @@ def graph(opt: LaunchOptions) -> list[NodeEntry]:
     if opt.record:
         nodes.append(_entry("recorder", {"output": opt.record, "overwrite": opt.overwrite,
                                          "topics": list(RECORDED_TOPICS)}, restart=False))
+    if opt.viewer:
+        # the frames it can have without costing the source anything: jpeg when recording
+        view = {"session": session, "mode": "rrd" if opt.rerun_rrd else "spawn",
+                "image": "compressed" if opt.record else "raw"}
+        if opt.rerun_rrd:
+            view.update(rrd=opt.rerun_rrd, overwrite=opt.overwrite)
+        # a restarted viewer would replace its .rrd, as a recorder its bag
+        nodes.append(_entry("viewer", view, restart=not opt.rerun_rrd))
     if opt.face_joints:
         nodes.append(_entry("face_joints", {"retarget_file": opt.face_joints}))
     if opt.livelink:
@@ -116,7 +131,7 @@ def graph(opt: LaunchOptions) -> list[NodeEntry]:
     # subscription) are there, so a file or bag is tracked and recorded from its first frame.
     source = {"session": session, "source": opt.source, "loop": opt.loop,
               "publish_compressed": bool(opt.record),
-              "wait_for_subscribers": 1 + (1 if opt.record else 0)}
+              "wait_for_subscribers": 1 + (1 if opt.record else 0) + (1 if opt.viewer else 0)}
     nodes.append(_entry("frame_source", source, source=True))
     return nodes
 
@@ -200,7 +215,7 @@ def default_params_text() -> str:
     nodes = graph(LaunchOptions(session=PLACEHOLDER_SESSION, source="/dev/video0",
                                 record="facecap.mcap", vmc=("127.0.0.1", DEFAULT_VMC_PORT),
                                 livelink=("127.0.0.1", DEFAULT_LIVELINK_PORT),
-                                face_joints="retarget.yaml"))
+                                face_joints="retarget.yaml", rerun_rrd="facecap.rrd"))
     return dump_params(nodes, DEFAULT_PARAMS_HEADER)
 
 

@@ -1,14 +1,15 @@
 """``facecap launch``: run the node graph as separate, supervised processes from a session.
 
-Starts the recorder (``--record``), the requested senders, animator, reconstructor and tracker,
-waits until each is visible in the ROS graph, then starts frame_source (it holds its first frame
-until the tracker and the recorder subscribed). Every node gets ONE ``--params-file``
+Starts the recorder (``--record``), the rerun viewer (``--rerun``), the requested senders,
+animator, reconstructor and tracker, waits until each is visible in the ROS graph, then starts
+frame_source (it holds its first frame until the tracker, the recorder and the viewer
+subscribed). Every node gets ONE ``--params-file``
 (``RUN/facecap.params.yaml``; ``--write-params FILE`` writes it and exits, ``--params-file FILE``
 starts from an edited one). Each node's output is forwarded prefixed with ``[name]`` (and kept in
 ``RUN/<name>.log``). A node that dies is restarted with a doubling back-off
 (:mod:`facecap_bringup.supervisor`); a node that exits 0 by itself (frame_source at the end of a
 file) has finished. Ctrl-C / SIGTERM: SIGINT to every node, SIGKILL after a timeout, the recorder
-last so its bag is closed with its summary; exit 0.
+and the viewer last so the bag and the .rrd are closed complete; exit 0.
 """
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ GRAPH_POLL_S = 0.1
 SHUTDOWN_TIMEOUT_S = 10.0
 #: The recorder may take longer: it writes its last chunk and the summary.
 RECORDER_SHUTDOWN_TIMEOUT_S = 20.0
+#: Stopped last, once the nodes they record are gone (the viewer logs its queue, closes its .rrd).
+CLOSE_LAST = ("recorder", "viewer")
 #: How long the launcher waits for a dead node's last output lines before quoting them (s).
 READER_DRAIN_TIMEOUT_S = 2.0
 PARAMS_NAME = "facecap.params.yaml"
@@ -63,6 +66,11 @@ def add_parser(sub) -> None:
     p.add_argument("--livelink", default="", metavar="HOST:PORT",
                    help=f"stream Live Link Face to Unreal (port default "
                         f"{graph_spec.DEFAULT_LIVELINK_PORT})")
+    p.add_argument("--rerun", action="store_true",
+                   help="show the graph live in a spawned rerun viewer (needs a display; see "
+                        "facecap view for serving a web viewer)")
+    p.add_argument("--rerun-rrd", default="", metavar="OUT.rrd",
+                   help="log the graph's rerun view into this .rrd instead (implies --rerun)")
     p.add_argument("--face-joints", default="", metavar="RETARGET.yaml",
                    help="publish face_joint_commands for a robot face")
     p.add_argument("--params-file", default="", metavar="FILE",
@@ -100,6 +108,12 @@ def options_from_args(args) -> LaunchOptions:
     record = ""
     if args.record:
         record = str(check_output(args.record, args.force, "--record bag").resolve())
+    rerun_rrd = ""
+    if args.rerun_rrd:
+        rerun_rrd = str(check_output(args.rerun_rrd, args.force, "--rerun-rrd file").resolve())
+    elif args.rerun:
+        from ..rerun_log import check_spawn
+        check_spawn()          # no display: one line now, not a viewer dying at start
     if args.face_joints and not Path(args.face_joints).expanduser().is_file():
         raise FacecapError(f"--face-joints {args.face_joints}: no such retarget file")
     if args.restart_backoff <= 0 or args.max_restarts < 0 or args.startup_timeout <= 0:
@@ -114,7 +128,7 @@ def options_from_args(args) -> LaunchOptions:
                                             graph_spec.DEFAULT_LIVELINK_PORT)
         if args.livelink else None,
         face_joints=str(Path(args.face_joints).expanduser().resolve()) if args.face_joints
-        else "")
+        else "", rerun=bool(args.rerun), rerun_rrd=rerun_rrd)
 
 
 def build_graph(args) -> tuple[LaunchOptions, list[NodeEntry]]:
@@ -342,6 +356,11 @@ class Launcher:
                 lines.append(f"{what} to {prm.get('host')}:{prm.get('port')}")
         if "face_joints" in n:
             lines.append(f"robot face joints on {graph_spec.NAMESPACE}/face_joint_commands")
+        if "viewer" in n:
+            prm = n["viewer"].parameters
+            lines.append(f"rerun view into {prm.get('rrd')}" if prm.get("mode") == "rrd"
+                         else f"rerun view: {prm.get('mode')} (viewer log: {self.run_dir}/"
+                              f"viewer.log)")
         lines.append("Ctrl-C stops everything")
         for line in lines:
             self.say(line)
@@ -352,14 +371,14 @@ class Launcher:
         killed at once, which spares the terminal its KeyboardInterrupt traceback."""
         self.restart_due.clear()
         procs = self.graph.procs
-        others = [n for n in procs if n != "recorder"]
+        others = [n for n in procs if n not in CLOSE_LAST]
         for group, timeout in ((others, SHUTDOWN_TIMEOUT_S),
-                               ([n for n in procs if n == "recorder"],
+                               ([n for n in procs if n in CLOSE_LAST],
                                 RECORDER_SHUTDOWN_TIMEOUT_S)):
             for name in group:
                 if procs[name].poll() is None:
                     signal_group(procs[name], signal.SIGINT if name in self.up or
-                                 name == "recorder" else signal.SIGKILL)
+                                 name in CLOSE_LAST else signal.SIGKILL)
             deadline = time.monotonic() + timeout
             for name in group:
                 p = procs[name]
