@@ -1,4 +1,4 @@
-"""``viewer``: the live graph's topics into rerun (an ``.rrd``, a spawned, served or running viewer).
+"""``viewer``: the live graph's topics into rerun (.rrd, a spawned, served or running viewer).
 
 Subscribes ``image_raw`` and/or ``image_raw/compressed``, ``markers_2d``, ``markers_3d``,
 ``head_pose``, ``mirrors`` (latched), ``face_mesh/vertices``, ``blendshapes`` and, when a bag or
@@ -145,9 +145,15 @@ class ViewerNode(StageNode):
                                    depth=IMAGE_QUEUE_DEPTH, on_error=lambda e: self.refuse(
                                        type(e).__name__, f"{self.what} failed: {e}"))
 
+        self.received: dict[str, int] = {}            # per topic (executor thread only)
+
         def sub(cls, topic, handler, profile, worker=data):
-            return self.create_subscription(
-                cls, topic, lambda msg: worker.submit((handler, msg)), profile)
+            self.received[topic] = 0
+
+            def callback(msg):
+                self.received[topic] += 1
+                worker.submit((handler, msg))
+            return self.create_subscription(cls, topic, callback, profile)
 
         # stage topics first, the images last: once a frame source sees this node's image
         # subscription (wait_for_subscribers), the stage topics' are there too
@@ -175,6 +181,8 @@ class ViewerNode(StageNode):
         self.get_logger().info(f"{self.session.name}: logging {self.n_markers} markers, "
                                f"the face ({self.n_vertices} vertices) and "
                                f"{', '.join(p.blendshapes) or 'no blendshapes'} {where}")
+        if self.log.web_url:
+            self.get_logger().info(f"open the web viewer at {self.log.web_url}")
 
     # -- the handlers (worker threads) ---------------------------------------------------------
     def _done(self, kind: str) -> None:
@@ -277,8 +285,9 @@ class ViewerNode(StageNode):
     def status(self, frames: int):
         c = self.counts()
         extra = {f"{k}_logged": v for k, v in sorted(c.items())}
-        extra.update(images_received=self.images.submitted, images_dropped=self.images.dropped,
-                     queued=self.worker.submitted - self.worker.processed - self.worker.dropped)
+        extra.update({f"received {t}": n for t, n in self.received.items()})
+        queued = sum(w.submitted - w.processed - w.dropped for w in (self.images, self.worker))
+        extra.update(images_dropped=self.images.dropped, queued=queued)
         dropped = self.images.dropped + self.worker.dropped
         return (f"{c.get('images', 0)} images, {c.get('markers_2d', 0)} markers_2d logged, "
                 f"{dropped} dropped", extra, False)
