@@ -25,6 +25,8 @@ PCA_TOLERANCE_M = 5e-5          # largest vertex error of the morph-target recon
 MAX_MORPH_TARGETS = 64
 HEAD_TO_GLTF = np.diag([1.0, -1.0, -1.0])      # 180 degrees about x: y up, face toward +z
 _ALIGN = 4
+#: Singular values below this fraction of the largest are numerical zero (no target).
+_RANK_TOLERANCE = 1e-12
 
 
 class ExportError(FacecapError):
@@ -44,24 +46,43 @@ def _vertex_normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
 def morph_basis(displacements: np.ndarray, tolerance_m: float = PCA_TOLERANCE_M,
                 max_targets: int = MAX_MORPH_TARGETS) -> tuple[np.ndarray, np.ndarray, float]:
     """Morph targets (K, V, 3) and weights (F, K) with displacements ~ weights @ targets, from
-    displacements (F, V, 3); and the largest vertex error (m) of that reconstruction."""
+    displacements (F, V, 3); and the largest vertex error (m) of that reconstruction.
+
+    The SVD goes through the (F, F) Gram matrix (F frames << 3V coordinates: 30 ms instead of
+    ~2 s for 75 frames of 8k vertices); W @ Vt[:K] = U_K U_K^T D is then the projection onto
+    the first K principal components whatever the conditioning of the small singular values.
+    A vertex's residual energy summed over the frames bounds its error in every frame from
+    above, and its mean over the frames bounds it from below: the exact error is evaluated only
+    on the vertices above the tolerance by the first, and only for K the second cannot rule
+    out."""
     F, V, _ = displacements.shape
     D = displacements.reshape(F, -1)
     if not np.abs(D).max(initial=0.0) > 0:
         return np.zeros((0, V, 3)), np.zeros((F, 0)), 0.0
-    U, S, Vt = np.linalg.svd(D, full_matrices=False)
-    best = None
-    for K in range(1, min(max_targets, len(S)) + 1):
-        W = U[:, :K] * S[:K]
-        err = np.linalg.norm((W @ Vt[:K] - D).reshape(F, V, 3), axis=2).max()
-        best = (K, W, err)
-        if err <= tolerance_m:
+    lam, U = np.linalg.eigh(D @ D.T)
+    U, S = U[:, ::-1], np.sqrt(np.maximum(lam[::-1], 0.0))
+    rank = max(int((S > S[0] * _RANK_TOLERANCE).sum()), 1)
+    SVt = U[:, :rank].T @ D                                        # (rank, 3V) = S Vt
+    # left[K, v]: vertex v's energy over all frames in the components K and after
+    left = np.cumsum((SVt.reshape(rank, V, 3) ** 2).sum(axis=2)[::-1], axis=0)[::-1]
+    tol2 = tolerance_m ** 2
+    last = min(max_targets, rank)
+    for K in range(1, last + 1):
+        if K == last:
             break
-    K, W, err = best
+        if left[K].max() / F > tol2:          # some vertex is off by more in some frame
+            continue
+        verts = np.flatnonzero(left[K] > tol2)
+        cols = (3 * verts[:, None] + np.arange(3)).ravel()
+        r = (D[:, cols] - U[:, :K] @ SVt[:K, cols]).reshape(F, len(verts), 3)
+        if np.einsum("fvc,fvc->fv", r, r).max(initial=0.0) <= tol2:
+            break
+    err = float(np.linalg.norm((U[:, :K] @ SVt[:K] - D).reshape(F, V, 3), axis=2).max())
+    W = U[:, :K] * S[:K]
     # scale each target to the largest displacement it carries, weights to about [-1, 1]
     scale = np.abs(W).max(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    return (Vt[:K] * scale[:, None]).reshape(K, V, 3), W / scale, float(err)
+    return (SVt[:K] / S[:K, None] * scale[:, None]).reshape(K, V, 3), W / scale, err
 
 
 class _Blob:
