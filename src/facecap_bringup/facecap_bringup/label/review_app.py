@@ -388,13 +388,21 @@ class ReviewApp(App):
         return f"{st.st_mtime_ns}-{st.st_size}"
 
     def get_corrections(self, request) -> dict:
+        """The file's entries and version; a malformed file gives no entries and its one-line
+        ``error`` (the page can still replace it)."""
         path = self._corrections_path(request.query.get("path"))
-        entries = []
+        entries, problem = [], None
         if path.is_file():
-            entries = corrections_dict(load_corrections(path, self.session, self.n_frames),
-                                       self.session)["corrections"]
-        return {"path": self._relative(path), "exists": path.is_file(),
-                "version": self._version(path), "corrections": entries}
+            try:
+                entries = corrections_dict(load_corrections(path, self.session, self.n_frames),
+                                           self.session)["corrections"]
+            except CorrectionsError as e:
+                problem = str(e)
+        out = {"path": self._relative(path), "exists": path.is_file(),
+               "version": self._version(path), "corrections": entries}
+        if problem:
+            out["error"] = problem
+        return out
 
     def put_corrections(self, request) -> dict:
         body = request.json_object()

@@ -310,10 +310,24 @@
     if (c) removeCorrection(c);
   }
 
-  async function save(overwrite = S.overwriteOK) {
-    const body = {corrections: S.corrections, version: S.version, overwrite};
+  /** Save: never replaces a file without the user's OK (once per page, and again whenever the
+   *  file was written since this page read it: another tab or program; last save wins). */
+  async function save() {
+    const n = S.corrections.length;
+    let overwrite = false;
     try {
-      const r = await FC.api("PUT", "/api/corrections", body);
+      const cur = await FC.api("GET", "/api/corrections");
+      if (cur.exists) {
+        const changed = cur.version !== S.version;
+        if (changed || !S.overwriteOK) {
+          const msg = changed
+            ? `${cur.path} was written since this page read it (another tab or program): replace it with these ${n} corrections?`
+            : `${cur.path} exists: replace it with these ${n} corrections?`;
+          if (!window.confirm(msg)) { FC.status("not saved: the file was kept", "warn"); return; }
+        }
+        overwrite = true;
+      }
+      const r = await FC.api("PUT", "/api/corrections", {corrections: S.corrections, version: S.version, overwrite});
       S.version = r.version;
       S.dirty = false;
       S.overwriteOK = true;          // the user has this file now: later saves replace it
@@ -322,14 +336,9 @@
       FC.status(r.warning ? r.warning : `saved ${r.saved} corrections to ${r.path}`, r.warning ? "warn" : "ok");
       document.body.dataset.saved = String((+document.body.dataset.saved || 0) + 1);
     } catch (e) {
-      if (e.status === 409 && !overwrite) {
-        if (window.confirm(e.message)) { S.overwriteOK = true; return save(true); }
-        FC.status("not saved: the file was kept", "warn");
-        return;
-      }
       S.badItem = e.body && Number.isInteger(e.body.item) ? e.body.item : null;
       renderCorrections();
-      FC.status(e.message, "error");
+      FC.status(e.status === 409 ? `not saved: ${e.message} (Save again to decide)` : e.message, "error");
     }
   }
 
@@ -362,6 +371,7 @@
       const corr = await FC.api("GET", "/api/corrections");
       S.corrections = corr.corrections;
       S.version = corr.version;
+      if (corr.error) FC.status(`${corr.error} (Save replaces it, after asking)`, "warn");
     } catch (e) {
       FC.status(e.message, "error");
       return;
@@ -395,10 +405,12 @@
     document.body.dataset.ready = "1";
   }
 
-  // for the browser tests: where a marker is drawn, in page coordinates
-  window.FCReview = {
+  // for the browser tests (tests/label_browser.py's canvas_point uses .viewer): the state, and
+  // where a marker is drawn in page coordinates
+  window.fcReview = {
     state: S,
     goto,
+    get viewer() { return viewer; },
     pageXY(view, marker) {
       const sh = shownMarker(view, marker);
       if (!sh) return null;
