@@ -6,7 +6,7 @@ at that frame moved to the dot (the rig's truth, within the snap tolerance). Syn
 page's state (data attributes, elements), never on sleeps.
 
 ``FACECAP_SCREENSHOTS=DIR`` also writes ``DIR/label-review-test.png`` (docs/label-review.png is
-made by tools/label_screenshots.py on the sample bag).
+made by tools/review_screenshot.py on the sample bag).
 """
 from __future__ import annotations
 
