@@ -63,6 +63,8 @@ JUMP_THRESHOLD_PX = 4.0
 FRAME_JPEG_QUALITY = 90
 #: Frames kept decoded for snapping (a drag snaps several times on the same frame).
 DECODED_CACHE_FRAMES = 4
+#: Encoded frames kept (scrubbing back and forth over a few frames reads none twice).
+ENCODED_CACHE_FRAMES = 32
 STATUS_LETTERS = {int(MarkerStatus.MEASURED): "m", int(MarkerStatus.PREDICTED): "p",
                   int(MarkerStatus.LOST): "l"}
 
@@ -144,23 +146,42 @@ def reprojection_residuals(xyz_m: np.ndarray, uv: np.ndarray, status: np.ndarray
 
 # ------------------------------------------------------------------------------ the frames
 class _BagFrames:
-    """The JPEG frames ``facecap process`` recorded in DIR/capture.mcap, in order."""
+    """The JPEG frames ``facecap process`` recorded in DIR/capture.mcap, in order: indexed by
+    log time once (the bytes are not kept: a long take is GBs), read one at a time through the
+    MCAP chunk index, the last :data:`ENCODED_CACHE_FRAMES` kept."""
 
     def __init__(self, path: Path):
         from facecap_common import topics
         from facecap_common.bag import BagReader
-        from facecap_common.wire.image import compressed_payload
 
-        topic = f"{topics.NAMESPACE}/{topics.IMAGE_COMPRESSED}"
-        self.images = [compressed_payload(msg) for _, msg, _, _ in
-                       BagReader(path).messages(topics=[topic])]
+        self.topic = f"{topics.NAMESPACE}/{topics.IMAGE_COMPRESSED}"
+        self.reader = BagReader(path)
+        times = [raw.log_time_ns for raw in self.reader.raw_messages(topics=[self.topic])]
+        #: per frame: its log time and which of the images logged at that time it is
+        self.index = [(t, times[:i].count(t) if i and times[i - 1] == t else 0)
+                      for i, t in enumerate(times)]
+        self._cache: dict[int, tuple[bytes, str]] = {}
         self.source = str(path)
 
     def __len__(self) -> int:
-        return len(self.images)
+        return len(self.index)
 
     def encoded(self, n: int) -> tuple[bytes, str]:
-        return self.images[n]
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import CompressedImage
+
+        from facecap_common.wire.image import compressed_payload
+
+        hit = self._cache.get(n)
+        if hit is not None:
+            return hit
+        t, k = self.index[n]
+        raws = list(self.reader.raw_messages(topics=[self.topic], start_ns=t, end_ns=t))
+        out = compressed_payload(deserialize_message(raws[k].data, CompressedImage))
+        if len(self._cache) >= ENCODED_CACHE_FRAMES:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[n] = out
+        return out
 
 
 class _SourceFrames:
