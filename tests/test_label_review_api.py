@@ -254,3 +254,21 @@ def test_a_folder_that_is_not_a_processed_take_is_refused(tmp_path, capsys):
     assert facecap(["label", "--review", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "no such folder" in err
+
+
+def test_without_a_bag_the_frames_come_from_the_runs_input(take, tmp_path):
+    sim, out, session, _ = take
+    nobag = tmp_path / "nobag"
+    assert facecap(["process", str(sim / "capture.mkv"), "--session", str(sim / "session.yaml"),
+                    "--out", str(nobag), "--quiet", "--no-rrd", "--no-bag",
+                    "--start-frame", "1"]) == 0
+    app = ReviewApp(nobag)
+    assert call(app, "GET", "/api/info").json()["frame_source"] == str(sim / "capture.mkv")
+    assert app.n_frames == FRAMES - 1
+    # frame 0 of this run is frame 1 of the video, and of the first run's bag
+    mine = cv2.imdecode(np.frombuffer(call(app, "GET", "/api/frame/0").body, np.uint8), 1)
+    bag = ReviewApp(out)
+    theirs = cv2.imdecode(np.frombuffer(call(bag, "GET", "/api/frame/1").body, np.uint8), 1)
+    other = cv2.imdecode(np.frombuffer(call(bag, "GET", "/api/frame/0").body, np.uint8), 1)
+    d_same = np.abs(mine.astype(int) - theirs).mean()
+    assert d_same < 2.0 and d_same < np.abs(mine.astype(int) - other).mean()
