@@ -72,10 +72,12 @@ PLANE_WARM_UP_EXTRA_S = 1.0
 # answers the frames it held for the plane estimate in a burst that the animator works off.
 AFTER_FIRST_OUTPUT_S = 1.0
 START_TIMEOUT_S = 90.0
-# After the source's last frame: stop once the last topic has been quiet this long (at most
-# DRAIN_TIMEOUT_S): a frame dropped on the way is never answered.
-QUIET_S = 1.0
-DRAIN_TIMEOUT_S = 10.0
+# After the source's last frame: wait until every stage's /diagnostics account for all its
+# input (at most DRAIN_TIMEOUT_S: the plane estimate takes seconds on a loaded machine), then
+# until the last topic has been quiet for QUIET_S (messages in flight).
+STAGES = ("tracker", "reconstructor", "animator")
+QUIET_S = 0.5
+DRAIN_TIMEOUT_S = 30.0
 # The 1080p capture: the sample upscaled by this factor (480 -> 1080 rows), centred in 1920.
 SCALE_1080P = 1080 / 480
 JPEG_QUALITY = 90
@@ -199,6 +201,17 @@ class Collector:
                 with self.lock:
                     self.got[topic].append((stamp, now))
             self.node.create_subscription(cls, f"{NS}/{topic}", on_message, profile, raw=True)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from facecap_common.wire.diagnostics import status_values
+        self.diag: dict[str, dict[str, str]] = {}   # node name -> its last status values
+
+        def on_diagnostics(msg):
+            for name, values in status_values(msg).items():
+                node = name.split(":", 1)[0].rsplit("/", 1)[-1]
+                with self.lock:
+                    self.diag[node] = values
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 50)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -208,6 +221,24 @@ class Collector:
     def _spin(self):
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
+
+    def settled(self, frames: int) -> bool:
+        """Whether every stage's diagnostics account for all its input: it received what the
+        stage before it published (the source: ``frames``), and published, dropped or refused
+        each of those."""
+        upstream = frames
+        with self.lock:
+            diag = dict(self.diag)
+        for stage in STAGES:
+            v = diag.get(stage)
+            if v is None:
+                return False
+            received, published = int(v["frames_received"]), int(v["frames_published"])
+            if received < upstream or received != published + int(v["frames_dropped"]) \
+                    + int(v["frames_refused"]):
+                return False
+            upstream = published
+        return True
 
     def count(self, topic: str) -> int:
         with self.lock:
@@ -267,8 +298,10 @@ class CpuSampler:
 
 # ----------------------------------------------------------------------------- one cell
 def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
-             run_dir: Path, overrides: dict | None = None) -> dict:
-    """One cell; ``overrides``: {node: {parameter: value}} over the launch graph's (--set)."""
+             run_dir: Path, overrides: dict | None = None, record: bool = False) -> dict:
+    """One cell; ``overrides``: {node: {parameter: value}} over the launch graph's (--set);
+    ``record``: with the recorder of ``facecap launch --record``, also recording the raw
+    ``image_raw`` (``RUN_DIR/capture.mcap``, deleted after it was counted)."""
     from facecap_common.session import ReconstructionConfig, load_session
 
     plane_frames = ReconstructionConfig().plane_frames
@@ -276,14 +309,23 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
     n_frames = int(round((warm_up_s + seconds) * rate))
     bag, session_path = make_capture(size, n_frames, cache)
     plane_frames = load_session(session_path).reconstruction.plane_frames
-    nodes = graph_spec.graph(graph_spec.LaunchOptions(session=str(session_path),
-                                                      source=str(bag)))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    recorded = run_dir / "capture.mcap"
+    recorded.unlink(missing_ok=True)
+    nodes = graph_spec.graph(graph_spec.LaunchOptions(
+        session=str(session_path), source=str(bag), record=str(recorded) if record else ""))
+    consumers = dict(CONSUMERS)
+    if record:   # the recorder listens to every stage topic too (it subscribes to image_raw
+        # and image_raw/compressed once they appear: the source waits for those)
+        consumers = {t: n + 1 for t, n in consumers.items() if t != f"{NS}/{topics.IMAGE_RAW}"}
     for n in nodes:   # what a user would edit in the parameter file for a latency run
         if n.name == "frame_source":
             n.parameters.update(rate=f"{rate:g}", restamp=True, max_frames=n_frames,
-                                wait_for_subscribers=CONSUMERS[f"{NS}/{topics.IMAGE_RAW}"])
+                                wait_for_subscribers=CONSUMERS[f"{NS}/{topics.IMAGE_RAW}"]
+                                + (2 if record else 0))
+        if n.name == "recorder":
+            n.parameters["topics"] = n.parameters["topics"] + [f"{NS}/{topics.IMAGE_RAW}"]
         n.parameters.update((overrides or {}).get(n.name, {}))
-    run_dir.mkdir(parents=True, exist_ok=True)
     params = run_dir / "facecap.params.yaml"
     params.write_text(graph_spec.dump_params(nodes))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # Graph's nodes inherit it
@@ -294,7 +336,7 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
             cpu = CpuSampler(graph)
             for node in nodes:   # start order: consumers first, the frame source last
                 if node.source and not wait_for_subscriptions(
-                        domain, CONSUMERS, START_TIMEOUT_S,
+                        domain, consumers, START_TIMEOUT_S,
                         alive=lambda: all(graph.alive(n.name) for n in nodes if not n.source)):
                     raise RuntimeError("the graph did not come up: " + "; ".join(
                         f"{n.name}: {graph.last_line(n.name)}" for n in nodes if not n.source))
@@ -306,24 +348,49 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
             cpu.mark()   # the first frame is out: CPU from here on is the frames' work
             graph.wait("frame_source", timeout=n_frames / rate + START_TIMEOUT_S)
             t_end = time.monotonic()
+            settled = wait_until(lambda: collector.settled(n_frames), DRAIN_TIMEOUT_S,
+                                 interval=0.1)
             last = [-1, time.monotonic()]
 
-            def quiet():
+            def quiet():   # the last messages in flight
                 n = collector.count(END_TOPIC)
                 if n != last[0]:
                     last[:] = [n, time.monotonic()]
                 return time.monotonic() - last[1] > QUIET_S
             wait_until(quiet, DRAIN_TIMEOUT_S, interval=0.1)
             cpu_s = cpu.used()
+            if record:
+                graph.stop("recorder")   # SIGINT: drains its queue, closes the bag
             logs = {n.name: graph.last_line(n.name) for n in nodes}
     finally:
         collector.close()
     res = analyse(collector.got, warm_up_s)
+    if record:
+        res["recorded"] = count_recorded(recorded, collector.got)
+        recorded.unlink(missing_ok=True)
     res.update(size=size, rate=rate, frames_published=n_frames, warm_up_s=warm_up_s,
                plane_frames=plane_frames, start_s=round(t_frames - t_start, 1),
-               play_s=round(t_end - t_frames, 1), logs=logs,
+               play_s=round(t_end - t_frames, 1), logs=logs, settled=settled,
                cpu_s={n: round(t, 2) for n, t in cpu_s.items()})
     return res
+
+
+def count_recorded(bag: Path, got: dict[str, list[tuple[int, int]]]) -> dict:
+    """Per topic the bench saw: messages in the bag (by header stamp) and those missing."""
+    from facecap_common.bag import BagReader
+
+    in_bag: dict[str, set[int]] = {}
+    size = bag.stat().st_size if bag.exists() else 0
+    for m in BagReader(bag).raw_messages():
+        in_bag.setdefault(m.topic, set()).add(m.publish_time_ns)
+    out = {}
+    for topic, pairs in got.items():
+        seen = {stamp for stamp, _ in pairs if stamp is not None}
+        have = in_bag.get(f"{NS}/{topic}", set())
+        out[topic] = {"seen": len(seen), "recorded": len(have & seen),
+                      "missing": len(seen - have)}
+    out["bag_mb"] = round(size / 2**20, 1)
+    return out
 
 
 def _percentiles(values_ms: np.ndarray) -> dict:
@@ -370,15 +437,15 @@ def analyse(got: dict[str, list[tuple[int, int]]], warm_up_s: float) -> dict:
 
 
 # ----------------------------------------------------------------------------- offline
-def run_process(profile: bool) -> dict:
-    """``facecap process`` of the sample (all outputs) as a command: wall time and frames/s."""
+def run_process(profile: bool, capture: Path = SAMPLE) -> dict:
+    """``facecap process`` of ``capture`` (all outputs) as a command: wall time and frames/s."""
     out = Path(tempfile.mkdtemp(prefix="facecap_bench_process_"))
     try:
         cmd = [sys.executable]
         prof = out / "process.prof"
         if profile:
             cmd += ["-m", "cProfile", "-o", str(prof)]
-        cmd += ["-m", "facecap_bringup.cli", "process", str(SAMPLE), "--out", str(out / "o"),
+        cmd += ["-m", "facecap_bringup.cli", "process", str(capture), "--out", str(out / "o"),
                 "--quiet"]
         t0 = time.monotonic()
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
@@ -393,7 +460,7 @@ def run_process(profile: bool) -> dict:
         res = {"frames": frames, "wall_s": round(wall, 2), "fps": frames / wall,
                "x_realtime": frames / wall / PROCESS_REALTIME_FPS, "stages_s": stages,
                "tracker_core_ms_per_frame": report.get("core_ms_per_frame"),
-               "profiled": profile}
+               "profiled": profile, "input": capture.name}
         if profile:
             import io
             import pstats
@@ -428,20 +495,44 @@ def print_cells(cells: list[dict]) -> None:
     print()
 
 
+# The topic whose messages count a node's frames (CPU per frame it answered).
+NODE_OUTPUT = {"frame_source": topics.IMAGE_RAW, "tracker": topics.MARKERS_2D,
+               "reconstructor": topics.MARKERS_3D, "animator": topics.FACE_MESH_VERTICES}
+
+
+def print_recorded(cells: list[dict]) -> None:
+    cells = [c for c in cells if "recorded" in c]
+    if not cells:
+        return
+    print("Recorded (--record): messages the bench received / of those in the bag, by stamp:")
+    print("| cell | " + " | ".join(t for t, _, _ in HOPS) + " | missing | bag MB | recorder |")
+    print("|---|" + "---|" * len(HOPS) + "---|---|---|")
+    for c in cells:
+        r = c["recorded"]
+        print(f"| {c['size']} @ {c['rate']:g} Hz | "
+              + " | ".join(f"{r[t]['seen']} / {r[t]['recorded']}" for t, _, _ in HOPS)
+              + f" | {sum(r[t]['missing'] for t, _, _ in HOPS)} | {r['bag_mb']} | "
+              f"{c['logs'].get('recorder', '')} |")
+    print()
+
+
 def print_cpu(cells: list[dict]) -> None:
-    names = [n for n in ("frame_source", "tracker", "reconstructor", "animator")
-             if any(n in c["cpu_s"] for c in cells)]
-    print("CPU of each node process while the frames played (user + system; share of one "
-          "core over the playback, and ms per frame published):")
+    names = [n for n in NODE_OUTPUT if any(n in c["cpu_s"] for c in cells)]
+    print("CPU of each node process while the frames played (user + system): share of one "
+          "core over the playback, and ms per frame the node answered:")
     print("| cell | playback s | " + " | ".join(names) + " | sum (cores) |")
     print("|---|---|" + "---|" * len(names) + "---|")
     for c in cells:
         play = max(c["play_s"], 1e-9)
+        out = {h["topic"]: h["out"] for h in c["hops"]}
         parts = [f"{c['cpu_s'].get(n, 0) / play:.2f} "
-                 f"({1000 * c['cpu_s'].get(n, 0) / c['frames_published']:.1f} ms)" for n in names]
+                 f"({1000 * c['cpu_s'].get(n, 0) / max(out[NODE_OUTPUT[n]], 1):.1f} ms)"
+                 for n in names]
         total = sum(c["cpu_s"].get(n, 0) for n in names) / play
+        extra = f" (recorder {c['cpu_s']['recorder'] / play:.2f} more)" \
+            if "recorder" in c["cpu_s"] else ""
         print(f"| {c['size']} @ {c['rate']:g} Hz | {c['play_s']} | " + " | ".join(parts)
-              + f" | {total:.2f} |")
+              + f" | {total:.2f}{extra} |")
     print()
 
 
@@ -459,7 +550,7 @@ def target_rows(cells: list[dict], proc: dict | None) -> list[tuple]:
         rows.append((f"{name}: frames dropped (of {c['frames_published']})", dropped,
                      TARGETS["dropped"] if target else None, "<="))
     if proc:
-        rows.append((f"facecap process (sample, {proc['frames']} frames): x real time",
+        rows.append((f"facecap process ({proc['input']}, {proc['frames']} frames): x real time",
                      proc["x_realtime"], TARGETS["process_x_realtime"], ">="))
     return rows
 
@@ -486,6 +577,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rates", default="30,60", help="rates of the cells to run (Hz)")
     ap.add_argument("--sizes", default="720x480,1920x1080", help="sizes of the cells to run")
     ap.add_argument("--no-process", action="store_true", help="skip facecap process")
+    ap.add_argument("--process-frames", type=int, default=0, metavar="N",
+                    help="time facecap process on a generated 720x480 capture of N frames "
+                         "(the sample forward and back) instead of the 75-frame sample: "
+                         "fixed costs amortised")
     ap.add_argument("--profile", action="store_true",
                     help=f"cProfile facecap process: top {PROFILE_TOP} cumulative entries")
     ap.add_argument("--cache", default=str(REPO / "out" / "bench_graph"),
@@ -493,6 +588,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="a parameter over the launch graph's, as in its parameter file "
                          "(YAML value), e.g. animator.publish_marker=false; repeatable")
+    ap.add_argument("--record", action="store_true",
+                    help="add the recorder of facecap launch --record (plus the raw image_raw) "
+                         "and count what reached the bag, by stamp")
     ap.add_argument("--json", help="also write the results to this file")
     a = ap.parse_args(argv)
     overrides: dict[str, dict] = {}
@@ -516,18 +614,26 @@ def main(argv=None) -> int:
         domain = PRIVATE_DOMAIN_BASE + (os.getpid() + i) % PRIVATE_DOMAIN_SPAN
         t0 = time.monotonic()
         c = run_cell(size, rate, a.seconds, cache, domain,
-                     cache / f"run_{size}_{rate:g}Hz", overrides)
+                     cache / f"run_{size}_{rate:g}Hz", overrides, a.record)
         end = c["hops"][-1]["total_ms"]
+        if not c["settled"]:
+            print(f"  warning: the stages' diagnostics did not account for every frame within "
+                  f"{DRAIN_TIMEOUT_S:g} s after the last one", flush=True)
         print(f"  {size} @ {rate:g} Hz: {c['frames_received']}/{c['frames_published']} frames, "
               f"first output at {c['first_output_s']} s, latency from {c['measured_from_s']} s "
               f"({c['hops'][-1]['measured']} frames): end-to-end p50 {_f(end['p50'])} ms "
               f"({time.monotonic() - t0:.0f} s)", flush=True)
         cells.append(c)
-    proc = None if a.no_process else run_process(a.profile)
+    proc = None
+    if not a.no_process:
+        capture = make_capture("720x480", a.process_frames, cache)[0] if a.process_frames \
+            else SAMPLE
+        proc = run_process(a.profile, capture)
     print()
     if cells:
         print_cells(cells)
         print_cpu(cells)
+        print_recorded(cells)
     print_targets(target_rows(cells, proc))
     if proc:
         st = proc["stages_s"]
