@@ -19,7 +19,7 @@ import yaml
 
 from facecap_bringup.cli import main as facecap
 from facecap_common.csvfiles import read_markers_2d
-from facecap_common.session import load_session
+from facecap_common.session import VIEWS, load_session
 from facecap_common.stages import MarkerStatus
 from facecap_tracker.corrections import load_corrections
 from label_browser import LabelServer, browser, canvas_point, new_page  # noqa: F401
@@ -55,13 +55,18 @@ def take(tmp_path_factory):
     data["camera"]["camera_info"] = str(sim / "camera_info.yaml")
     seed = uv0[marker] + SEED_ERROR_PX * away / np.linalg.norm(away)
     data["markers"][marker]["initial"]["front"] = [round(float(c), 2) for c in seed]
+    # and another marker left out of the left mirror (as if hidden there at the first frame)
+    left = truth["visible"][:, 1].all(axis=0) & np.isfinite(session.initial_positions()[1, :, 0])
+    left[marker] = False
+    unplaced = int(np.flatnonzero(left)[len(np.flatnonzero(left)) // 2])
+    del data["markers"][unplaced]["initial"]["mirror_left"]
     bad = root / "session.yaml"
     bad.write_text(yaml.safe_dump(data, sort_keys=False))
     out = root / "out"
     assert facecap(["process", str(sim / "capture.mkv"), "--session", str(bad), "--out",
                     str(out), "--quiet", "--no-rrd"]) == 0
     return {"sim": sim, "session_path": bad, "out": out, "session": session, "truth": truth,
-            "marker": marker}
+            "marker": marker, "unplaced": (1, unplaced)}
 
 
 @pytest.fixture
@@ -203,3 +208,34 @@ def test_saving_over_an_existing_file_asks_first_and_tabs_are_warned(browser, ta
         assert load_corrections(fixes, session).frame.tolist() == [1, 2]   # last save wins
         assert page.errors == [] and tab.errors == []
     fixes.unlink()
+
+
+def test_placing_a_marker_the_session_never_placed_in_a_view(browser, server, take, tmp_path):
+    """A marker the first frame did not place in a view (hidden there then) is placed by
+    choosing it and clicking its dot; the next run tracks it from that frame."""
+    session, truth = take["session"], take["truth"]
+    f = FIXED_AT
+    v, m = take["unplaced"]
+    dot = truth["uv"][f, v, m]
+    page = new_page(browser, server.url)
+    page.locator("#scrub").fill(str(f))
+    shown(page, f)
+    assert page.evaluate("([v, m]) => fcReview.pageXY(v, m)", [v, m]) is None   # not drawn
+    page.select_option("#place-marker", str(m))
+    page.select_option("#place-view", str(v))
+    page.click("#place")
+    page.evaluate("([x, y, z]) => fcReview.viewer.centreOn(x, y, z)",
+                  [float(dot[0]), float(dot[1]), WORK_ZOOM])
+    page.mouse.click(*canvas_point(page, *(dot + np.array(DROP_ERROR_PX))))
+    page.wait_for_selector(f".correction[data-frame='{f}'][data-view='{VIEWS[v]}']")
+    page.click("#save")
+    page.wait_for_selector("body[data-saved='1']")
+    assert page.errors == []
+    out = tmp_path / "placed"
+    assert facecap(["process", str(take["sim"] / "capture.mkv"), "--session",
+                    str(take["session_path"]), "--out", str(out), "--quiet", "--no-rrd",
+                    "--no-bag", "--corrections", str(take["out"] / "corrections.yaml")]) == 0
+    frames = read_markers_2d(out / "markers_2d.csv", session.marker_names)
+    assert all(fr.status[v, m] == MarkerStatus.LOST for fr in frames[:f])
+    assert frames[f].status[v, m] == MarkerStatus.MEASURED
+    assert np.linalg.norm(frames[f].uv[v, m] - dot) < SNAP_TOLERANCE_PX

@@ -19,6 +19,7 @@
     selected: null,                 // {view, marker} indices
     drag: null,                     // {view, marker, pt}
     badItem: null,                  // index of the correction the server refused
+    placing: null,                  // {view, marker}: the next click on the frame places it
   };
   const $ = (id) => document.getElementById(id);
   const key = (f, v, m) => `${f}|${v}|${m}`;
@@ -304,6 +305,16 @@
     FC.status(`${markerLabel(v, m)} occluded from frame ${S.frame}`, "ok");
   }
 
+  function armPlacing() {
+    if (S.selected) {                 // P on a selected marker places that one
+      $("place-marker").value = String(S.selected.marker);
+      $("place-view").value = String(S.selected.view);
+    }
+    S.placing = {view: +$("place-view").value, marker: +$("place-marker").value};
+    $("place").classList.add("active");
+    FC.status(`click the dot of ${markerLabel(S.placing.view, S.placing.marker)} at frame ${S.frame} (Esc cancels)`, "info");
+  }
+
   function removeSelected() {
     if (!S.selected) return;
     const c = correctionAt(S.frame, S.selected.view, S.selected.marker);
@@ -360,7 +371,17 @@
         viewer.redraw();
         if (d && moved) dropAt(d.view, d.marker, pt);
       },
-      click(pt, e) { select(hit(viewer, viewer.eventPoint(e))); },
+      click(pt, e) {
+        if (S.placing) {               // a marker not drawn here (never placed in this view)
+          const {view: v, marker: m} = S.placing;
+          S.placing = null;
+          $("place").classList.remove("active");
+          select({view: v, marker: m});
+          dropAt(v, m, pt);
+          return;
+        }
+        select(hit(viewer, viewer.eventPoint(e)));
+      },
     });
     try {
       [S.info, S.tracks, S.residuals] = await Promise.all([
@@ -383,6 +404,10 @@
     scrub.addEventListener("input", () => goto(+scrub.value));
     scrub.addEventListener("change", () => scrub.blur());
     $("save").addEventListener("click", () => save());
+    const pm = $("place-marker"), pv = $("place-view");
+    S.info.markers.forEach((mk, i) => pm.append(FC.el("option", {value: String(i)}, mk.name)));
+    S.info.views.forEach((v, i) => pv.append(FC.el("option", {value: String(i)}, v)));
+    $("place").addEventListener("click", armPlacing);
     $("occlude").addEventListener("click", occludeSelected);
     $("remove").addEventListener("click", removeSelected);
     $("show-trails").addEventListener("change", () => viewer.redraw());
@@ -392,7 +417,8 @@
       ArrowRight: (e) => (e.shiftKey ? stepProblem(1) : goto(S.frame + 1)),
       ArrowLeft: (e) => (e.shiftKey ? stepProblem(-1) : goto(S.frame - 1)),
       Home: () => goto(0), End: () => goto(S.info.frames - 1),
-      o: occludeSelected, Delete: removeSelected, Backspace: removeSelected,
+      o: occludeSelected, Delete: removeSelected, Backspace: removeSelected, p: armPlacing,
+      Escape: () => { S.placing = null; $("place").classList.remove("active"); FC.status("", "info"); },
       "0": () => viewer.fit(), "+": () => viewer.zoomAt(1.25), "-": () => viewer.zoomAt(0.8),
       "Ctrl+s": () => save(),
     });
