@@ -221,6 +221,10 @@
 
   function select(sel) {
     S.selected = sel;
+    if (sel) {                         // the Place controls follow the selection
+      $("place-marker").value = String(sel.marker);
+      $("place-view").value = String(sel.view);
+    }
     updateSelected();
     viewer.redraw();
   }
