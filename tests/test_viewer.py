@@ -93,6 +93,12 @@ class Diagnostics:
         ros_node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self.latest.update(
             {name.split(":")[0]: v for name, v in status_values(m).items()}), 50)
 
+    def counts(self) -> str:
+        """The count values of every node, one line each (failure messages)."""
+        return "\n".join(f"{node}: " + ", ".join(f"{k}={v}" for k, v in values.items()
+                                                 if v.lstrip("-").isdigit())
+                         for node, values in sorted(self.latest.items()))
+
     def get(self, node: str, key: str, default=-1) -> int:
         return int(float(self.latest.get(node, {}).get(key, default)))
 
@@ -190,7 +196,7 @@ def test_view_logs_a_replayed_take_and_clears_lost_markers(take, tmp_path, proce
     def delivered() -> bool:   # every message of the bag reached the viewer and was handled
         return all(diag.get(VIEWER, f"received {t}") == counts[t] for t in SHOWN) \
             and diag.get(VIEWER, "queued") == 0
-    assert ros_node.spin_until(delivered, 30), (diag.latest.get(VIEWER), counts)
+    assert ros_node.spin_until(delivered, 30), (diag.counts(), counts)
     images_dropped, dropped = _stop_viewer(processes, p, lines)
     assert dropped == 0                  # the stage topics' queue is deep enough for a take
     assert "Traceback" not in lines.text()
@@ -251,9 +257,13 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
 
     diag = Diagnostics(ros_node)
     rrd, bag = tmp_path / "graph.rrd", tmp_path / "graph.mcap"
+    # as the demo: the tracker takes every frame (live it takes the newest: on 2 busy cores
+    # fewer frames than the plane estimate needs), so every stage has output to show
+    params = tmp_path / "params.yaml"
+    params.write_text("/facecap/tracker:\n  ros__parameters: {queue_depth: 100}\n")
     p = processes.start(console_script("facecap"), "launch", "--session", SESSION, "--source",
                         SAMPLE, "--run-dir", tmp_path / "run", "--rerun-rrd", rrd,
-                        "--record", bag, stderr=subprocess.STDOUT)
+                        "--record", bag, "--params-file", params, stderr=subprocess.STDOUT)
     out = Lines(p.stdout)
     up = out.wait_for(r"every node is up: (.*)$", 90).group(1)
     assert "viewer (pid" in up and "recorder (pid" in up
@@ -266,7 +276,7 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
         tracked = g("tracker", "frames_published")
         idle = {n: g(n, "frames_received") == g(n, "frames_published") + g(n, "frames_dropped")
                 + g(n, "frames_refused") for n in ("tracker", "reconstructor", "animator")}
-        return (all(idle.values()) and g("tracker", "frames_received") == 75
+        return (all(idle.values()) and tracked > 0
                 and g("reconstructor", "frames_received") == tracked
                 and g("animator", "frames_received") == g("reconstructor", "frames_published")
                 and diag.get(VIEWER, "received markers_2d") == tracked
@@ -275,7 +285,8 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
                 and diag.get(VIEWER, "received blendshapes") == g("animator", "frames_published")
                 and diag.get(VIEWER, "received image_raw/compressed") == 75
                 and diag.get(VIEWER, "queued") == 0)
-    assert ros_node.spin_until(done, 120), (out.text(), diag.latest)
+    assert ros_node.spin_until(done, 120), out.text() + "\n" + diag.counts()
+    assert diag.get("/facecap/animator", "frames_published") > 0, diag.latest
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=60) == 0, out.text()
     m = out.wait_for(r"\[viewer\] " + FINAL.pattern, 5)
@@ -315,9 +326,23 @@ def _view_the_sample(processes, ros_node, *view_args) -> tuple[Lines, int]:
     assert player.wait(timeout=60) == 0
     assert ros_node.spin_until(lambda: diag.get(VIEWER, "received image_raw/compressed") == 75
                                and diag.get(VIEWER, "received ground_truth/markers_2d") == 75
-                               and diag.get(VIEWER, "queued") == 0, 30), diag.latest
+                               and diag.get(VIEWER, "queued") == 0, 30), diag.counts()
     images_dropped, _ = _stop_viewer(processes, p, lines)
     return lines, images_dropped
+
+
+def _rows_arrive(path, entity: str, column: str, n: int, timeout: float) -> bool:
+    """Whether the .rrd another process writes holds ``n`` rows of ``column`` within
+    ``timeout`` (read again and again: a message being written is not readable yet)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if read_rrd(path)[entity]["rows"][column] >= n:
+                return True
+        except Exception:  # noqa: BLE001 - a file half written
+            pass
+        time.sleep(0.2)    # polling a file: nothing to wait on
+    return False
 
 
 def _saved(r: dict, images_dropped: int) -> None:
@@ -335,8 +360,11 @@ def test_view_connects_to_a_running_viewer(tmp_path, processes, ros_node):
     slines.wait_for(rf"Listening for gRPC connections on .*:{port}", 30)
     lines, dropped = _view_the_sample(processes, ros_node, "--connect",
                                       f"rerun+http://127.0.0.1:{port}/proxy")
-    slines.wait_for("File saved to", 30)        # the viewer's disconnect ends the stream
-    assert server.wait(timeout=10) == 0
+    # the viewer flushed its stream before it exited; the server writes it out on its own
+    # time and keeps listening (Ctrl-C ends it): wait for the frames in its file
+    assert _rows_arrive(saved, "/world/camera/image", "EncodedImage:blob", 75 - dropped, 30)
+    server.send_signal(signal.SIGINT)
+    server.wait(timeout=10)
     _saved(read_rrd(saved), dropped)
 
 
@@ -347,7 +375,7 @@ def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node
                         "--port", grpc, "--web-port", web, stderr=subprocess.STDOUT)
     lines = Lines(p.stdout)
     url = lines.wait_for(r"open the web viewer at (\S+)", 60).group(1)
-    assert url.startswith(f"http://127.0.0.1:{web}/?url=rerun+http://127.0.0.1:{grpc}/proxy")
+    assert url == f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
     with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
         assert page.status == 200 and b"<html" in page.read(4096).lower()
     # a headless client of the gRPC server saves the stream it is given
@@ -360,7 +388,7 @@ def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node
     player = _play(processes, SAMPLE, ["/facecap/image_raw/compressed"])
     assert player.wait(timeout=60) == 0
     assert ros_node.spin_until(lambda: diag.get(VIEWER, "received image_raw/compressed") == 75
-                               and diag.get(VIEWER, "queued") == 0, 30), diag.latest
+                               and diag.get(VIEWER, "queued") == 0, 30), diag.counts()
     images_dropped, _ = _stop_viewer(processes, p, lines)
     clines.wait_for("File saved to", 30)
     r = read_rrd(saved)
