@@ -198,7 +198,8 @@ def merge_params_file(nodes: list[NodeEntry], path, opt: LaunchOptions) -> list[
     sections = read_params_file(path)
     everyone = sections.pop("**", {})
     have = {n.name for n in nodes}
-    extra = [_entry(name, {}, restart=name != "recorder") for name in EXECUTABLES
+    # not restarted: the recorder and the viewer (mode rrd by default) would replace their file
+    extra = [_entry(name, {}, restart=name not in ("recorder", "viewer")) for name in EXECUTABLES
              if name in sections and name not in have]
     merged = sorted(extra + [copy.deepcopy(n) for n in nodes],
                     key=lambda n: START_ORDER.index(n.name))
