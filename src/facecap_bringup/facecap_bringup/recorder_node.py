@@ -10,7 +10,8 @@ Parameters (``recorder --help`` lists them with defaults and ranges):
   queue_size_mb  bound of the messages received but not yet written; a message that would
                exceed it is dropped, counted (``/diagnostics``, the summary line) and logged once
   flush_period every this many seconds the chunk in progress is written out: a recorder killed
-               with SIGKILL loses at most that much (``facecap bag recover`` saves the rest)
+               with SIGKILL loses at most that much, plus what still waited in the queue
+               (normally nothing; ``facecap bag recover`` saves the rest)
   min_free_space_mb  recording stops (one line, exit 1, a closed valid bag) before the disk
                has less free space than this; a write error anyway (EFBIG, EIO) cuts the bag back
                to its last flush and names ``facecap bag recover``
