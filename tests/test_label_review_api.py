@@ -13,8 +13,9 @@ import pytest
 
 from facecap_bringup.cli import main as facecap
 from facecap_bringup.label.http import Request, start
-from facecap_bringup.label.review_app import (JUMP_THRESHOLD_PX, ReviewApp, ReviewError,
-                                              problem_frames, reprojection_residuals)
+from facecap_bringup.label.review_app import (JUMP_THRESHOLD_PX, OFF_THRESHOLD_PX, ReviewApp,
+                                              ReviewError, problem_frames,
+                                              reprojection_residuals)
 from facecap_common.csvfiles import read_markers_2d
 from facecap_common.session import VIEWS, load_session
 from facecap_common.stages import MarkerStatus, Mirror
@@ -127,12 +128,18 @@ def test_problem_frames_are_losses_and_jumps_beyond_the_views_motion():
     status[2:, 1, 4] = MarkerStatus.LOST                     # lost from frame 2
     uv[2:, 1, 4] = np.nan
     status[1, 2, 5] = MarkerStatus.PREDICTED                 # predicted is not a problem
-    got = problem_frames(uv, status)
-    assert [p["frame"] for p in got] == [2, 3, 4]
-    assert got[0]["lost"] == [[1, 4]] and got[0]["jumped"] == []
-    assert [j[:2] for j in got[1]["jumped"]] == [[0, 2]] and got[1]["lost"] == []
-    assert got[1]["jumped"][0][2] > JUMP_THRESHOLD_PX
-    assert [j[:2] for j in got[2]["jumped"]] == [[0, 2]]
+    residual = np.full((F, V, N), 0.3)
+    residual[1, 0, 0] = OFF_THRESHOLD_PX + 0.5              # off its 3D point at frame 1
+    residual[2, 0, 1] = np.nan                               # no 3D point: not a problem
+    got = problem_frames(uv, status, residual)
+    assert [p["frame"] for p in got] == [1, 2, 3, 4]
+    assert got[0] == {"frame": 1, "lost": [], "jumped": [],
+                      "off": [[0, 0, OFF_THRESHOLD_PX + 0.5]]}
+    assert got[1]["lost"] == [[1, 4]] and got[1]["jumped"] == [] == got[1]["off"]
+    assert [j[:2] for j in got[2]["jumped"]] == [[0, 2]] and got[2]["lost"] == []
+    assert got[2]["jumped"][0][2] > JUMP_THRESHOLD_PX
+    assert [j[:2] for j in got[3]["jumped"]] == [[0, 2]]
+    assert [p["frame"] for p in problem_frames(uv, status)] == [2, 3, 4]
     assert problem_frames(uv[:1], status[:1]) == []
 
 

@@ -19,7 +19,8 @@ Routes (JSON unless said otherwise; errors are ``{"error": "one line"}`` with a 
                             ``l`` lost
 ``GET /api/residuals``      per frame the RMS and max reprojection residual (px) of the 3D points
                             over the measured marker-views, and the worst marker
-``GET /api/problems``       frames where a marker was lost or jumped (:func:`problem_frames`)
+``GET /api/problems``       frames where a marker was lost, jumped or is off its 3D point
+                            (:func:`problem_frames`)
 ``POST /api/snap``          ``{frame, marker, view, uv}`` -> the dot centre near uv in that
                             frame (the tracker's :func:`~facecap_tracker.tracker.snap`)
 ``GET /api/corrections``    the corrections file's entries and version
@@ -59,6 +60,11 @@ CORRECTIONS_NAME = "corrections.yaml"
 #: moves a dot by at most ~2 px/frame relative to its neighbours at 30 fps (jaw opening); a swap
 #: to a neighbouring dot (>= 8 px apart) or a slip onto the skin shows as 4+ px.
 JUMP_THRESHOLD_PX = 4.0
+#: A measured track "is off" its 3D point when its reprojection residual exceeds this (px): the
+#: rig's residuals are ~0.2 px median, 0.8 px p95. On the sample bag, 71 of 7,023 measured
+#: marker-frames are above 2 px and 48 of those are gross 2D errors (> 3 px from the truth);
+#: above 1 px: 265 flagged, 62 gross (docs/label.md).
+OFF_THRESHOLD_PX = 2.0
 #: JPEG quality of frames re-encoded from a video/folder input (the bag's are passed through).
 FRAME_JPEG_QUALITY = 90
 #: Frames kept decoded for snapping (a drag snaps several times on the same frame).
@@ -85,31 +91,39 @@ def uv_array(frames) -> np.ndarray:
                      for m in frames])
 
 
-def problem_frames(uv: np.ndarray, status: np.ndarray,
-                   jump_px: float = JUMP_THRESHOLD_PX) -> list[dict]:
-    """Frames where a marker was lost (tracked in a view at frame f-1, LOST at f) or jumped
+def problem_frames(uv: np.ndarray, status: np.ndarray, residual: np.ndarray | None = None, *,
+                   jump_px: float = JUMP_THRESHOLD_PX,
+                   off_px: float = OFF_THRESHOLD_PX) -> list[dict]:
+    """Frames where a marker was lost (tracked in a view at frame f-1, LOST at f), jumped
     (tracked at f-1 and f, moved by more than ``jump_px`` beyond the median motion of its view's
-    tracked markers), from ``uv`` (F, V, N, 2) and ``status`` (F, V, N). Returns, per problem
-    frame in order, ``{"frame", "lost": [[view, marker], ...], "jumped": [[view, marker,
-    px], ...]}``."""
-    if len(uv) < 2:
-        return []
+    tracked markers) or is off its 3D point (``residual`` (F, V, N) px, the reprojection
+    residual of a measured track, above ``off_px``), from ``uv`` (F, V, N, 2) and ``status``
+    (F, V, N). Returns, per problem frame in order, ``{"frame", "lost": [[view, marker], ...],
+    "jumped": [[view, marker, px], ...], "off": [[view, marker, px], ...]}``."""
     tracked = status != MarkerStatus.LOST                                   # (F, V, N)
-    lost = tracked[:-1] & ~tracked[1:]                                      # (F-1, V, N)
-    both = tracked[:-1] & tracked[1:]
-    d = np.where(both[..., None], uv[1:] - uv[:-1], np.nan)                 # (F-1, V, N, 2)
+    lost = np.zeros_like(tracked)
+    lost[1:] = tracked[:-1] & ~tracked[1:]
+    both = np.zeros_like(tracked)
+    both[1:] = tracked[:-1] & tracked[1:]
+    d = np.full(uv.shape, np.nan)
+    d[1:] = np.where(both[1:, ..., None], uv[1:] - uv[:-1], np.nan)        # (F, V, N, 2)
     with np.errstate(invalid="ignore"), _quiet_nan():
-        med = np.nanmedian(d, axis=2, keepdims=True)                        # (F-1, V, 1, 2)
+        med = np.nanmedian(d, axis=2, keepdims=True)                        # (F, V, 1, 2)
     dev = np.linalg.norm(d - med, axis=-1)
     jumped = both & (np.nan_to_num(dev, nan=0.0) > jump_px)
+    res = np.zeros(tracked.shape) if residual is None else np.nan_to_num(residual, nan=0.0)
+    off = res > off_px
     out = []
-    for f in np.flatnonzero((lost | jumped).any(axis=(1, 2))):
+    for f in np.flatnonzero((lost | jumped | off).any(axis=(1, 2))):
         lv, lm = np.nonzero(lost[f])
         jv, jm = np.nonzero(jumped[f])
-        out.append({"frame": int(f) + 1,
+        ov, om = np.nonzero(off[f])
+        out.append({"frame": int(f),
                     "lost": [[int(v), int(m)] for v, m in zip(lv, lm)],
                     "jumped": [[int(v), int(m), round(float(dev[f, v, m]), 2)]
-                               for v, m in zip(jv, jm)]})
+                               for v, m in zip(jv, jm)],
+                    "off": [[int(v), int(m), round(float(res[f, v, m]), 2)]
+                            for v, m in zip(ov, om)]})
     return out
 
 
@@ -235,8 +249,9 @@ class ReviewApp(App):
         if self.frames_2d:
             self.status[:len(self.frames_2d)] = status_array(self.frames_2d)
             self.uv[:len(self.frames_2d)] = uv_array(self.frames_2d)
+        self.residual_px = None                 # (F, V, N) once computed
         self.residuals = self._residuals()
-        self.problems = problem_frames(self.uv, self.status)
+        self.problems = problem_frames(self.uv, self.status, self.residual_px)
         self._decoded: dict[int, np.ndarray] = {}
         self.routes = [
             ("GET", r"/api/info", self.info),
@@ -300,6 +315,7 @@ class ReviewApp(App):
         full[:min(n, len(xyz))] = xyz[:n]
         res = reprojection_residuals(full, self.uv, self.status, load_mirrors(mir),
                                      self.session.camera)                     # (F, V, N)
+        self.residual_px = res
         flat = res.reshape(n, -1)
         has = np.isfinite(flat).any(axis=1)
         with np.errstate(invalid="ignore"), _quiet_nan():
@@ -322,7 +338,8 @@ class ReviewApp(App):
                 "markers": [{"name": m.name, "region": m.region,
                              "colour": "#%02x%02x%02x" % tuple(m.colour_rgb)}
                             for m in s.markers],
-                "jump_threshold_px": JUMP_THRESHOLD_PX, "snap_px": int(s.tracker.snap_px),
+                "jump_threshold_px": JUMP_THRESHOLD_PX, "off_threshold_px": OFF_THRESHOLD_PX,
+                "snap_px": int(s.tracker.snap_px),
                 "corrections_path": CORRECTIONS_NAME,
                 "corrections_applied": self.report.get("corrections")}
 
@@ -352,7 +369,8 @@ class ReviewApp(App):
         return self.residuals
 
     def problems_route(self, request) -> dict:
-        return {"jump_threshold_px": JUMP_THRESHOLD_PX, "frames": self.problems}
+        return {"jump_threshold_px": JUMP_THRESHOLD_PX, "off_threshold_px": OFF_THRESHOLD_PX,
+                "frames": self.problems}
 
     def _decoded_frame(self, n: int) -> np.ndarray:
         img = self._decoded.get(n)

@@ -163,7 +163,7 @@
     ctx.fillStyle = "#2d3138"; ctx.fillRect(0, 0, w, h);
     const tick = Math.max(2, (w - 12) / Math.max(1, S.info.frames) * 0.8);
     for (const p of S.problems) {
-      ctx.fillStyle = p.lost.length ? "#ff5d5d" : "#f5b73b";
+      ctx.fillStyle = p.lost.length ? "#ff5d5d" : p.jumped.length ? "#f5b73b" : "#b68cff";
       ctx.fillRect(xOf(p.frame) - tick / 2, 0, tick, h * 0.65);
     }
     ctx.fillStyle = "#ffffff";
@@ -211,11 +211,12 @@
     const res = S.residuals && S.residuals.rms_px[S.frame];
     $("frame-note").textContent = res === null || res === undefined ? "" :
       `residual RMS ${res.toFixed(2)} px, worst ${S.residuals.max_px[S.frame].toFixed(2)} px`;
-    if (!p) { box.append("no marker lost or jumped at this frame"); updateSelected(); return; }
-    const add = (label, v, m, extra) => box.append(FC.el("div", {class: "problem",
+    if (!p) { box.append("no marker lost, jumped or off its 3D point here"); updateSelected(); return; }
+    const add = (label, v, m, extra) => box.append(FC.el("div", {class: `problem ${label.split(" ")[0].replace(":", "")}`,
       onclick: () => select({view: v, marker: m})}, `${label} ${markerLabel(v, m)}${extra || ""}`));
     p.lost.forEach(([v, m]) => add("lost:", v, m));
     p.jumped.forEach(([v, m, d]) => add("jumped:", v, m, ` by ${d} px`));
+    p.off.forEach(([v, m, d]) => add("off its 3D point:", v, m, ` by ${d} px`));
     updateSelected();
   }
 
