@@ -82,6 +82,10 @@ def _print_summary(report: dict, out: Path) -> None:
         rows.append((f"  {view}", f"{v['tracks']} tracks, {100 * v['measured_share']:.1f} % "
                                   f"measured, {100 * v['predicted_share']:.1f} % predicted, "
                                   f"{v['lost_at_end']} lost at the end"))
+    fixes = report.get("corrections")
+    if fixes:
+        rows.append(("corrections", f"{fixes['applied']} of {fixes['entries']} applied from "
+                                    f"{fixes['file']}"))
     acc = report.get("tracking_accuracy")
     if acc and acc.get("frames_matched"):
         rows.append(("2D vs ground truth", f"RMS {acc['rms_px']} px, p99 {acc['p99_px']} px, "

@@ -402,7 +402,9 @@
       FC.status(e.message, "error");
       return;
     }
-    $("take").textContent = `${S.info.name} · ${S.info.folder}`;
+    const applied = S.info.corrections_applied;
+    $("take").textContent = `${S.info.name} · ${S.info.folder}` +
+      (applied ? ` · this run applied ${applied.applied} corrections` : "");
     $("frame-count").textContent = String(S.info.frames - 1);
     const scrub = $("scrub");
     scrub.max = String(S.info.frames - 1);
