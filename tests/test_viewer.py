@@ -36,7 +36,8 @@ VIEWER = "/facecap/viewer"
 #: the topics of the take the viewer shows (relative to /facecap)
 SHOWN = ("image_raw/compressed", "markers_2d", "markers_3d", "head_pose", "mirrors",
          "face_mesh/vertices", "blendshapes")
-FINAL = re.compile(r"viewer: logged (\d+) images \((\d+) dropped\), .* \((\d+) dropped\) to")
+FINAL = re.compile(r"viewer: logged (\d+) images \((\d+) dropped\), .* \((\d+) dropped, "
+                   r"(\d+) refused\) to")
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -142,10 +143,12 @@ def by_stamp(entity: dict, component: str) -> dict:
 
 
 def _stop_viewer(processes, p, lines: Lines) -> tuple[int, int]:
-    """SIGINT, exit 0, and (images dropped, other messages dropped) of its last line."""
+    """SIGINT, exit 0, nothing refused, and (images dropped, other messages dropped) of its
+    last line."""
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=30) == 0, lines.text()
     m = lines.wait_for(FINAL.pattern, 5)
+    assert m.group(4) == "0", lines.text()
     return int(m.group(2)), int(m.group(3))
 
 
@@ -291,7 +294,7 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
     assert p.wait(timeout=60) == 0, out.text()
     m = out.wait_for(r"\[viewer\] " + FINAL.pattern, 5)
     images_dropped, dropped = int(m.group(2)), int(m.group(3))
-    assert dropped == 0
+    assert dropped == 0 and m.group(4) == "0", out.text()
     out.join()
     assert "facecap launch: stopped" in out.lines
 
@@ -350,6 +353,7 @@ def _saved(r: dict, images_dropped: int) -> None:
     assert r["/world/camera/image/truth/front/measured"]["rows"]["Points2D:positions"] == 75
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # the server was interrupted
 def test_view_connects_to_a_running_viewer(tmp_path, processes, ros_node):
     port, saved = _free_port(), tmp_path / "received.rrd"
     # a headless rerun that listens for SDKs and saves what it receives

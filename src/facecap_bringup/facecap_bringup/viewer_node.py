@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -298,14 +299,18 @@ class ViewerNode(StageNode):
             for w in (self.images, self.worker):
                 w.wait_idle(DRAIN_TIMEOUT_S)     # log what was received before closing
             self.images.stop()
-            result = super().destroy_node()
+            self.worker.stop()
+            # StageNode's closing log line would go to a context SIGINT has shut down: the line
+            # below says it all, on stderr
+            result = Node.destroy_node(self)
             self.log.close()
             c = self.counts()
             others = ", ".join(f"{v} {k}" for k, v in sorted(c.items()) if k != "images")
             where = self.params.rrd if self.params.mode == "rrd" else self.log.url
             # the context may be shut down already (SIGINT): no ROS logging here
             print(f"viewer: logged {c.get('images', 0)} images ({self.images.dropped} dropped), "
-                  f"{others or 'nothing else'} ({self.worker.dropped} dropped) to {where}",
+                  f"{others or 'nothing else'} ({self.worker.dropped} dropped, "
+                  f"{self.refusals.count} refused) to {where}",
                   file=sys.stderr, flush=True)
             return result
         return super().destroy_node()
