@@ -55,7 +55,7 @@ NS = topics.NAMESPACE
 # The cells of the issue: 720x480 at 30 and 60 Hz, 1080p at 30 Hz (--rates/--sizes filter).
 CELLS = (("720x480", 30.0), ("720x480", 60.0), ("1920x1080", 30.0))
 # Topics in graph order: (topic, the topic it is computed from, the stage that sends it).
-HOPS = ((topics.IMAGE_RAW, None, "frame_source -> DDS"),
+HOPS = ((topics.IMAGE_RAW, None, "frame_source -> DDS -> bench"),
         (topics.MARKERS_2D, topics.IMAGE_RAW, "tracker"),
         (topics.MARKERS_3D, topics.MARKERS_2D, "reconstructor"),
         (topics.FACIAL_MOTION, topics.MARKERS_2D, "reconstructor"),
@@ -76,12 +76,14 @@ START_TIMEOUT_S = 90.0
 # input (at most DRAIN_TIMEOUT_S: the plane estimate takes seconds on a loaded machine), then
 # until the last topic has been quiet for QUIET_S (messages in flight).
 STAGES = ("tracker", "reconstructor", "animator")
+DIAGNOSTICS_PERIOD_S = 1.0   # the stages' default diagnostics_period
 QUIET_S = 0.5
 DRAIN_TIMEOUT_S = 30.0
 # The 1080p capture: the sample upscaled by this factor (480 -> 1080 rows), centred in 1920.
 SCALE_1080P = 1080 / 480
 JPEG_QUALITY = 90
 SAMPLE_FPS = 30.0
+SAMPLE_FRAMES = 75     # frames of bags/sample.mcap
 # Tracker / reconstruction session fields in pixels, scaled with the image (ints stay ints).
 PIXEL_FIELDS = {"tracker": ("search_window_px", "template_px", "sigma_base_px",
                             "velocity_sigma_px", "min_search_px", "reacquire_px",
@@ -137,6 +139,8 @@ def make_capture(size: str, n_frames: int, cache: Path) -> tuple[Path, Path]:
     from facecap_common.bag import BagWriter
     from facecap_common.bag.session import attach_session, session_yaml
 
+    if not n_frames:   # one period forward and back: a looping source plays it seamlessly
+        n_frames = 2 * SAMPLE_FRAMES - 2
     bag = cache / f"capture_{size}_{n_frames}.mcap"
     session_path = cache / f"session_{size}.yaml"
     if bag.exists() and session_path.exists():
@@ -205,12 +209,14 @@ class Collector:
 
         from facecap_common.wire.diagnostics import status_values
         self.diag: dict[str, dict[str, str]] = {}   # node name -> its last status values
+        self.diag_time: dict[str, float] = {}       # ... and when it arrived (monotonic)
 
         def on_diagnostics(msg):
             for name, values in status_values(msg).items():
                 node = name.split(":", 1)[0].rsplit("/", 1)[-1]
                 with self.lock:
                     self.diag[node] = values
+                    self.diag_time[node] = time.monotonic()
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 50)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
@@ -222,16 +228,17 @@ class Collector:
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
 
-    def settled(self, frames: int) -> bool:
-        """Whether every stage's diagnostics account for all its input: it received what the
-        stage before it published (the source: ``frames``), and published, dropped or refused
-        each of those."""
-        upstream = frames
+    def settled(self, after: float) -> bool:
+        """Whether every stage's diagnostics account for all its input: it published, dropped
+        or refused each message it received, and (after the tracker, whose image subscription
+        may lose frames by design: keep last 5) it received all that the stage before it
+        published. Only statuses that arrived after ``after`` (monotonic) count."""
+        upstream = 0
         with self.lock:
-            diag = dict(self.diag)
+            diag, when = dict(self.diag), dict(self.diag_time)
         for stage in STAGES:
             v = diag.get(stage)
-            if v is None:
+            if v is None or when[stage] < after:
                 return False
             received, published = int(v["frames_received"]), int(v["frames_published"])
             if received < upstream or received != published + int(v["frames_dropped"]) \
@@ -299,28 +306,29 @@ class CpuSampler:
 # ----------------------------------------------------------------------------- one cell
 def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
              run_dir: Path, overrides: dict | None = None, record: bool = False) -> dict:
-    """One cell; ``overrides``: {node: {parameter: value}} over the launch graph's (--set);
-    ``record``: with the recorder of ``facecap launch --record``, also recording the raw
-    ``image_raw`` (``RUN_DIR/capture.mcap``, deleted after it was counted)."""
-    from facecap_common.session import ReconstructionConfig, load_session
+    """One cell: the graph runs until ``seconds`` of frames were published after its first
+    output (+ ``AFTER_FIRST_OUTPUT_S``), then the source is stopped and the stages drain.
+    ``overrides``: {node: {parameter: value}} over the launch graph's (--set); ``record``: with
+    the recorder of ``facecap launch --record``, also recording the raw ``image_raw``
+    (``RUN_DIR/capture.mcap``, deleted after it was counted)."""
+    from facecap_common.session import load_session
 
-    plane_frames = ReconstructionConfig().plane_frames
-    warm_up_s = max(MIN_WARM_UP_S, plane_frames / rate + PLANE_WARM_UP_EXTRA_S)
-    n_frames = int(round((warm_up_s + seconds) * rate))
-    bag, session_path = make_capture(size, n_frames, cache)
+    bag, session_path = make_capture(size, 0, cache)
     plane_frames = load_session(session_path).reconstruction.plane_frames
+    warm_up_s = max(MIN_WARM_UP_S, plane_frames / rate + PLANE_WARM_UP_EXTRA_S)
     run_dir.mkdir(parents=True, exist_ok=True)
     recorded = run_dir / "capture.mcap"
     recorded.unlink(missing_ok=True)
     nodes = graph_spec.graph(graph_spec.LaunchOptions(
-        session=str(session_path), source=str(bag), record=str(recorded) if record else ""))
+        session=str(session_path), source=str(bag), loop=True,
+        record=str(recorded) if record else ""))
     consumers = dict(CONSUMERS)
     if record:   # the recorder listens to every stage topic too (it subscribes to image_raw
         # and image_raw/compressed once they appear: the source waits for those)
         consumers = {t: n + 1 for t, n in consumers.items() if t != f"{NS}/{topics.IMAGE_RAW}"}
     for n in nodes:   # what a user would edit in the parameter file for a latency run
         if n.name == "frame_source":
-            n.parameters.update(rate=f"{rate:g}", restamp=True, max_frames=n_frames,
+            n.parameters.update(rate=f"{rate:g}", restamp=True,
                                 wait_for_subscribers=CONSUMERS[f"{NS}/{topics.IMAGE_RAW}"]
                                 + (2 if record else 0))
         if n.name == "recorder":
@@ -346,10 +354,18 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
                        not graph.alive("frame_source"), START_TIMEOUT_S)
             t_frames = time.monotonic()
             cpu.mark()   # the first frame is out: CPU from here on is the frames' work
-            graph.wait("frame_source", timeout=n_frames / rate + START_TIMEOUT_S)
+            if not wait_until(lambda: collector.count(END_TOPIC) > 0 or
+                              not graph.alive("frame_source"), START_TIMEOUT_S):
+                raise RuntimeError(f"no {END_TOPIC} within {START_TIMEOUT_S:g} s: " + "; ".join(
+                    f"{n.name}: {graph.last_line(n.name)}" for n in nodes))
+            t_first = time.monotonic()
+            stop_at = max(t_frames + warm_up_s, t_first + AFTER_FIRST_OUTPUT_S) + seconds
+            wait_until(lambda: time.monotonic() >= stop_at or not graph.alive("frame_source"),
+                       stop_at - time.monotonic() + 1.0, interval=0.05)
+            graph.stop("frame_source")
             t_end = time.monotonic()
-            settled = wait_until(lambda: collector.settled(n_frames), DRAIN_TIMEOUT_S,
-                                 interval=0.1)
+            settled = wait_until(lambda: collector.settled(t_end + DIAGNOSTICS_PERIOD_S),
+                                 DRAIN_TIMEOUT_S, interval=0.1)
             last = [-1, time.monotonic()]
 
             def quiet():   # the last messages in flight
@@ -368,7 +384,7 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
     if record:
         res["recorded"] = count_recorded(recorded, collector.got)
         recorded.unlink(missing_ok=True)
-    res.update(size=size, rate=rate, frames_published=n_frames, warm_up_s=warm_up_s,
+    res.update(size=size, rate=rate, warm_up_s=warm_up_s,
                plane_frames=plane_frames, start_s=round(t_frames - t_start, 1),
                play_s=round(t_end - t_frames, 1), logs=logs, settled=settled,
                cpu_s={n: round(t, 2) for n, t in cpu_s.items()})
@@ -410,7 +426,8 @@ def analyse(got: dict[str, list[tuple[int, int]]], warm_up_s: float) -> dict:
         for stamp, now in pairs:
             if stamp is not None:
                 recv[t].setdefault(stamp, now)   # the first of a repeated stamp
-    frames = sorted(recv[topics.IMAGE_RAW])
+    # every frame some topic carried (the bench's own image subscription may miss a few)
+    frames = sorted(set().union(*(set(r) for r in recv.values())))
     t0 = frames[0] if frames else 0
     # after the warm-up, and a while after the graph's first output (the plane estimate done,
     # the frames held for it answered)
@@ -420,8 +437,9 @@ def analyse(got: dict[str, list[tuple[int, int]]], warm_up_s: float) -> dict:
     hops = []
     for topic, source, stage in HOPS:
         have = recv[topic]
-        inputs = set(recv[source]) if source else set(frames)
-        dropped = len(inputs - set(have)) if source else 0
+        # the tracker's input: every frame (the bench may have missed one the tracker got)
+        inputs = set(frames) if source in (None, topics.IMAGE_RAW) else set(recv[source])
+        dropped = len(inputs - set(have))
         stamps = sorted(s for s in have if s in measured)
         total = np.array([have[s] - s for s in stamps], float) / 1e6
         hop = np.array([have[s] - recv[source][s] for s in stamps if s in recv[source]],
@@ -429,9 +447,11 @@ def analyse(got: dict[str, list[tuple[int, int]]], warm_up_s: float) -> dict:
         hops.append({"topic": topic, "stage": stage, "source": source, "in": len(inputs),
                      "out": len(have), "dropped": dropped,
                      "dropped_vs_frames": len(set(frames) - set(have)),
+                     "dropped_measured": len(measured - set(have)), "frames_measured": len(measured),
                      "measured": len(stamps), "total_ms": _percentiles(total),
                      "hop_ms": _percentiles(hop)})
-    return {"frames_received": len(frames), "hops": hops,
+    return {"frames_published": len(frames), "frames_received": len(recv[topics.IMAGE_RAW]),
+            "hops": hops,
             "first_output_s": round((ready - t0) / 1e9, 2),
             "measured_from_s": round((start - t0) / 1e9, 2)}
 
@@ -540,7 +560,7 @@ def target_rows(cells: list[dict], proc: dict | None) -> list[tuple]:
     rows = []
     for c in cells:
         end = next(h for h in c["hops"] if h["topic"] == END_TOPIC)
-        dropped = end["dropped_vs_frames"] + (c["frames_published"] - c["frames_received"])
+        dropped = end["dropped_vs_frames"]
         name = f"{c['size']} @ {c['rate']:g} Hz"
         target = c["size"] == "720x480" and c["rate"] == 60.0
         rows.append((f"{name}: frame publish → {END_TOPIC} p50 ms", end["total_ms"]["p50"],
@@ -549,6 +569,8 @@ def target_rows(cells: list[dict], proc: dict | None) -> list[tuple]:
                      TARGETS["p99_ms"] if target else None, "<="))
         rows.append((f"{name}: frames dropped (of {c['frames_published']})", dropped,
                      TARGETS["dropped"] if target else None, "<="))
+        rows.append((f"{name}: ... of them after the warm-up (of {end['frames_measured']})",
+                     end["dropped_measured"], TARGETS["dropped"] if target else None, "<="))
     if proc:
         rows.append((f"facecap process ({proc['input']}, {proc['frames']} frames): x real time",
                      proc["x_realtime"], TARGETS["process_x_realtime"], ">="))
