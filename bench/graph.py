@@ -447,7 +447,8 @@ def analyse(got: dict[str, list[tuple[int, int]]], warm_up_s: float) -> dict:
         hops.append({"topic": topic, "stage": stage, "source": source, "in": len(inputs),
                      "out": len(have), "dropped": dropped,
                      "dropped_vs_frames": len(set(frames) - set(have)),
-                     "dropped_measured": len(measured - set(have)), "frames_measured": len(measured),
+                     "dropped_measured": len(measured - set(have)),
+                     "frames_measured": len(measured),
                      "measured": len(stamps), "total_ms": _percentiles(total),
                      "hop_ms": _percentiles(hop)})
     return {"frames_published": len(frames), "frames_received": len(recv[topics.IMAGE_RAW]),
