@@ -424,3 +424,26 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, case):
             "launch_existing_rrd": "--force"}[case]
     assert want in err
     assert existing.read_bytes() == b"x" and not (tmp_path / "run").exists()
+
+
+def test_view_without_session_takes_the_running_graphs(tmp_path, processes):
+    """``facecap view`` next to a running graph asks a stage node for its session parameter."""
+    stage = processes.start(console_script("animator"), "--ros-args", "-p",
+                            f"session:={SESSION}", stderr=subprocess.STDOUT)
+    Lines(stage.stdout).wait_for(r"animating model", 60)
+    rrd = tmp_path / "view.rrd"
+    p = processes.start(console_script("facecap"), "view", "--rrd", rrd,
+                        stderr=subprocess.STDOUT)
+    lines = Lines(p.stdout)
+    lines.wait_for(r"\[facecap\.viewer\]: sim-seed0: logging 57 markers", 60)
+    assert _stop_viewer(processes, p, lines) == (0, 0)
+    assert read_rrd(rrd)["/world/camera"]["rows"]["Pinhole:resolution"] == 1
+
+
+def test_view_without_session_and_no_graph_is_one_line(tmp_path, capsys, monkeypatch, domain_id):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))        # a domain of this test's own
+    assert facecap(["view", "--rrd", str(tmp_path / "v.rrd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("facecap view: error: --session not "
+                                                         "given and no running facecap graph")
+    assert not (tmp_path / "v.rrd").exists()

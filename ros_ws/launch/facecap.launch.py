@@ -5,7 +5,8 @@ The same graph as ``facecap launch``: the nodes, executables and parameters come
 
     cd ros_ws && colcon build --symlink-install && source install/setup.bash
     ros2 launch launch/facecap.launch.py session:=/path/my.session.yaml \\
-        source:=/dev/video0 vmc:=127.0.0.1:39539 [record:=take.mcap] [params_file:=my.yaml]
+        source:=/dev/video0 vmc:=127.0.0.1:39539 [record:=take.mcap] [params_file:=my.yaml] \\
+        [rerun:=true | rerun_rrd:=view.rrd]
 
 Nodes are respawned when they exit (``respawn_delay`` = the launcher's first back-off); not
 the recorder (a new one would replace its bag) nor a file or bag frame source (it ends). ``facecap launch`` adds what launch_ros does

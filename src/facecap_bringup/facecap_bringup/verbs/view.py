@@ -5,7 +5,9 @@
     facecap view --session S --serve [--port P]      # rerun's gRPC server + web viewer (URL)
     facecap view --session S --connect URL           # a viewer already running
 
-Everything is checked before ROS starts (one line, exit 2): the session, the output file, a
+Without ``--session``, the session of the running graph is used: the ``session`` parameter of its
+tracker (or reconstructor, or animator), asked through the node's parameter service. Everything
+is checked before ROS starts (one line, exit 2): the session, the output file, a
 display for ``--spawn``. The viewer is a separate process from the graph's nodes: it cannot
 slow them (see :mod:`facecap_bringup.viewer_node`).
 """
@@ -14,6 +16,12 @@ from __future__ import annotations
 import json
 
 PREFIX = "facecap view"
+#: the stage nodes whose ``session`` parameter is the graph's, asked in this order
+SESSION_NODES = ("tracker", "reconstructor", "animator")
+#: how long a running graph may take to answer (discovery takes ~0.5 s)
+SESSION_LOOKUP_TIMEOUT_S = 5.0
+#: how often the services' readiness is looked at meanwhile (s)
+GRAPH_POLL_S = 0.1
 
 
 def add_parser(sub) -> None:
@@ -23,7 +31,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("view", help="show a running graph (or a replayed bag) in rerun: camera "
                                     "with tracks, 3D markers, head, mirrors, face, blendshapes",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("--session", required=True, help="the session YAML of the graph")
+    p.add_argument("--session", default="", help="the session YAML of the graph (default: "
+                   "the running graph's, from its tracker's parameter)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--rrd", default="", metavar="OUT.rrd",
                       help="log into this .rrd file (the default: view.rrd)")
@@ -56,9 +65,9 @@ def parameters(args) -> dict:
 
     from ..rerun_log import check_spawn
 
-    session = Path(args.session).expanduser()
+    session = Path(args.session or graph_session()).expanduser()
     if not session.is_file():
-        raise FacecapError(f"--session {args.session}: no such file")
+        raise FacecapError(f"--session {session}: no such file")
     load_session(session)
     for flag, port in (("--port", args.port), ("--web-port", args.web_port)):
         if not 1 <= port <= 65535:
@@ -85,6 +94,50 @@ def parameters(args) -> dict:
         rrd = check_output(args.rrd or "view.rrd", args.force, "--rrd file")
         params.update(mode="rrd", rrd=str(rrd.resolve()), overwrite=bool(args.force))
     return params
+
+
+def graph_session(timeout_s: float = SESSION_LOOKUP_TIMEOUT_S) -> str:
+    """The ``session`` parameter of the running graph's first stage node that answers; one-line
+    FacecapError when none does within ``timeout_s``."""
+    import time
+
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+
+    from facecap_common.dds import ensure_dds_profile
+    from facecap_common.errors import FacecapError
+    from facecap_common.topics import NAMESPACE
+
+    ensure_dds_profile()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = None
+    try:
+        node = rclpy.create_node("facecap_view_session", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        clients = [node.create_client(GetParameters, f"{NAMESPACE}/{n}/get_parameters")
+                   for n in SESSION_NODES]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for client in clients:
+                if not client.service_is_ready():
+                    continue
+                future = client.call_async(GetParameters.Request(names=["session"]))
+                executor.spin_until_future_complete(future, timeout_sec=max(
+                    GRAPH_POLL_S, deadline - time.monotonic()))
+                values = future.result().values if future.done() and future.result() else []
+                if values and values[0].string_value:
+                    return values[0].string_value
+            clients[0].wait_for_service(timeout_sec=GRAPH_POLL_S)   # discovery in progress
+        raise FacecapError(f"--session not given and no running facecap graph answered within "
+                           f"{timeout_s:g} s ({NAMESPACE}/{SESSION_NODES[0]} 'session' "
+                           f"parameter; check ROS_DOMAIN_ID): give --session SESSION.yaml")
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
 
 
 def run(args) -> int:
