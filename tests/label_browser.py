@@ -54,14 +54,21 @@ def browser():
 
 
 def new_page(browser, url: str, *, ready: str = "body[data-ready='1']"):
-    """A fresh page (own context: no shared storage) at ``url``, once ``ready`` matches; page
-    errors and console errors are collected in ``page.errors`` (a test asserts it empty)."""
+    """A fresh page (own context: no shared storage) at ``url``, once ``ready`` matches; script
+    errors are collected in ``page.errors`` (a test asserts it empty), the HTTP errors chromium
+    logs in ``page.http_errors``."""
     context = browser.new_context(viewport=VIEWPORT)
     context.set_default_timeout(WAIT_MS)
     page = context.new_page()
-    page.errors = []
+    page.errors = []                     # script errors: a test asserts none
+    page.http_errors = []                # 4xx/5xx answers chromium logs (some are expected)
+
+    def console(m):
+        if m.type == "error":
+            (page.http_errors if m.text.startswith("Failed to load resource")
+             else page.errors).append(m.text)
     page.on("pageerror", lambda e: page.errors.append(str(e)))
-    page.on("console", lambda m: page.errors.append(m.text) if m.type == "error" else None)
+    page.on("console", console)
     page.goto(url)
     page.wait_for_selector(ready)
     return page

@@ -448,16 +448,18 @@ class SetupApp(App):
                          for v, f in fits.items()}}
 
     def post_snap(self, request):
-        """The tracker's snap of clicks to dot centres (as at its initialisation):
-        body {"points": [{"marker": name, "uv": [x, y]}, ...]} ->
-        {"points": [{"uv": [x, y], "found": bool, "moved_px": float}, ...]}."""
+        """Clicks to dot centres: the tracker's snap (what it does to the initial positions at
+        frame 0); where it finds no dot (a faint, edge-on or JPEG-smeared one), the nearest dot
+        of the marker's colour that detection found in that view within LABEL_GATE_PX; else the
+        click. Body {"points": [{"marker": name, "uv": [x, y], "view"?: name}, ...]} ->
+        {"points": [{"uv": [x, y], "found": bool, "how": "snap"|"dot"|"click",
+        "moved_px": float}, ...]}."""
         body = request.json_object()
         pts = body.get("points")
         if not isinstance(pts, list) or not pts:
             raise HttpError(400, "points must be a non-empty list of {marker, uv}")
         names = [m["name"] for m in self.draft["markers"]]
-        colours = []
-        uv = []
+        idx, uv, views = [], [], []
         for j, p in enumerate(pts):
             if not isinstance(p, dict) or p.get("marker") not in names:
                 raise HttpError(400, f"points[{j}].marker must name a marker of the draft")
@@ -466,18 +468,33 @@ class SetupApp(App):
                     isinstance(c, (int, float)) and not isinstance(c, bool)
                     and np.isfinite(c) for c in xy)):
                 raise HttpError(400, f"points[{j}].uv must be [x, y] pixels")
-            colours.append(_rgb(self.draft["markers"][names.index(p["marker"])]["colour"],
-                                f"points[{j}]")[::-1])
+            if p.get("view") is not None and p["view"] not in VIEWS:
+                raise HttpError(400, f"points[{j}].view must be one of {', '.join(VIEWS)}")
+            idx.append(names.index(p["marker"]))
             uv.append(xy)
+            views.append(p.get("view"))
         img = self.image(self.frame)
         clicks = np.clip(np.asarray(uv, float), 0, [img.shape[1] - 1, img.shape[0] - 1])
-        cfg = self.layout().tracker
+        layout = self.layout()
+        colours = layout.marker_colours()[idx][:, ::-1].astype(np.float32)       # BGR
+        cfg = layout.tracker
         field = 0 if int(cfg.interlace) == 2 else None
-        pos, found = snap(img, clicks, np.asarray(colours, np.float32), int(cfg.snap_px),
-                          int(cfg.centroid_px), field)
-        return {"points": [{"uv": [round(float(a), 3), round(float(b), 3)], "found": bool(f),
+        pos, found = snap(img, clicks, colours, int(cfg.snap_px), int(cfg.centroid_px), field)
+        how = np.where(found, "snap", "click").astype(object)
+        if not found.all():
+            dots = self.dots()
+            for k in np.flatnonzero(~found):
+                vd = dots.views.get(views[k]) if views[k] else None
+                if vd is None or not len(vd):
+                    continue
+                same = vd.colour == dots.marker_colour[idx[k]]
+                d = np.where(same, np.linalg.norm(vd.uv - clicks[k], axis=1), np.inf)
+                if d.min() <= LABEL_GATE_PX:
+                    pos[k], how[k] = vd.uv[int(np.argmin(d))], "dot"
+        return {"points": [{"uv": [round(float(a), 3), round(float(b), 3)],
+                            "found": h != "click", "how": h,
                             "moved_px": round(float(np.hypot(*(q - c))), 3)}
-                           for (a, b), f, q, c in zip(pos, found, pos, clicks)]}
+                           for (a, b), h, q, c in zip(pos, how, pos, clicks)]}
 
     def _target(self, body: dict) -> Path:
         name = body.get("path")

@@ -83,7 +83,7 @@ async function sync() {
   const body = {revision: S.revision, draft: S.draft};
   S.syncing = FC.api("PUT", "/api/draft", body).then((r) => {
     S.revision = r.revision;
-    if (S.polygonsChanged) { S.polygonsChanged = false; loadDots(); }
+    if (S.polygonsChanged && S.mode !== "polygons") { S.polygonsChanged = false; loadDots(); }
   }).catch((e) => {
     if (e.status === 409) { S.stale = true; FC.status(e.message, "error"); showSaveError(e.message); }
     else FC.status(`not saved to the server: ${e.message}`, "error");
@@ -160,15 +160,16 @@ function place(x, y) {
   advance();
   S.pending++;
   render();
-  FC.api("POST", "/api/snap", {points: [{marker: name, uv: [x, y]}]}).then((r) => {
+  FC.api("POST", "/api/snap", {points: [{marker: name, uv: [x, y], view}]}).then((r) => {
     const p = r.points[0];
     const m = S.draft.markers[i];
     if (m && m.name === name && m.initial[view] && m.initial[view][0] === x && m.initial[view][1] === y) {
       m.initial[view] = p.uv;
       S.lastSnap = {from: [x, y], to: p.uv, found: p.found};
       changed();
-      FC.status(p.found ? `${name} (${view}) snapped ${p.moved_px.toFixed(2)} px to the dot centre`
-                        : `${name} (${view}): no dot of its colour within the snap radius: kept where clicked`,
+      const how = {snap: "snapped (the tracker's snap)", dot: "moved to the detected dot"}[p.how];
+      FC.status(p.found ? `${name} (${view}) ${how}, ${p.moved_px.toFixed(2)} px from the click`
+                        : `${name} (${view}): no dot of its colour near the click: kept where clicked`,
                 p.found ? "ok" : "warn");
     }
   }).catch((e) => FC.status(`snap failed: ${e.message}`, "error")).finally(() => { S.pending--; render(); });
@@ -232,7 +233,11 @@ const handlers = {
       drag = {kind: "vertex", ...hit};
       return true;
     }
-    const hit = nearest(placedPoints(), sx, sy, MARKER_PICK_PX);
+    if (e.altKey) return false;                             // Alt+click selects (below)
+    // only the current marker's own positions are grabbed: in a dense mirror view a click
+    // on a neighbour's dot must place, not pick up the neighbour
+    const own = placedPoints().filter((p) => p.i === S.cursor.marker);
+    const hit = nearest(own, sx, sy, MARKER_PICK_PX);
     if (!hit) return false;
     drag = {kind: "marker", ...hit, before: snapshot()};
     return true;
@@ -257,7 +262,7 @@ const handlers = {
       FC.status(`${d.v} polygon corner ${d.k + 1} moved to (${pt[0].toFixed(1)}, ${pt[1].toFixed(1)})`, "ok");
       return;
     }
-    if (!moved) { setCursor(d.i, d.v); return; }            // a click on a marker selects it
+    if (!moved) { place(pt[0], pt[1]); return; }           // a click on it: placed again
     S.undo.push(d.before); S.redo = [];
     const m = S.draft.markers[d.i];
     m.initial[d.v] = [round2(pt[0]), round2(pt[1])];
@@ -265,8 +270,14 @@ const handlers = {
     changed();
     FC.status(`${m.name} (${d.v}) placed by hand at (${pt[0].toFixed(2)}, ${pt[1].toFixed(2)})`, "ok");
   },
-  click(pt) {
+  click(pt, e) {
     if (S.mode !== "markers") return;
+    if (e.altKey) {                                        // Alt+click: select a placed marker
+      const [sx, sy] = viewer.toScreen(pt[0], pt[1]);
+      const hit = nearest(placedPoints(), sx, sy, 3 * MARKER_PICK_PX);
+      if (hit) setCursor(hit.i, hit.v);
+      return;
+    }
     place(pt[0], pt[1]);
   },
   hover(pt) { S.hover = pt; updateFooter(); },
@@ -553,6 +564,8 @@ async function start() {
 
 function setMode(mode) {
   S.mode = mode;
+  // the dots are detected again inside the edited polygons once the editing is done
+  if (mode === "markers" && S.polygonsChanged) { S.dirty = true; sync(); }
   for (const b of document.querySelectorAll("#mode button")) b.classList.toggle("active", b.dataset.mode === mode);
   viewer.canvas.style.cursor = mode === "polygons" ? "move" : "crosshair";
   viewer.redraw();
