@@ -113,7 +113,12 @@ def colour_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -
     ``background`` (M, 3) there."""
     f = chroma_match(patches, dot, background)
     s = f.shape[1]
-    return sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
+    box = f[:, 0:s - 2, 0:s - 2] + f[:, 0:s - 2, 1:s - 1]      # the 3x3 sum, row by row
+    for a in range(3):
+        for b in range(3):
+            if a or b > 1:
+                box += f[:, a:s - 2 + a, b:s - 2 + b]
+    return box / 9.0
 
 
 def coverage(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
@@ -146,7 +151,13 @@ def intensity_centroid(image: np.ndarray, centres: np.ndarray, half: int,
                              ring[:, -r:].reshape(len(ring), -1, 3),
                              ring[:, r:-r, :r].reshape(len(ring), -1, 3),
                              ring[:, r:-r, -r:].reshape(len(ring), -1, 3)], axis=1)
-    background = np.median(border, axis=1)
+    # the median by one partition (np.median's own, without its generic checks)
+    mid = border.shape[1] // 2
+    if border.shape[1] % 2:
+        background = np.partition(border, mid, axis=1)[:, mid]
+    else:
+        part = np.partition(border, (mid - 1, mid), axis=1)
+        background = (part[:, mid - 1] + part[:, mid]) / 2
     patches = ring[:, r:-r, r:-r]
     w = np.linalg.norm(patches - background[:, None, None], axis=-1)
     w = np.maximum(w - COVERAGE_FLOOR * w.max(axis=(1, 2), keepdims=True), 0.0)

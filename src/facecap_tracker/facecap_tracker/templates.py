@@ -24,6 +24,7 @@ distance of the initial appearance, so it cannot drift onto something else eithe
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -42,10 +43,36 @@ def patch_offsets(half: int) -> np.ndarray:
     return np.arange(-half, half + 1)
 
 
-def extract(image: np.ndarray, centres: np.ndarray, half: int, field: int | None = None
-            ) -> np.ndarray:
-    """Square patches (M, 2h+1, 2h+1, 3) float32 of ``image`` (H, W, 3) around the integer
-    pixel ``centres`` (M, 2) (x, y); pixels past the border repeat the edge.
+class PackedImage:
+    """An (H, W, 3) uint8 BGR image packed once per frame as one uint32 per pixel (BGRA), so
+    that the patches of all tracks are gathered as 4-byte items: numpy gathers those ~10x
+    faster than 3-byte rows (measured: 60 vs 650 us for 123 windows of 21 x 21 px). Every
+    function here that takes an image takes either."""
+
+    __slots__ = ("pixels", "shape")
+
+    def __init__(self, image: np.ndarray):
+        self.shape = image.shape
+        bgra = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2BGRA)
+        self.pixels = bgra.view(np.uint32).reshape(-1)                  # (H W,)
+
+
+def _gather(image, index: np.ndarray) -> np.ndarray:
+    """(..., 3) float32 BGR of the pixels at flat ``index`` (M, S, S) of ``image`` (an (H, W, 3)
+    uint8 array or a :class:`PackedImage`)."""
+    if not isinstance(image, PackedImage):
+        return image.reshape(-1, image.shape[2])[index].astype(np.float32)
+    if index.size == 0:
+        return np.zeros(index.shape + (3,), np.float32)
+    m, s = index.shape[0], index.shape[1]
+    bgra = image.pixels[index].view(np.uint8).reshape(m * s, -1, 4)
+    return cv2.cvtColor(bgra, cv2.COLOR_BGRA2BGR).reshape(index.shape + (3,)).astype(np.float32)
+
+
+def extract(image, centres: np.ndarray, half: int, field: int | None = None) -> np.ndarray:
+    """Square patches (M, 2h+1, 2h+1, 3) float32 of ``image`` (H, W, 3) (or its
+    :class:`PackedImage`) around the integer pixel ``centres`` (M, 2) (x, y); pixels past the
+    border repeat the edge.
 
     ``field`` 0 or 1 reads one interlaced field only (even or odd rows), line-doubled: rows of
     the other parity are the mean of the rows above and below ("bob" de-interlacing), so the
@@ -55,18 +82,17 @@ def extract(image: np.ndarray, centres: np.ndarray, half: int, field: int | None
     off = patch_offsets(half)
     xs = np.clip(centres[:, 0, None] + off, 0, w - 1)                  # (M, S)
     ys = centres[:, 1, None] + off
-    flat = image.reshape(-1, image.shape[2])
     if field is None:
         ys = np.clip(ys, 0, h - 1)
-        return flat[ys[:, :, None] * w + xs[:, None, :]].astype(np.float32)
+        return _gather(image, ys[:, :, None] * w + xs[:, None, :])
     other = (ys - field) % 2 == 1
     ya = np.clip(np.where(other, ys - 1, ys), 0, h - 1)
     yb = np.clip(np.where(other, ys + 1, ys), 0, h - 1)
     # clipping may land on the wrong parity at the image edge: use the in-field neighbour
     ya = np.where((ya - field) % 2 == 1, np.clip(ya + 1, 0, h - 1), ya)
     yb = np.where((yb - field) % 2 == 1, np.clip(yb - 1, 0, h - 1), yb)
-    a = flat[ya[:, :, None] * w + xs[:, None, :]].astype(np.float32)
-    b = flat[yb[:, :, None] * w + xs[:, None, :]].astype(np.float32)
+    a = _gather(image, ya[:, :, None] * w + xs[:, None, :])
+    b = _gather(image, yb[:, :, None] * w + xs[:, None, :])
     return 0.5 * (a + b)
 
 
@@ -146,21 +172,39 @@ class Templates:
 
     def cost_at(self, index, patches: np.ndarray) -> np.ndarray:
         """Eq. 3 (k, M) of M candidate patches (k, M, 3, S, S) (channel first, as
-        ``sliding_window_view`` of a region gives them) for the templates of tracks ``index``.
-
-        Two batched matmuls: the patches (k, M, 3 S^2) times the block matrix of the zero-mean
-        templates and ones (channel correlations, channel sums), and their squares times ones
-        (channel energies); the patch variance is energy - sum^2 / n. The patches may carry
-        any offset per track and channel (NCC ignores it); a small one keeps float32 exact."""
+        ``sliding_window_view`` of a region gives them) for the templates of tracks ``index``
+        (see :meth:`cost_of`)."""
         k, m = patches.shape[:2]
         n = patches.shape[-1] * patches.shape[-2]
         # pixel-major, channel-minor: the memory order of windows cut from an image (a view)
-        p = patches.transpose(0, 1, 3, 4, 2).reshape(k, m, 3 * n)
+        return self.cost_of(index, patches.transpose(0, 1, 3, 4, 2).reshape(k, m, 3 * n))
+
+    def cost_of(self, index, patches: np.ndarray) -> np.ndarray:
+        """Eq. 3 (k, M) of M candidate patches (k, M, 3 S^2), pixel-major and channel-minor
+        (a patch cut from an (H, W, 3) image, flattened), for the templates of tracks ``index``.
+
+        Two batched matmuls: the patches times the block matrix of the zero-mean templates and
+        ones (channel correlations, channel sums), and their squares times ones (channel
+        energies); the patch variance is energy - sum^2 / n. The patches may carry any offset
+        per track and channel (NCC ignores it); a small one keeps float32 exact."""
+        n = patches.shape[-1] // 3
+        p = patches
         a = np.matmul(p, self._block[index])                                # (k, M, 6)
-        energy = np.matmul(p * p, np.broadcast_to(self._ones, (k,) + self._ones.shape))
+        energy = np.matmul(p * p, np.broadcast_to(self._ones, (p.shape[0],) + self._ones.shape))
         pvar = np.maximum(energy - a[..., 3:] ** 2 / n, 0.0) + n * NOISE_DN ** 2
         rho = a[..., :3] / (self._norm[index][:, None, :] * np.sqrt(pvar))
         return 1.0 - np.einsum("kc,kmc->km", self._weight[index], rho)
+
+    def candidates(self, regions: np.ndarray, rows: np.ndarray, cols: np.ndarray
+                   ) -> np.ndarray:
+        """The candidate patches (k, M, 3 S^2) of :meth:`cost_of` whose top-left pixels are
+        ``rows``, ``cols`` (k, M) of ``regions`` (k, R, R, 3) (C-contiguous): one gather of
+        S rows of 3 S contiguous values each."""
+        k, r = regions.shape[0], regions.shape[1]
+        s = 2 * self.half + 1
+        lines = sliding_window_view(regions.reshape(k, r, 3 * r), (s, 3 * s),
+                                    axis=(1, 2))[:, :, ::3]                # (k, C, C, S, 3S)
+        return lines[np.arange(k)[:, None], rows, cols].reshape(rows.shape + (3 * s * s,))
 
     def cost_surface(self, index, regions: np.ndarray) -> np.ndarray:
         """Eq. 3 at every candidate: (k, C, C) for ``regions`` (k, C + S - 1, C + S - 1, 3) cut

@@ -38,9 +38,7 @@ from facecap_common.stages import Markers2D, MarkerStatus
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
-from numpy.lib.stride_tricks import sliding_window_view
-
-from .templates import Templates, extract
+from .templates import PackedImage, Templates, extract
 
 #: Half-sizes the search windows are rounded up to, so the windows of all tracks are searched
 #: in a few batches of equal size.
@@ -56,6 +54,12 @@ INTERLACE_MODES = (0, 1, 2)
 #: Sub-pixel refinements (docs/tracking.md compares them): the vertex of the cost surface plus
 #: the dot's offset in the template, or the contrast centroid around the best integer match.
 SUBPIXEL_METHODS = ("quadratic", "centroid")
+#: Tracks searched per batch: the batch's temporaries (windows, colour prior, candidate
+#: patches: ~30 KB per track) stay in the CPU cache.
+SEARCH_CHUNK_TRACKS = 32
+#: A window-size bucket of fewer tracks is searched with the next larger windows: a batch costs
+#: ~60 NumPy calls whatever its size.
+MIN_BATCH_TRACKS = 8
 #: Radius (px) around the best candidate inside which other candidates are the same dot.
 UNIQUE_RADIUS_PX = 2.5
 #: A track that lost its dot to another looks again without the nearest this many held dots.
@@ -109,6 +113,7 @@ class MarkerTracker:
         bgr = session.marker_colours()[:, ::-1].astype(np.float32)
         self._nominal = np.tile(bgr, (self.n_views, 1))                       # (T, 3) BGR
         self._polygons = [session.views.get(v) for v in VIEWS]
+        self._edges, self._has_polygon = polygon_edges(self._polygons)
         self._active = np.zeros(n, bool)          # has a template (placed at least once)
         self._status = np.full(n, MarkerStatus.LOST, np.uint8)
         self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
@@ -138,6 +143,7 @@ class MarkerTracker:
     def update(self, image: np.ndarray, stamp_ns: int) -> Markers2D:
         """Track one frame (H, W, 3) uint8 BGR; returns the markers of this frame."""
         self._check_image(image)
+        image = PackedImage(image)          # once per frame: every patch gather reads it
         if self.frame == 0:
             self._initialise(image)
             out = self._result(0, stamp_ns, self._measured_now)
@@ -361,7 +367,6 @@ class MarkerTracker:
         sub-pixel positions (k, 2), eq. 3 cost (k,), and (k,) True where the minimum lies on
         the gate's rim."""
         cfg = self.config
-        th = int(cfg.template_px)
         k = len(idx)
         z = np.full((k, 2), np.nan)
         cost = np.full(k, np.inf)
@@ -375,69 +380,21 @@ class MarkerTracker:
         best = np.zeros((k, 2), np.int64)
         quad = np.zeros((k, 2))
         margin = np.full(k, np.inf)
-        s_half = th
+        out = (best, quad, margin, cost, rim)
+        # a bucket of a few tracks joins the next larger one: a larger window only adds
+        # candidates outside the gate, which do not exist (same outcome, fewer batches)
+        sizes = np.unique(radius[finite])
+        for small, larger in zip(sizes[:-1], sizes[1:]):
+            group = finite & (radius == small)
+            if group.sum() < MIN_BATCH_TRACKS:
+                radius[group] = larger
         for r in np.unique(radius[finite]):
-            sel = np.flatnonzero(finite & (radius == r))
-            t = idx[sel]
-            m = len(sel)
-            rows = np.arange(m)[:, None]
-            region = extract(image, ci[sel], r + th, field)                 # (m, R, R, 3)
-            c = 2 * r + 1
-            off = np.arange(-r, r + 1)
-            # cheap terms over the whole window: the colour prior (is the dot's colour here?)
-            # and the motion prior (same-colour dots look alike: the nearer is more likely)
-            inner = region[:, th - 1:th + c + 1, th - 1:th + c + 1]
-            prior = cfg.colour_weight * (1.0 - np.clip(
-                colour_match(inner, self._dot[t], self._bg[t])
-                / self._dotness[t, None, None], 0.0, 1.0))                    # (m, C, C)
-            dx = ci[sel, 0, None] + off - centres[sel, 0, None]              # (m, C)
-            dy = ci[sel, 1, None] + off - centres[sel, 1, None]
-            d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2                     # (m, C, C)
-            g2 = gate[sel, None, None] ** 2
-            pre = np.where(d2 <= g2, prior + cfg.distance_weight * d2 / g2, np.inf)
-            if exclude is not None:       # (m, E, 2) dots held by other tracks
-                ex = exclude[sel] - ci[sel, None, :]
-                near = ((off[None, None, :, None] - ex[:, :, None, None, 1]) ** 2
-                        + (off[None, None, None, :] - ex[:, :, None, None, 0]) ** 2
-                        < (cfg.min_separation_px * EXCLUSION_SCALE) ** 2)     # (m, E, C, C)
-                pre = np.where(near.any(axis=1), np.inf, pre)
-            # eq. 3 at every candidate of the window, or (search_candidates > 0) only at the
-            # best by the cheap terms and the 3x3 around the prediction
-            flat_pre = pre.reshape(m, -1)
-            n_best = int(cfg.search_candidates)
-            if 0 < n_best < c * c - 9:
-                cand = np.argpartition(flat_pre, n_best - 1, axis=1)[:, :n_best]
-                mid = np.clip(r + np.array([-1, 0, 1]), 0, c - 1)
-                centre3 = (mid[:, None] * c + mid[None, :]).ravel()
-                cand = np.concatenate([cand, np.broadcast_to(centre3, (m, 9))], axis=1)
-            else:                                 # exhaustive: every candidate of the window
-                cand = np.broadcast_to(np.arange(c * c), (m, c * c))
-            ci_, cj_ = np.divmod(cand, c)
-            # eq. 3 is offset-invariant: a region of small values keeps its float32 sums exact
-            centred = region - region[:, r + th, r + th, None, None]
-            win = sliding_window_view(centred, (2 * s_half + 1,) * 2, axis=(1, 2))
-            eq3 = self.templates.cost_at(t, win[rows, ci_, cj_])                # (m, M)
-            total = flat_pre[rows, cand] + eq3
-            b = total.argmin(axis=1)
-            bi, bj = ci_[np.arange(m), b], cj_[np.arange(m), b]
-            s1 = total[np.arange(m), b]
-            # distinctiveness: the best candidate beyond a dot radius from the best
-            far = (ci_ - bi[:, None]) ** 2 + (cj_ - bj[:, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
-            margin[sel] = np.where(far, total, np.inf).min(axis=1) - s1
-            cost[sel] = np.where(np.isfinite(s1), eq3[np.arange(m), b]
-                                 + prior[np.arange(m), bi, bj], np.inf)
-            best[sel] = ci[sel] + np.stack([off[bj], off[bi]], axis=1)
-            if self.subpixel == "quadratic":      # eq. 3 on the 3x3 around the best
-                ni = np.clip(bi[:, None, None] + np.array([-1, 0, 1])[None, :, None], 0, c - 1)
-                nj = np.clip(bj[:, None, None] + np.array([-1, 0, 1])[None, None, :], 0, c - 1)
-                ni, nj = np.broadcast_arrays(ni, nj)
-                ni, nj = ni.reshape(m, 9), nj.reshape(m, 9)
-                s3 = self.templates.cost_at(t, win[rows, ni, nj]) + prior[rows, ni, nj]
-                inner3 = (bi > 0) & (bi < c - 1) & (bj > 0) & (bj < c - 1)
-                quad[sel] = np.where(inner3[:, None], quadratic_vertex(
-                    s3.reshape(m, 3, 3), np.ones((m, 2), np.int64)), 0.0)
-            dmin = np.sqrt(d2[np.arange(m), bi, bj])
-            rim[sel] = (dmin > gate[sel] - RIM_MARGIN_PX) & (gate[sel] < cfg.search_window_px)
+            in_bucket = np.flatnonzero(finite & (radius == r))
+            # a few dozen tracks at a time: their temporaries stay in the cache (measured
+            # 1.8x faster than all tracks at once on the colour prior; results identical)
+            for start in range(0, len(in_bucket), SEARCH_CHUNK_TRACKS):
+                self._search_bucket(image, idx, centres, gate, field, exclude, ci,
+                                    in_bucket[start:start + SEARCH_CHUNK_TRACKS], r, out)
         ok = np.isfinite(cost)
         if ok.any():
             z[ok] = best[ok] + quad[ok] + self._offset[idx[ok]]
@@ -445,6 +402,76 @@ class MarkerTracker:
                 pos, _ = intensity_centroid(image, best[ok], int(cfg.centroid_px), field)
                 z[ok] = np.where(np.isfinite(pos), pos, z[ok])
         return z, cost, rim | (margin < cfg.ambiguity_margin), best
+
+    def _search_bucket(self, image, idx, centres, gate, field, exclude, ci, sel, r,
+                       out) -> None:
+        """One batch of :meth:`_search`: tracks ``sel`` (m,) (indices into ``idx``) whose
+        windows have half-size ``r``; writes their rows of ``out`` = (best, quad, margin, cost,
+        rim)."""
+        cfg = self.config
+        th = int(cfg.template_px)
+        s_half = th
+        best, quad, margin, cost, rim = out
+        t = idx[sel]
+        m = len(sel)
+        rows = np.arange(m)[:, None]
+        region = extract(image, ci[sel], r + th, field)                 # (m, R, R, 3)
+        c = 2 * r + 1
+        off = np.arange(-r, r + 1)
+        # cheap terms over the whole window: the colour prior (is the dot's colour here?)
+        # and the motion prior (same-colour dots look alike: the nearer is more likely)
+        inner = region[:, th - 1:th + c + 1, th - 1:th + c + 1]
+        prior = cfg.colour_weight * (1.0 - np.clip(
+            colour_match(inner, self._dot[t], self._bg[t])
+            / self._dotness[t, None, None], 0.0, 1.0))                    # (m, C, C)
+        dx = ci[sel, 0, None] + off - centres[sel, 0, None]              # (m, C)
+        dy = ci[sel, 1, None] + off - centres[sel, 1, None]
+        d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2                     # (m, C, C)
+        g2 = gate[sel, None, None] ** 2
+        pre = np.where(d2 <= g2, prior + cfg.distance_weight * d2 / g2, np.inf)
+        if exclude is not None:       # (m, E, 2) dots held by other tracks
+            ex = exclude[sel] - ci[sel, None, :]
+            near = ((off[None, None, :, None] - ex[:, :, None, None, 1]) ** 2
+                    + (off[None, None, None, :] - ex[:, :, None, None, 0]) ** 2
+                    < (cfg.min_separation_px * EXCLUSION_SCALE) ** 2)     # (m, E, C, C)
+            pre = np.where(near.any(axis=1), np.inf, pre)
+        # eq. 3 at every candidate of the window, or (search_candidates > 0) only at the
+        # best by the cheap terms and the 3x3 around the prediction
+        flat_pre = pre.reshape(m, -1)
+        n_best = int(cfg.search_candidates)
+        if 0 < n_best < c * c - 9:
+            cand = np.argpartition(flat_pre, n_best - 1, axis=1)[:, :n_best]
+            mid = np.clip(r + np.array([-1, 0, 1]), 0, c - 1)
+            centre3 = (mid[:, None] * c + mid[None, :]).ravel()
+            cand = np.concatenate([cand, np.broadcast_to(centre3, (m, 9))], axis=1)
+        else:                                 # exhaustive: every candidate of the window
+            cand = np.broadcast_to(np.arange(c * c), (m, c * c))
+        ci_, cj_ = np.divmod(cand, c)
+        # eq. 3 is offset-invariant: a region of small values keeps its float32 sums exact
+        centred = region - region[:, r + th, r + th, None, None]
+        eq3 = self.templates.cost_of(t, self.templates.candidates(centred, ci_, cj_))
+        total = flat_pre[rows, cand] + eq3
+        b = total.argmin(axis=1)
+        bi, bj = ci_[np.arange(m), b], cj_[np.arange(m), b]
+        s1 = total[np.arange(m), b]
+        # distinctiveness: the best candidate beyond a dot radius from the best
+        far = (ci_ - bi[:, None]) ** 2 + (cj_ - bj[:, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
+        margin[sel] = np.where(far, total, np.inf).min(axis=1) - s1
+        cost[sel] = np.where(np.isfinite(s1), eq3[np.arange(m), b]
+                             + prior[np.arange(m), bi, bj], np.inf)
+        best[sel] = ci[sel] + np.stack([off[bj], off[bi]], axis=1)
+        if self.subpixel == "quadratic":      # eq. 3 on the 3x3 around the best
+            ni = np.clip(bi[:, None, None] + np.array([-1, 0, 1])[None, :, None], 0, c - 1)
+            nj = np.clip(bj[:, None, None] + np.array([-1, 0, 1])[None, None, :], 0, c - 1)
+            ni, nj = np.broadcast_arrays(ni, nj)
+            ni, nj = ni.reshape(m, 9), nj.reshape(m, 9)
+            s3 = self.templates.cost_of(t, self.templates.candidates(centred, ni, nj)) \
+                + prior[rows, ni, nj]
+            inner3 = (bi > 0) & (bi < c - 1) & (bj > 0) & (bj < c - 1)
+            quad[sel] = np.where(inner3[:, None], quadratic_vertex(
+                s3.reshape(m, 3, 3), np.ones((m, 2), np.int64)), 0.0)
+        dmin = np.sqrt(d2[np.arange(m), bi, bj])
+        rim[sel] = (dmin > gate[sel] - RIM_MARGIN_PX) & (gate[sel] < cfg.search_window_px)
 
     # ---- helpers on tracks ---------------------------------------------------------------
     def _neighbour_mean(self, act, values, valid) -> tuple:
@@ -486,14 +513,10 @@ class MarkerTracker:
         return d
 
     def _inside_views(self, act, points) -> np.ndarray:
-        """(k,) True where ``points`` (k, 2) lie inside their track's view polygon."""
-        out = np.zeros(len(act), bool)
-        for v, poly in enumerate(self._polygons):
-            sel = self._view[act] == v
-            if poly is None or not sel.any():
-                continue
-            out[sel] = points_in_polygon(points[sel], poly)
-        return out
+        """(k,) True where ``points`` (k, 2) lie inside their track's view polygon (all views
+        at once: :func:`polygon_edges`)."""
+        v = self._view[act]
+        return _inside_edges(points, self._edges[v]) & self._has_polygon[v]
 
     def _result(self, frame, stamp_ns, measured) -> Markers2D:
         cfg = self.config
@@ -512,9 +535,30 @@ class MarkerTracker:
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """(M,) True where ``points`` (M, 2) lie inside ``polygon`` (K, 2) (even-odd rule, NaN
     points outside), vectorised over points and edges."""
+    edges, _ = polygon_edges([polygon])
+    return _inside_edges(points, np.broadcast_to(edges[0], (len(points),) + edges.shape[1:]))
+
+
+def polygon_edges(polygons) -> tuple:
+    """The edges (P, K, 4) x0, y0, x1, y1 of ``polygons`` (P of (K_p, 2), or None), padded to
+    the longest with edges of zero height (never crossed), and (P,) True where a polygon is
+    given."""
+    k = max([len(p) for p in polygons if p is not None], default=1)
+    out = np.zeros((len(polygons), k, 4))
+    for i, p in enumerate(polygons):
+        if p is None:
+            continue
+        p = np.asarray(p, float)
+        out[i, :, :2] = out[i, :, 2:] = p[-1]            # padding: zero-height edges
+        out[i, :len(p), :2] = p
+        out[i, :len(p), 2:] = np.roll(p, -1, axis=0)
+    return out, np.array([p is not None for p in polygons])
+
+
+def _inside_edges(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(M,) even-odd rule of ``points`` (M, 2) against each point's own edges (M, K, 4)."""
     x, y = points[:, 0, None], points[:, 1, None]
-    x0, y0 = polygon[:, 0], polygon[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    x0, y0, x1, y1 = edges[..., 0], edges[..., 1], edges[..., 2], edges[..., 3]
     with np.errstate(invalid="ignore", divide="ignore"):
         crosses = ((y0 > y) != (y1 > y)) & (x < (x1 - x0) * (y - y0) / (y1 - y0) + x0)
     return (crosses.sum(axis=1) % 2 == 1) & np.isfinite(points).all(axis=1)
