@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import yaml
 
-from facecap_common.errors import FacecapError, SessionError
+from facecap_common.errors import FacecapError, SessionError, SourceError
 from facecap_common.session import (MARKER_REGIONS, VIEWS, MarkerSpec, Session, load_session,
                                     parse_session)
 from facecap_tracker.detect import (LABEL_GATE_PX, label_dots, labelled_initial,
@@ -263,12 +263,17 @@ class SetupApp(App):
         if n not in self._frames:
             if len(self._frames) >= FRAME_CACHE:
                 self._frames.pop(next(iter(self._frames)))
-            src = open_source(self.source, start_frame=n)
             try:
-                got = src.read()
-                self.frame_count = src.frame_count
-            finally:
-                src.close()
+                src = open_source(self.source, start_frame=n)
+                try:
+                    got = src.read()
+                    self.frame_count = src.frame_count
+                finally:
+                    src.close()
+            except SourceError as e:
+                if n == self.frame:
+                    raise
+                raise HttpError(404, str(e)) from None
             if got is None:
                 raise HttpError(404, f"{self.source}: frame {n} is past the end"
                                 + (f" (it has {self.frame_count})" if self.frame_count else ""))
