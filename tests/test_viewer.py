@@ -286,14 +286,14 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
                 and diag.get(VIEWER, "received markers_3d") ==
                 g("reconstructor", "frames_published")
                 and diag.get(VIEWER, "received blendshapes") == g("animator", "frames_published")
-                and diag.get(VIEWER, "received image_raw/compressed") == 75
-                and diag.get(VIEWER, "queued") == 0)
+                and diag.get(VIEWER, "queued") == 0)   # (the frames came before: the source
+    # exits once its subscribers acknowledged its last frame)
     assert ros_node.spin_until(done, 120), out.text() + "\n" + diag.counts()
     assert diag.get("/facecap/animator", "frames_published") > 0, diag.latest
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=60) == 0, out.text()
     m = out.wait_for(r"\[viewer\] " + FINAL.pattern, 5)
-    images_dropped, dropped = int(m.group(2)), int(m.group(3))
+    images, images_dropped, dropped = int(m.group(1)), int(m.group(2)), int(m.group(3))
     assert dropped == 0 and m.group(4) == "0", out.text()
     out.join()
     assert "facecap launch: stopped" in out.lines
@@ -301,7 +301,10 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
     counts = {t.removeprefix("/facecap/"): n for t, n in BagReader(bag).message_counts().items()}
     r = read_rrd(rrd)
     assert counts["image_raw/compressed"] == 75
-    assert r["/world/camera/image"]["rows"]["EncodedImage:blob"] == 75 - images_dropped
+    assert r["/world/camera/image"]["rows"]["EncodedImage:blob"] == images
+    # the frame source's first frame may be lost to DDS's start-up matching race (as for the
+    # tracker, docs/robustness.md); the viewer dropped what it could not get to, and said so
+    assert images + images_dropped >= 74, m.group(0)
     assert counts["markers_2d"] > 0 and counts["blendshapes"] > 0, counts
     for view in VIEWS:
         e = r[f"/world/camera/image/tracked/{view}/measured"]["rows"]
