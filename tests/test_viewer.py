@@ -429,8 +429,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, case):
     assert existing.read_bytes() == b"x" and not (tmp_path / "run").exists()
 
 
-def test_view_without_session_takes_the_running_graphs(tmp_path, processes):
+def test_view_without_session_takes_the_running_graphs(tmp_path, processes, ros_node):
     """``facecap view`` next to a running graph asks a stage node for its session parameter."""
+    diag = Diagnostics(ros_node)
     stage = processes.start(console_script("animator"), "--ros-args", "-p",
                             f"session:={SESSION}", stderr=subprocess.STDOUT)
     Lines(stage.stdout).wait_for(r"animating model", 60)
@@ -439,6 +440,8 @@ def test_view_without_session_takes_the_running_graphs(tmp_path, processes):
                         stderr=subprocess.STDOUT)
     lines = Lines(p.stdout)
     lines.wait_for(r"\[facecap\.viewer\]: sim-seed0: logging 57 markers", 60)
+    # spinning (its diagnostics timer runs): a SIGINT now closes the recording
+    assert ros_node.spin_until(lambda: diag.get(VIEWER, "queued") == 0, 30), diag.counts()
     assert _stop_viewer(processes, p, lines) == (0, 0)
     assert read_rrd(rrd)["/world/camera"]["rows"]["Pinhole:resolution"] == 1
 
