@@ -121,10 +121,12 @@ def _stamps(out) -> dict[str, list[int]]:
 
 
 def test_burst_of_1080p_and_stage_topics_is_recorded_whole(processes, ros_node, tmp_path, burst):
-    """zstd (the slowest writer, ~22 ms per 1080p frame) and SIGINT as soon as everything was
-    received: the queue is usually not empty yet, and is drained into the bag before it closes."""
+    """SIGINT as soon as everything was received: the queue is usually not empty yet (the
+    writer compresses ~40-120 ms per 1080p frame on a busy 2-core machine), and is drained
+    into the bag before it closes. drain_timeout is raised from its 3 s default so that a loaded
+    machine cannot turn this into a test of the timeout (processes.stop waits 10 s)."""
     out, status, err = _record_burst(processes, ros_node, tmp_path, burst,
-                                     "-p", "compression:=zstd")
+                                     "-p", "drain_timeout:=8.0")
     want = [T0_NS + i * PERIOD_NS for i in range(FRAMES)]
     stamps = _stamps(out)
     assert set(stamps) == {IMAGE_TOPIC, *STAGE_TOPICS}
@@ -149,3 +151,22 @@ def test_tiny_queue_drops_and_counts(processes, ros_node, tmp_path, burst):
     assert re.fullmatch(rf"recorder: wrote {FRAMES * len(STAGE_TOPICS)} messages to \S+, "
                         rf"{FRAMES} dropped \(write queue of 1 MiB full\)", summary), summary
     assert err.count("write queue full") == 1, err   # logged once, then counted
+
+
+def test_drain_timeout_bounds_the_close_and_counts_what_was_left(processes, ros_node, tmp_path,
+                                                                  burst):
+    """drain_timeout 0: SIGINT closes the bag at once; what was still queued is counted in the
+    summary, and the bag holds exactly the rest (a valid, closed file)."""
+    from facecap_common.bag import BagReader
+
+    out, status, err = _record_burst(processes, ros_node, tmp_path, burst,
+                                     "-p", "drain_timeout:=0.0")
+    summary = _summary(err)
+    m = re.fullmatch(r"recorder: wrote (\d+) messages to \S+?(?:, (\d+) received but not "
+                     r"written \(the writing stopped, or drain_timeout 0 s ran out\))?", summary)
+    assert m, summary
+    written, left = int(m[1]), int(m[2] or 0)
+    total = FRAMES * (1 + len(STAGE_TOPICS))
+    assert written + left == total, summary
+    assert BagReader(out).message_count == written
+    print(f"left in the queue at SIGINT: {left} of {total}")

@@ -4,11 +4,13 @@ Parameters (``recorder --help`` lists them with defaults and ranges):
   output       path of the bag to write (default ``facecap.mcap``); an existing file is refused
                unless ``overwrite:=true``
   topics       topics to record (default: every ``/facecap/...`` topic that appears)
-  compression  ``lz4`` (default), ``zstd`` or ``none``: the writer thread's cost per 1080p frame
-               is ~12 ms with lz4, ~22 ms with zstd (too slow for 1080p60), ~9 ms uncompressed;
+  compression  ``lz4`` (default), ``zstd`` or ``none``: the writer thread's CPU per 1080p
+               frame is ~12-24 ms with lz4, ~22-58 ms with zstd (too slow for 1080p30 on a busy
+               machine), ~9-23 ms uncompressed (quiet - loaded 2-core machine, docs/performance.md);
                720x480 frames cost a sixth of that
   queue_size_mb  bound of the messages received but not yet written; a message that would
-               exceed it is dropped, counted (``/diagnostics``, the summary line) and logged once
+               exceed it is dropped, counted (``/diagnostics``, the summary line) and logged
+               once; its last 10 % takes only small messages (images are dropped first)
   flush_period every this many seconds the chunk in progress is written out: a recorder killed
                with SIGKILL loses at most that much, plus what still waited in the queue
                (normally nothing; ``facecap bag recover`` saves the rest)
@@ -77,6 +79,11 @@ MIN_FREE_SPACE_MB = 64.0
 QUEUE_SIZE_MB = 512.0
 # Smallest accepted queue bound (one 720x480 bgr8 frame is ~1 MB).
 MIN_QUEUE_SIZE_MB = 1.0
+# The last SMALL_MESSAGE_RESERVE of the queue bound takes only messages smaller than
+# LARGE_MESSAGE_BYTES: when images fill the queue (a slow disk, a starved writer) the stage
+# topics (<= ~100 kB a message, qos.BURST_QOS) are still recorded; images are dropped first.
+LARGE_MESSAGE_BYTES = 256 * 1024
+SMALL_MESSAGE_RESERVE = 0.1
 # What one queued message costs besides its bytes (the Python objects of the queue entry): so
 # that the bound also caps a flood of tiny messages.
 MESSAGE_OVERHEAD_BYTES = 256
@@ -150,6 +157,7 @@ class RecorderNode(Node):
         # queue accounting: callbacks (executor thread) add, the writer thread subtracts
         self._lock = threading.Lock()
         self._queue_bound = int(p.queue_size_mb * 2**20)
+        self._large_bound = int(self._queue_bound * (1.0 - SMALL_MESSAGE_RESERVE))
         self._queued_bytes = 0
         self._queue_peak = 0
         self._received = 0
@@ -234,9 +242,10 @@ class RecorderNode(Node):
                 return
             now = clock.now().nanoseconds
             size = len(data) + MESSAGE_OVERHEAD_BYTES
+            bound = self._large_bound if size >= LARGE_MESSAGE_BYTES else self._queue_bound
             with self._lock:
                 self._received += 1
-                full = self._queued_bytes + size > self._queue_bound
+                full = self._queued_bytes + size > bound
                 if full:
                     self._dropped[topic.name] += 1
                     first, self._drop_logged = not self._drop_logged, True
