@@ -147,3 +147,15 @@ def canvas_point(page, x: float, y: float, canvas: str = "#view") -> tuple[float
             const [sx, sy] = v.toScreen(x, y);
             return [r.left + sx, r.top + sy];
         }""", [canvas, x, y])
+
+
+def canvas_transform(page, canvas: str = "#view"):
+    """A function image (x, y) -> page coordinates for the viewer's current zoom and pan (one
+    round trip for many clicks; valid until the view is zoomed, panned or resized)."""
+    left, top, zoom, px, py = page.evaluate(
+        """(sel) => {
+            const r = document.querySelector(sel).getBoundingClientRect();
+            const v = (window.fcSetup || window.fcReview).viewer;
+            return [r.left, r.top, v.zoom, v.pan[0], v.pan[1]];
+        }""", canvas)
+    return lambda x, y: (left + (x + 0.5) * zoom + px, top + (y + 0.5) * zoom + py)

@@ -19,7 +19,8 @@ import pytest
 import yaml
 
 from facecap_common.session import VIEWS, load_session
-from label_browser import LabelServer, browser, canvas_point, new_page  # noqa: F401
+from label_browser import (LabelServer, browser, canvas_point,  # noqa: F401
+                           canvas_transform, new_page)
 
 REPO = Path(__file__).resolve().parents[1]
 #: A user's click is this far off the dot (px, image): the snap must correct it.
@@ -44,10 +45,10 @@ RULER_LENGTH_MM = 40.0       # facecap_sim RigConfig.ruler_spacing_mm
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    """A 2-frame rig capture (capture.mkv, camera_info.yaml, ground_truth.npz, session.yaml)."""
+    """A 1-frame rig capture (capture.mkv, camera_info.yaml, ground_truth.npz, session.yaml)."""
     out = tmp_path_factory.mktemp("label_rig")
     subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "sim", "--out", str(out),
-                    "--frames", "2"], check=True, capture_output=True, timeout=120)
+                    "--frames", "1"], check=True, capture_output=True, timeout=120)
     truth = np.load(out / "ground_truth.npz")
     rig_session = yaml.safe_load((out / "session.yaml").read_text())
     return out, truth, rig_session
@@ -70,11 +71,6 @@ def server(capture, tmp_path):
 
 def state(page, expr: str):
     return page.evaluate(f"() => {{ const S = window.fcSetup.state; return {expr}; }}")
-
-
-def click_image(page, x, y):
-    px, py = canvas_point(page, x, y)
-    page.mouse.click(px, py)
 
 
 def drag_image(page, a, b):
@@ -132,10 +128,11 @@ def place_missing(page, truth_uv, visible, names):
         }
         return out;
     }""")
+    to_page = canvas_transform(page)
     for name, view in todo:
         i, v = names.index(name), VIEWS.index(view)
         if visible[v, i]:
-            click_image(page, *(truth_uv[v, i] + CLICK_OFFSET_PX))
+            page.mouse.click(*to_page(*(truth_uv[v, i] + CLICK_OFFSET_PX)))
         else:
             page.keyboard.press("i")
     return len(todo)
@@ -155,9 +152,10 @@ def test_new_rig_to_valid_session(browser, capture, server):
 
     # front view: every marker in order, the cursor advancing by itself; hidden ones invisible
     front = VIEWS.index("front")
+    to_page = canvas_transform(page)
     for i in range(len(names)):
         if visible[front, i]:
-            click_image(page, *(uv[front, i] + CLICK_OFFSET_PX))
+            page.mouse.click(*to_page(*(uv[front, i] + CLICK_OFFSET_PX)))
         else:
             page.keyboard.press("i")
     wait_snapped(page)
@@ -175,6 +173,9 @@ def test_new_rig_to_valid_session(browser, capture, server):
     # the mirrors: proposals from the front view, accepted; then the rest by hand
     page.click("#propose")
     page.wait_for_selector("#accept:not([disabled])")
+    if os.environ.get("FACECAP_SCREENSHOTS"):                      # docs/label-setup.png
+        page.wait_for_function("() => document.querySelector('#view').dataset.drawn > 0")
+        page.screenshot(path=str(Path(os.environ["FACECAP_SCREENSHOTS"]) / "label-setup.png"))
     accepted = int(page.inner_text("#accept").split()[1])
     page.click("#accept")
     page.wait_for_selector("#accept[disabled]")
@@ -203,8 +204,6 @@ def test_new_rig_to_valid_session(browser, capture, server):
     assert page.is_hidden("#save-error")
     out = Path(page.get_attribute("body", "data-saved"))
     assert out == (server.work / "labelled.yaml").resolve()
-    if os.environ.get("FACECAP_SCREENSHOTS"):                      # docs/label-setup.png
-        page.screenshot(path=str(Path(os.environ["FACECAP_SCREENSHOTS"]) / "label-setup.png"))
 
     # the file loads and its first-frame positions are the rig's truth
     session = load_session(out)

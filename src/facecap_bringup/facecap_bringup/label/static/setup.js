@@ -409,44 +409,60 @@ function render() {
   viewer.redraw();
 }
 
-function renderMarkers() {
+// The list is built once per layout and updated in place (an edit changes a few cells; a
+// rebuild of ~60 rows per click would cost more than the click).
+let tableKey = "", tableRows = [];
+const SYMBOLS = {placed: "●", manual: "●", proposed: "○", invisible: "–", missing: "·"};
+function buildMarkerTable(vs) {
   const table = document.getElementById("markers");
-  const vs = viewNames();
-  table.tHead.innerHTML = "";
-  table.tHead.append(FC.el("tr", {}, FC.el("th", {}, ""), FC.el("th", {}, "name"), FC.el("th", {}, "region"),
+  table.tHead.replaceChildren(FC.el("tr", {}, FC.el("th", {}, ""), FC.el("th", {}, "name"), FC.el("th", {}, "region"),
     ...vs.map((v) => FC.el("th", {title: v, style: `color:${VIEW_COLOURS[v]}`}, v === "front" ? "F" : v === "mirror_left" ? "L" : "R")),
     FC.el("th", {title: "rigid head set (section 4.2)"}, "R"), FC.el("th", {}, "")));
-  const body = table.tBodies[0];
-  body.innerHTML = "";
+  tableRows = markers().map((m, i) => {
+    const cells = vs.map((v) => FC.el("td", {class: "cell", dataset: {view: v},
+                                             onclick: (e) => { e.stopPropagation(); setCursor(i, v); }}));
+    const rigid = FC.el("input", {type: "checkbox", class: "rigid", onclick: (e) => e.stopPropagation(),
+      onchange: (e) => edit((d) => {
+        d.rigid_markers = d.rigid_markers.filter((n) => n !== m.name);
+        if (e.target.checked) d.rigid_markers.push(m.name);
+      })});
+    const err = FC.el("td", {class: "err"});
+    const row = FC.el("tr", {id: `m-${i}`, dataset: {name: m.name}, onclick: () => setCursor(i)},
+      FC.el("td", {}, FC.el("span", {class: "swatch", style: `background:${m.colour}`})),
+      FC.el("td", {}, m.name), FC.el("td", {class: "dim"}, m.region), ...cells, FC.el("td", {}, rigid), err);
+    return {row, cells, rigid, err};
+  });
+  table.tBodies[0].replaceChildren(...tableRows.map((r) => r.row));
+}
+function renderMarkers() {
+  const vs = viewNames();
+  const key = vs.join() + "|" + markers().map((m) => `${m.name} ${m.region} ${m.colour}`).join();
+  if (key !== tableKey) { buildMarkerTable(vs); tableKey = key; }
   const rigid = new Set(S.draft.rigid_markers);
   const err = S.error && S.error.item;
   markers().forEach((m, i) => {
+    const r = tableRows[i];
     const bad = err && err.kind === "marker" && err.index === i;
     const badRigid = err && err.kind === "rigid" && (err.index === undefined ? rigid.has(m.name)
                                                       : S.draft.rigid_markers[err.index] === m.name);
-    const row = FC.el("tr", {id: `m-${i}`, class: (i === S.cursor.marker ? "cur " : "") + (bad || badRigid ? "bad" : ""),
-                             dataset: {name: m.name}, onclick: () => setCursor(i)},
-      FC.el("td", {}, FC.el("span", {class: "swatch", style: `background:${m.colour}`})),
-      FC.el("td", {}, m.name), FC.el("td", {class: "dim"}, m.region),
-      ...vs.map((v) => {
-        const st = mstate(m, v);
-        const sym = {placed: "●", manual: "●", proposed: "○", invisible: "–", missing: "·"}[st];
-        const curcell = i === S.cursor.marker && v === S.cursor.view ? " curcell" : "";
-        return FC.el("td", {class: `cell ${st}${curcell}`, dataset: {view: v, state: st}, title: `${v}: ${st}`,
-                            onclick: (e) => { e.stopPropagation(); setCursor(i, v); }}, sym);
-      }),
-      FC.el("td", {}, FC.el("input", {type: "checkbox", class: "rigid", checked: rigid.has(m.name),
-        onclick: (e) => e.stopPropagation(),
-        onchange: (e) => edit((d) => {
-          d.rigid_markers = d.rigid_markers.filter((n) => n !== m.name);
-          if (e.target.checked) d.rigid_markers.push(m.name);
-        })})),
-      FC.el("td", {class: "err"}, bad || badRigid ? S.error.error : ""));
-    body.append(row);
+    r.row.className = (i === S.cursor.marker ? "cur " : "") + (bad || badRigid ? "bad" : "");
+    vs.forEach((v, k) => {
+      const st = mstate(m, v), cell = r.cells[k];
+      cell.className = `cell ${st}` + (i === S.cursor.marker && v === S.cursor.view ? " curcell" : "");
+      cell.dataset.state = st;
+      cell.title = `${v}: ${st}`;
+      cell.textContent = SYMBOLS[st];
+    });
+    r.rigid.checked = rigid.has(m.name);
+    r.err.textContent = bad || badRigid ? S.error.error : "";
   });
 }
 
+let rulersKey = "";
 function renderRulers() {
+  const key = JSON.stringify([S.draft.rulers, S.error]);
+  if (key === rulersKey) return;                    // keep the focus of a field being typed in
+  rulersKey = key;
   const box = document.getElementById("rulers");
   box.innerHTML = "";
   const names = markers().map((m) => m.name);
