@@ -643,6 +643,7 @@ def main(argv=None) -> int:
             print(f"  warning: the stages' diagnostics did not account for every frame within "
                   f"{DRAIN_TIMEOUT_S:g} s after the last one", flush=True)
         print(f"  {size} @ {rate:g} Hz: {c['frames_received']}/{c['frames_published']} frames, "
+              f"source {c['frames_published'] / max(c['play_s'], 1e-9):.1f} Hz, "
               f"first output at {c['first_output_s']} s, latency from {c['measured_from_s']} s "
               f"({c['hops'][-1]['measured']} frames): end-to-end p50 {_f(end['p50'])} ms "
               f"({time.monotonic() - t0:.0f} s)", flush=True)
