@@ -38,7 +38,8 @@ URL_LINE = re.compile(r"facecap label: open (http://\S+)")
 def browser():
     """A headless chromium (one per test module)."""
     if not Path(CHROMIUM).exists():
-        message = f"chromium not found at {CHROMIUM}: run `make chromium` (apt-get install chromium)"
+        message = f"chromium not found at {CHROMIUM}: run `make chromium` (apt-get install " \
+                  f"chromium)"
         if os.environ.get("CI"):
             pytest.fail(message)
         pytest.skip(message)

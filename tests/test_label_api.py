@@ -346,3 +346,16 @@ def test_verb_refuses_bad_arguments(tmp_path, capsys):
     assert "give a SOURCE" in capsys.readouterr().err
     assert main(["label", str(tmp_path / "none.mkv")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_host_other_than_loopback_warns_loudly(rig, tmp_path):
+    """`--host 0.0.0.0` serves, after a banner saying the page is open to the network."""
+    from label_browser import LabelServer
+    folder, _ = rig
+    with LabelServer([folder / "capture.mkv", "--out", tmp_path / "s.yaml",
+                      "--host", "0.0.0.0"]) as s:
+        banner = "\n".join(s.lines)
+        assert "WARNING: facecap label is listening on 0.0.0.0" in banner
+        assert "ANYONE" in banner and s.url.startswith("http://0.0.0.0:")
+    with LabelServer([folder / "capture.mkv", "--out", tmp_path / "s.yaml"]) as s:
+        assert "WARNING" not in "\n".join(s.lines) and s.url.startswith("http://127.0.0.1:")

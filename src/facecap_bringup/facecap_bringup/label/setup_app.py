@@ -321,7 +321,8 @@ class SetupApp(App):
         for key, kind in (("views", dict), ("markers", list), ("rigid_markers", list),
                           ("rulers", list)):
             if not isinstance(draft.get(key), kind):
-                raise HttpError(400, f"draft.{key} must be a {'mapping' if kind is dict else 'list'}")
+                what = "mapping" if kind is dict else "list"
+                raise HttpError(400, f"draft.{key} must be a {what}")
         for v, poly in draft["views"].items():
             if v not in VIEWS:
                 raise HttpError(400, f"draft.views: unknown view '{v}' (one of "
