@@ -54,9 +54,6 @@ INTERLACE_MODES = (0, 1, 2)
 #: Sub-pixel refinements (docs/tracking.md compares them): the vertex of the cost surface plus
 #: the dot's offset in the template, or the contrast centroid around the best integer match.
 SUBPIXEL_METHODS = ("quadratic", "centroid")
-#: Tracks searched per batch: the batch's temporaries (windows, colour prior, candidate
-#: patches: ~30 KB per track) stay in the CPU cache.
-SEARCH_CHUNK_TRACKS = 32
 #: A window-size bucket of fewer tracks is searched with the next larger windows: a batch costs
 #: ~60 NumPy calls whatever its size.
 MIN_BATCH_TRACKS = 8
@@ -389,12 +386,8 @@ class MarkerTracker:
             if group.sum() < MIN_BATCH_TRACKS:
                 radius[group] = larger
         for r in np.unique(radius[finite]):
-            in_bucket = np.flatnonzero(finite & (radius == r))
-            # a few dozen tracks at a time: their temporaries stay in the cache (measured
-            # 1.8x faster than all tracks at once on the colour prior; results identical)
-            for start in range(0, len(in_bucket), SEARCH_CHUNK_TRACKS):
-                self._search_bucket(image, idx, centres, gate, field, exclude, ci,
-                                    in_bucket[start:start + SEARCH_CHUNK_TRACKS], r, out)
+            self._search_bucket(image, idx, centres, gate, field, exclude, ci,
+                                np.flatnonzero(finite & (radius == r)), r, out)
         ok = np.isfinite(cost)
         if ok.any():
             z[ok] = best[ok] + quad[ok] + self._offset[idx[ok]]
