@@ -359,3 +359,13 @@ def test_host_other_than_loopback_warns_loudly(rig, tmp_path):
         assert "ANYONE" in banner and s.url.startswith("http://0.0.0.0:")
     with LabelServer([folder / "capture.mkv", "--out", tmp_path / "s.yaml"]) as s:
         assert "WARNING" not in "\n".join(s.lines) and s.url.startswith("http://127.0.0.1:")
+
+
+def test_camera_of_another_size_refused(rig, tmp_path):
+    folder, _ = rig
+    text = (folder / "camera_info.yaml").read_text()
+    (tmp_path / "small.yaml").write_text(text.replace("image_width: 720", "image_width: 640"))
+    with pytest.raises(FacecapError, match="frames are 720x480 but the session's camera is "
+                                            "640x480"):
+        SetupApp.open(str(folder / "capture.mkv"), camera=str(tmp_path / "small.yaml"),
+                      out=str(tmp_path / "s.yaml"))

@@ -171,8 +171,13 @@ class SetupApp(App):
         self.warnings = list(warnings or [])
         self._frames: dict[int, np.ndarray] = {}
         self.frame_count = None
-        self.image(self.frame)                 # fail now, not in the browser
+        img = self.image(self.frame)           # fail now, not in the browser
         self._base_session = self._parse_base(base, out)
+        cam = self._base_session.camera
+        if img.shape[:2] != (cam.height, cam.width):
+            raise SetupError(f"{source}: frames are {img.shape[1]}x{img.shape[0]} but the "
+                             f"session's camera is {cam.width}x{cam.height} (give the right "
+                             f"--session or --camera)")
         self.draft = draft_from_mapping(base)
         self.revision = 0
         self._dots_key = None

@@ -56,6 +56,7 @@ function edit(fn) {
 }
 function changed() {
   S.dirty = true;
+  S.unsaved = true;
   clearTimeout(S.syncTimer);
   S.syncTimer = setTimeout(sync, SYNC_DELAY_MS);
   render();
@@ -405,6 +406,7 @@ function render() {
   acc.textContent = good ? `Accept ${good} proposed` : "Accept proposed";
   renderMarkers();
   renderRulers();
+  renderViews();
   document.getElementById("session-name").value = S.draft.name;
   viewer.redraw();
 }
@@ -458,6 +460,23 @@ function renderMarkers() {
   });
 }
 
+let viewsKey = "";
+function renderViews() {
+  const counts = {};
+  for (const v of viewNames()) counts[v] = markers().filter((m) => m.initial[v]).length;
+  const key = JSON.stringify([counts, S.error]);
+  if (key === viewsKey) return;
+  viewsKey = key;
+  const err = S.error && S.error.item;
+  document.getElementById("views").replaceChildren(...viewNames().map((v) => {
+    const bad = err && err.kind === "view" && err.name === v;
+    return FC.el("div", {id: `view-${v}`, class: `view-row${bad ? " bad" : ""}`},
+      FC.el("span", {class: "swatch", style: `background:${VIEW_COLOURS[v]}`}), ` ${v}: `,
+      `${S.draft.views[v].length} corners, ${counts[v]} markers placed`,
+      bad ? FC.el("div", {class: "err"}, S.error.error) : null);
+  }));
+}
+
 let rulersKey = "";
 function renderRulers() {
   const key = JSON.stringify([S.draft.rulers, S.error]);
@@ -503,7 +522,8 @@ function applyProblem(problem) {
   if (problem && problem.item) {
     const it = problem.item;
     const target = it.kind === "marker" ? document.getElementById(`m-${it.index}`)
-                 : it.kind === "ruler" ? document.getElementById(`ruler-${it.index}`) : null;
+                 : it.kind === "ruler" ? document.getElementById(`ruler-${it.index}`)
+                 : it.kind === "view" ? document.getElementById(`view-${it.name}`) : null;
     if (target) target.scrollIntoView({block: "center"});
     if (it.kind === "marker") setCursor(it.index, it.view || S.cursor.view);
   }
@@ -530,6 +550,7 @@ async function save(overwrite = false) {
     const note = r.missing ? ` (${r.missing} marker views still missing)` : "";
     FC.status(`saved ${r.path}${note}`, r.missing ? "warn" : "ok");
     document.body.dataset.saved = r.path;
+    S.unsaved = false;
   } catch (e) {
     if (e.body && e.body.revision !== undefined) S.revision = e.body.revision;
     if (e.status === 409 && e.body.exists) {
@@ -614,4 +635,6 @@ FC.shortcuts({
   "Ctrl+z": undo, "Ctrl+y": redo, "Ctrl+Shift+z": redo, "Ctrl+s": () => save(false),
   "+": () => viewer.zoomAt(1.25), "=": () => viewer.zoomAt(1.25), "-": () => viewer.zoomAt(0.8), "0": () => viewer.fit(),
 });
+// the draft outlives a reload (it is the server's), not the server: ask before leaving unsaved
+window.addEventListener("beforeunload", (e) => { if (S.unsaved) { e.preventDefault(); e.returnValue = ""; } });
 start();
