@@ -282,3 +282,30 @@ def test_second_tab_cannot_overwrite_the_first(browser, server):
     b.click("#save")
     b.wait_for_selector("#status.error:has-text('reload the page')")
     assert not (server.work / "labelled.yaml").exists()
+
+
+def test_a_session_snapped_and_saved_under_another_name(browser, capture, tmp_path):
+    """Start from a session (the sim's: clicks 0.7 px off the dots), Snap all, save to a new
+    name typed in the page: the positions move onto the dots, the original is untouched."""
+    folder, truth, _ = capture
+    for name in ("capture.mkv", "camera_info.yaml", "session.yaml"):
+        shutil.copy(folder / name, tmp_path / name)
+    original = (tmp_path / "session.yaml").read_text()
+    with LabelServer([tmp_path / "capture.mkv", "--session", tmp_path / "session.yaml"]) as s:
+        page = new_page(browser, s.url)
+        assert page.get_attribute("#missing", "data-count") == "0"
+        page.click("#snap-all")
+        page.wait_for_selector("#status:has-text('snapped')")
+        page.fill("#out-name", "snapped.yaml")
+        page.click("#save")
+        page.wait_for_selector("body[data-saved]")
+        assert page.errors == []
+    assert (tmp_path / "session.yaml").read_text() == original
+    clicked = load_session(tmp_path / "session.yaml").initial_positions()
+    snapped = load_session(tmp_path / "snapped.yaml").initial_positions()
+    uv, face_on = truth["uv"][0], truth["view_angle_deg"][0] < FACE_ON_DEG
+    ok = np.isfinite(clicked[..., 0]) & face_on
+    before = np.linalg.norm(clicked - uv, axis=2)[ok]
+    after = np.linalg.norm(snapped - uv, axis=2)[ok]
+    print(f"\nsnap all: median {np.median(before):.2f} -> {np.median(after):.2f} px")
+    assert np.median(after) < 0.5 * np.median(before) and np.median(after) <= MEDIAN_TOL_PX

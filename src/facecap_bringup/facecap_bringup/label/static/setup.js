@@ -176,6 +176,25 @@ function place(x, y) {
   }).catch((e) => FC.status(`snap failed: ${e.message}`, "error")).finally(() => { S.pending--; render(); });
 }
 
+/** Snap every placed position not placed by hand (one request; one undoable edit). */
+async function snapAll() {
+  await flush();
+  const todo = [];
+  markers().forEach((m) => {
+    for (const [v, uv] of Object.entries(m.initial)) if (!(m.manual || []).includes(v)) todo.push({marker: m.name, uv, view: v});
+  });
+  if (!todo.length) return FC.status("nothing placed to snap", "warn");
+  try {
+    const r = await FC.api("POST", "/api/snap", {points: todo});
+    let moved = 0, kept = 0;
+    edit((d) => r.points.forEach((p, k) => {
+      const m = d.markers.find((q) => q.name === todo[k].marker);
+      if (p.found) { m.initial[todo[k].view] = p.uv; if (p.moved_px > 0.05) moved++; } else kept++;
+    }));
+    FC.status(`snapped ${todo.length - kept} positions (${moved} moved), ${kept} with no dot near them kept`, kept ? "warn" : "ok");
+  } catch (e) { FC.status(`snap failed: ${e.message}`, "error"); }
+}
+
 async function propose() {
   await flush();
   FC.status("proposing the mirror positions from the front view…");
@@ -290,6 +309,7 @@ const round2 = (x) => Math.round(x * 100) / 100;
 function circle(ctx, x, y, r) { ctx.beginPath(); ctx.arc(x, y, r, 0, 2 * Math.PI); }
 function draw(ctx, vw) {
   if (!S.draft) return;
+  updateFooter();
   const z = vw.zoom;
   // view polygons
   for (const v of viewNames()) {
@@ -617,6 +637,7 @@ document.getElementById("undo").onclick = undo;
 document.getElementById("redo").onclick = redo;
 document.getElementById("propose").onclick = propose;
 document.getElementById("accept").onclick = acceptProposals;
+document.getElementById("snap-all").onclick = snapAll;
 document.getElementById("validate").onclick = validate;
 document.getElementById("save").onclick = () => save(false);
 document.getElementById("add-ruler").onclick = () => edit((d) => {
