@@ -17,30 +17,41 @@ For each rig preset (``facecap_sim.config.RIG_PRESETS``) a capture with every ar
 Columns: 2D RMS error against the ground truth over measured visible marker-views (all, per view,
 by viewing angle = angle between the disc normal and the (virtual) camera ray), p99, max,
 gross errors (> 3 px, and those within 60 deg of facing the view), coverage (measured share of
-visible marker-views), ms per frame of the core (decoding and rendering excluded, one process).
-A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK.
+visible marker-views), ms per frame of the core (decoding and rendering excluded, one process,
+one thread). With ``--seeds N`` (N > 1) a second table pools every method over all captures.
+A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK, in wall
+time and in the main thread's CPU time (steadier on a shared machine).
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
         [--seeds N] [--variants tracker/frames,...] [--profile]
 """
 from __future__ import annotations
 
-import argparse
-import cProfile
-import io
-import pstats
-import time
-from dataclasses import replace
-from pathlib import Path
+import os
 
-import cv2
-import numpy as np
+# one core, as the targets say: no BLAS or OpenCV worker threads (they also distort timings
+# on a shared machine, where idle-spinning BLAS threads cost more than they save)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
 
-from facecap_common.session import VIEWS, parse_session
-from facecap_common.stages import MarkerStatus
-from facecap_sim.capture import Simulator, session_dict
-from facecap_sim.config import RIG_PRESETS, ArtefactConfig, SimConfig
-from facecap_tracker.tracker import MarkerTracker
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import io  # noqa: E402
+import pstats  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from facecap_common.session import VIEWS, parse_session  # noqa: E402
+from facecap_common.stages import MarkerStatus  # noqa: E402
+from facecap_sim.capture import Simulator, session_dict  # noqa: E402
+from facecap_sim.config import RIG_PRESETS, ArtefactConfig, SimConfig  # noqa: E402
+from facecap_tracker.tracker import MarkerTracker  # noqa: E402
+
+cv2.setNumThreads(1)
 
 GROSS_PX = 3.0
 FACING_DEG = 60.0
@@ -173,7 +184,10 @@ def run_lk(images, initial):
     return out, np.isfinite(out[..., 0]), dt
 
 
-def metrics(uv, measured, uv_true, visible, angle) -> dict:
+def metrics(uv, measured, uv_true, visible, angle, velocity=None) -> dict:
+    """The columns of the table for one method on frames (F, V, N); ``velocity`` (F, V, N, 2)
+    of the truth (default: its gradient over the frames; give it for captures pooled end to
+    end)."""
     err = np.linalg.norm(uv - uv_true, axis=-1)
     m = measured & visible
     e = err[m]
@@ -185,7 +199,7 @@ def metrics(uv, measured, uv_true, visible, angle) -> dict:
            "coverage": float(m.sum() / max(visible.sum(), 1))}
     # bias along the motion: mean signed error along the true velocity (markers moving over
     # 1 px/frame, gross errors left out); interlace without correction lags here
-    vel = np.gradient(uv_true, axis=0)
+    vel = np.gradient(uv_true, axis=0) if velocity is None else velocity
     speed = np.linalg.norm(vel, axis=-1)
     along = np.einsum("...i,...i->...", uv - uv_true, vel / np.maximum(speed, 1e-9)[..., None])
     moving = m & (speed > 1.0) & (err <= GROSS_PX)
@@ -218,8 +232,9 @@ def print_table(rows: list[tuple[str, dict]]) -> None:
 def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> None:
     """Core time per frame for synthetic sessions of n markers x 3 views on real rig frames:
     markers are placed on a grid over the image (the rig's own dots, replicated)."""
-    print("\n| tracks | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK |")
-    print("|---|---|---|---|---|")
+    print("\n| tracks | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK | "
+          "tracker cpu ms/frame | LK cpu ms/frame | cpu ratio |")
+    print("|---|---|---|---|---|---|---|---|")
     h, w = images[0].shape[:2]
     base = session.initial_positions()
     ok = np.isfinite(base[..., 0])
@@ -236,21 +251,23 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
         s = replace(session, markers=tuple(markers), rigid_markers=session.rigid_markers)
         tracker = MarkerTracker(s, replace(s.tracker, interlace=1))
         tracker.update(images[0], 0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for i in range(1, frames):
             tracker.update(images[i % len(images)], i)
         dt = (time.perf_counter() - t0) / (frames - 1)
+        ct = (time.thread_time() - c0) / (frames - 1)
         init = s.initial_positions()
         pts = init[np.isfinite(init[..., 0])].astype(np.float32).reshape(-1, 1, 2)
         grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images[:frames]]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         p = pts
         for i in range(1, len(grey)):
             p, _, _ = cv2.calcOpticalFlowPyrLK(grey[i - 1], grey[i], p, None, winSize=LK_WINDOW,
                                                maxLevel=LK_LEVELS)
         dlk = (time.perf_counter() - t0) / (len(grey) - 1)
+        clk = (time.thread_time() - c0) / (len(grey) - 1)
         print(f"| {len(pts)} ({n} x views) | {dt * 1e3:.2f} | {1 / dt:.0f} | {dlk * 1e3:.2f} | "
-              f"{dt / dlk:.1f} |")
+              f"{dt / dlk:.1f} | {ct * 1e3:.2f} | {clk * 1e3:.2f} | {ct / clk:.1f} |")
 
 
 def main(argv=None) -> None:
@@ -269,6 +286,7 @@ def main(argv=None) -> None:
     variants = [v for v in TRACKER_VARIANTS
                 if args.variants is None or v[0] in args.variants.split(",")]
     rows = []
+    pools: dict[str, list] = {}     # label -> per capture (uv, measured, truth, visible, angle)
     first = None
     for rig, seed in [(r, k) for r in args.rigs.split(",") for k in range(args.seeds)]:
         cap = render(rig, args.frames, args.cache, seed)
@@ -283,6 +301,7 @@ def main(argv=None) -> None:
             r = metrics(uv, meas, uv_t, vis, ang)
             r["ms/frame"] = dt * 1e3
             rows.append((f"{name} / {label}", r))
+            pools.setdefault(label, []).append((uv, meas, uv_t, vis, ang, dt))
             if prof:
                 s = io.StringIO()
                 pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
@@ -292,14 +311,35 @@ def main(argv=None) -> None:
         r = metrics(uv, meas, uv_t, vis, ang)
         r["ms/frame"] = dt * 1e3
         rows.append((f"{name} / floor (true position)", r))
+        pools.setdefault("floor (true position)", []).append((uv, meas, uv_t, vis, ang, dt))
         uv, meas, dt = run_lk(images, session.initial_positions())
         r = metrics(uv, meas, uv_t, vis, ang)
         r["ms/frame"] = dt * 1e3
         rows.append((f"{name} / LK", r))
+        pools.setdefault("LK", []).append((uv, meas, uv_t, vis, ang, dt))
     print(f"\n{args.frames} frames per capture, every artefact on; errors in px; angle bins in "
           f"degrees between disc normal and (virtual) camera ray\n")
     print_table(rows)
+    if len(next(iter(pools.values()), [])) > 1:
+        print(f"\nPooled over the {len(next(iter(pools.values())))} captures (errors of all "
+              f"captures together; gross<60 summed)\n")
+        print_table(pooled_rows(pools))
     speed_table(*first)
+
+
+def pooled_rows(pools: dict) -> list[tuple[str, dict]]:
+    """One row per method over all its captures, end to end (single captures are chaotic:
+    one threshold decision changes a whole track, docs/tracking.md)."""
+    rows = []
+    for label, caps in pools.items():
+        if len({c[0].shape[1:] for c in caps}) != 1:
+            continue                                  # captures of different layouts
+        cat = [np.concatenate([c[i] for c in caps]) for i in range(5)]
+        vel = np.concatenate([np.gradient(c[2], axis=0) for c in caps])
+        r = metrics(*cat, velocity=vel)
+        r["ms/frame"] = 1e3 * float(np.mean([c[5] for c in caps]))
+        rows.append((f"pooled / {label}", r))
+    return rows
 
 
 if __name__ == "__main__":
