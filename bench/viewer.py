@@ -45,6 +45,12 @@ def main() -> int:
     rclpy.init(args=["bench", "--ros-args", "-p", f"session:={SESSION}", "-p",
                      f"rrd:={tmp / 'bench.rrd'}", "-p", "image:=raw"])
     node = ViewerNode()
+    # what the first messages load once (the face model, scipy for the mirror planes) is not
+    # per-message cost
+    import scipy.spatial.transform  # noqa: F401
+    from facecap_animator.face_model import generic_model
+
+    node.triangles, node.n_vertices = generic_model().triangles, generic_model().n_vertices
     handlers = {"/facecap/image_raw/compressed": node._image_compressed,
                 "/facecap/markers_2d": node._markers_2d, "/facecap/markers_3d": node._markers_3d,
                 "/facecap/head_pose": node._head_pose, "/facecap/mirrors": node._mirrors_msg,
@@ -76,8 +82,7 @@ def main() -> int:
         print(f"{topic:36s} {len(ms):5d} {ms.mean():8.2f} {np.percentile(ms, 95):8.2f}")
         if topic not in ("/facecap/image_raw (jpeg q85)", "/facecap/mirrors"):
             per_frame += ms.sum() / len(raws)
-    print(f"{'a frame: every per-frame topic':36s} {'':5s} {per_frame:8.2f}   (mirrors: once, "
-          f"the first call imports scipy)")
+    print(f"{'a frame: every per-frame topic':36s} {'':5s} {per_frame:8.2f}   (mirrors: once)")
     print(f"close (flush, footer): {close_s * 1e3:.0f} ms; "
           f".rrd {(tmp / 'bench.rrd').stat().st_size / 2**20:.1f} MiB")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -375,6 +375,7 @@ def test_view_connects_to_a_running_viewer(tmp_path, processes, ros_node):
     _saved(read_rrd(saved), dropped)
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # saved as the stream ended
 def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node):
     grpc, web, saved = _free_port(), _free_port(), tmp_path / "served.rrd"
     diag = Diagnostics(ros_node)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import sys
 from pathlib import Path
 from urllib.parse import quote
@@ -55,6 +56,8 @@ MIRROR_DRAWN_M = 0.25             # drawn extent of a mirror plane (its glass is
 #: rerun's own defaults: the gRPC port a spawned viewer / ``serve`` listens on, the web viewer's
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
+#: at close, how long a live sink may take to send what is buffered (a file: as long as it takes)
+LIVE_FLUSH_TIMEOUT_S = 5.0
 
 
 class ViewerError(FacecapError):
@@ -79,6 +82,13 @@ def check_spawn() -> str:
         raise ViewerError("--spawn: no display (DISPLAY and WAYLAND_DISPLAY are unset) to open "
                           "the rerun viewer on: use --serve (web viewer) or --rrd FILE")
     return exe
+
+
+def _listening(port: int) -> bool:
+    """Whether something accepts TCP connections on 127.0.0.1:``port``."""
+    with socket.socket() as s:
+        s.settimeout(1.0)
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def web_viewer_url(grpc_url: str, web_port: int) -> str:
@@ -118,6 +128,7 @@ class RerunLog:
         self.url: str | None = connect
         self.web_url: str | None = None
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        self._live = save is None and (connect is not None or spawn or serve)
         if save is not None:
             Path(save).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(save), default_blueprint=default_blueprint())
@@ -128,6 +139,9 @@ class RerunLog:
             rr.spawn(port=port, recording=self.rec, executable_path=check_spawn(),
                      default_blueprint=default_blueprint())
             self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+            if not _listening(port):      # it died: e.g. a DISPLAY it cannot open
+                raise ViewerError(f"--spawn: the rerun viewer did not start listening on port "
+                                  f"{port} (its error is above): use --serve or --rrd FILE")
         elif serve:
             gport = grpc_port or DEFAULT_GRPC_PORT
             wport = DEFAULT_WEB_PORT if web_port is None else web_port
@@ -259,8 +273,18 @@ class RerunLog:
         self.rec.log(f"/world/{source}_head", rr.TransformAxes3D(axis_length=0.05))
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()  # writes the footer of an .rrd
+        """Flush and close (an .rrd gets its footer); a live viewer that went away is
+        :class:`ViewerError`."""
+        try:
+            if self._live:
+                self.rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
+            else:
+                self.rec.flush()
+        except RuntimeError as e:      # the gRPC sink gave up: the viewer is gone
+            raise ViewerError(f"rerun viewer at {self.url}: {' '.join(str(e).split())}; "
+                              f"what was not sent is lost") from None
+        finally:
+            self.rec.disconnect()  # writes the footer of an .rrd
 
     def __enter__(self) -> "RerunLog":
         return self

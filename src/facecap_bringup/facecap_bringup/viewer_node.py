@@ -10,7 +10,8 @@ the mirror planes, the 3D markers and head pose, the animated mesh and plots of 
 
 The mesh's triangles are the model's (``model``, as the animator's parameter; empty: the generic
 model): ``face_mesh`` (a 1.2 MB TRIANGLE_LIST per frame, not recorded in bags) is not
-subscribed, ``face_mesh/vertices`` animates the model's triangles.
+subscribed, ``face_mesh/vertices`` animates the model's triangles. The model is loaded by the
+first ``face_mesh/vertices`` message (~1.5 s), not at start: the node is up at once.
 
 The viewer never slows the graph: callbacks only hand messages to two workers
 (:class:`~facecap_common.worker.LatestWorker`): images at depth 1 (always the newest frame),
@@ -26,16 +27,18 @@ from __future__ import annotations
 import sys
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from facecap_common import qos, topics
 from facecap_common.errors import FacecapError
-from facecap_common.node import param, run_node
+from facecap_common.node import param, print_error, run_node
 from facecap_common.outputs import check_output
 from facecap_common.stage_node import StageNode
 from facecap_common.wire.blendshapes import blendshapes_from_msg
@@ -117,6 +120,18 @@ def _guard(topic: str, kind: str):
 class ViewerNode(StageNode):
     def __init__(self):
         super().__init__(NODE_NAME, ViewerParams(), "rerun view")
+        self.log: RerunLog | None = None
+        try:
+            self._start()
+        except Exception:
+            if self.context.ok():
+                raise
+            # Ctrl-C while starting: quietly, the recording closed
+            if self.log is not None:
+                self.log.rec.disconnect()
+            raise ExternalShutdownException() from None
+
+    def _start(self) -> None:
         p = self.params
         unknown = [n for n in p.blendshapes if not isinstance(n, str) or not n]
         if unknown:
@@ -124,11 +139,9 @@ class ViewerNode(StageNode):
                                f"name")
         if p.mode == "rrd":
             check_output(p.rrd, p.overwrite, "rrd", flag="-p overwrite:=true")
-        from facecap_animator.face_model import generic_model, load_model
-
-        model = load_model(p.model) if p.model else generic_model()
-        self.triangles = np.asarray(model.triangles)
-        self.n_vertices = int(model.n_vertices)
+        if p.model and not Path(p.model).expanduser().is_file():
+            raise FacecapError(f"parameter 'model': {p.model}: no such file")
+        self.triangles: np.ndarray | None = None      # the model's, at the first vertices
         self.n_markers = len(self.session.markers)
         self.log = RerunLog(self.session, save=p.rrd if p.mode == "rrd" else None,
                             connect=p.url if p.mode == "connect" else None,
@@ -180,7 +193,8 @@ class ViewerNode(StageNode):
                  "spawn": f"to a spawned viewer ({self.log.url})",
                  "serve": f"served at {self.log.url}; web viewer: {self.log.web_url}"}[p.mode]
         self.get_logger().info(f"{self.session.name}: logging {self.n_markers} markers, "
-                               f"the face ({self.n_vertices} vertices) and "
+                               f"the face ({Path(p.model).name if p.model else 'generic'} "
+                               f"model) and "
                                f"{', '.join(p.blendshapes) or 'no blendshapes'} {where}")
         if self.log.web_url:
             self.get_logger().info(f"open the web viewer at {self.log.web_url}")
@@ -268,6 +282,12 @@ class ViewerNode(StageNode):
 
     @_guard(topics.FACE_MESH_VERTICES, "face_mesh")
     def _vertices(self, msg) -> None:
+        if self.triangles is None:
+            from facecap_animator.face_model import generic_model, load_model
+
+            p = self.params
+            model = load_model(Path(p.model).expanduser()) if p.model else generic_model()
+            self.triangles, self.n_vertices = np.asarray(model.triangles), model.n_vertices
         vertices, stamp = vertices_from_cloud(msg, self.n_vertices)
         self.log.set_stamp(stamp)
         self.log.log_face_mesh(vertices, self.triangles)
@@ -303,7 +323,10 @@ class ViewerNode(StageNode):
             # StageNode's closing log line would go to a context SIGINT has shut down: the line
             # below says it all, on stderr
             result = Node.destroy_node(self)
-            self.log.close()
+            try:
+                self.log.close()
+            except FacecapError as e:
+                print_error(NODE_NAME, e)
             c = self.counts()
             others = ", ".join(f"{v} {k}" for k, v in sorted(c.items()) if k != "images")
             where = self.params.rrd if self.params.mode == "rrd" else self.log.url
