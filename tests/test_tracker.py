@@ -12,8 +12,9 @@ from facecap_common.stages import MarkerStatus
 from facecap_sim.capture import Simulator, session_dict
 from facecap_sim.config import ArtefactConfig, SimConfig
 from facecap_tracker.subpixel import intensity_centroid, quadratic_vertex
-from facecap_tracker.templates import Templates, extract
-from facecap_tracker.tracker import MarkerTracker, TrackerError, points_in_polygon
+from facecap_tracker.templates import PackedImage, Templates, extract
+from facecap_tracker.tracker import (MarkerTracker, TrackerError, points_in_polygon,
+                                     polygon_edges)
 
 SKIN_BGR = (120, 150, 200)
 RED_BGR = (30, 30, 220)
@@ -109,6 +110,35 @@ def test_points_in_polygon():
     poly = np.array([[0, 0], [10, 0], [10, 10], [0, 10.0]])
     pts = np.array([[5, 5], [11, 5], [-1, 5], [5, 12], [np.nan, 1], [9.9, 0.1]])
     np.testing.assert_array_equal(points_in_polygon(pts, poly), [1, 0, 0, 0, 0, 1])
+
+
+def test_polygons_of_different_sizes_are_tested_at_once():
+    """The tracker tests all views' polygons in one pass (edges padded to the longest); a view
+    without a polygon contains nothing."""
+    square = np.array([[0, 0], [10, 0], [10, 10], [0, 10.0]])
+    triangle = np.array([[20, 0], [30, 0], [25, 10.0]])
+    edges, given = polygon_edges([square, None, triangle])
+    assert edges.shape == (3, 4, 4) and given.tolist() == [True, False, True]
+    pts = np.array([[5, 5], [25, 2], [25, 2], [5, 5], [29, 9]])
+    owner = np.array([0, 2, 0, 2, 2])
+    from facecap_tracker.tracker import _inside_edges
+    inside = _inside_edges(pts, edges[owner]) & given[owner]
+    np.testing.assert_array_equal(inside, [1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(points_in_polygon(pts, triangle), [0, 1, 1, 0, 0])
+
+
+@pytest.mark.parametrize("field", [None, 0, 1])
+def test_patches_of_a_packed_frame_equal_the_image_s(field):
+    """The per-frame BGRA packing (fast gathers) gives exactly the patches of the image, at
+    the borders (edge repeated) and in either interlaced field."""
+    img = np.random.default_rng(3).integers(0, 256, (H, W, 3), np.uint8)
+    centres = np.array([[0, 0], [W - 1, H - 1], [100, 80], [3, 150], [199, 2]])
+    for half in (0, 3, 7):
+        a = extract(img, centres, half, field)
+        b = extract(PackedImage(img), centres, half, field)
+        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    assert extract(PackedImage(img), centres[:0], 3, field).shape == (0, 7, 7, 3)
 
 
 def _run(session, frames, **kw):
