@@ -403,7 +403,6 @@ class MarkerTracker:
         rim)."""
         cfg = self.config
         th = int(cfg.template_px)
-        s_half = th
         best, quad, margin, cost, rim = out
         t = idx[sel]
         m = len(sel)
