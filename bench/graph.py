@@ -141,8 +141,10 @@ def make_capture(size: str, n_frames: int, cache: Path) -> tuple[Path, Path]:
 
     if not n_frames:   # one period forward and back: a looping source plays it seamlessly
         n_frames = 2 * SAMPLE_FRAMES - 2
-    bag = cache / f"capture_{size}_{n_frames}.mcap"
-    session_path = cache / f"session_{size}.yaml"
+    st = SAMPLE.stat()   # a regenerated sample makes new captures
+    key = f"{size}_{n_frames}_{st.st_size:x}{int(st.st_mtime):x}"
+    bag = cache / f"capture_{key}.mcap"
+    session_path = cache / f"session_{key}.yaml"
     if bag.exists() and session_path.exists():
         return bag, session_path
     cache.mkdir(parents=True, exist_ok=True)
