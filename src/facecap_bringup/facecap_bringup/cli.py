@@ -16,12 +16,15 @@ VERB_MODULES = ("sim", "demo", "launch", "process", "check_session", "detect", "
                 "reconstruct", "fit_model", "export", "view", "label", "record", "play", "bag")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every verb, or with ``only`` (a verb module name) of that verb alone:
+    the verb modules import numpy, OpenCV, scipy, rclpy... at the top, ~3 s together, while a
+    single verb needs only its own (``facecap process`` starts ~1.5 s sooner)."""
     parser = argparse.ArgumentParser(
         prog="facecap",
         description="3D facial motion capture from one camera and two mirrors (ROS 2 Jazzy).")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
-    for name in VERB_MODULES:
+    for name in (only,) if only else VERB_MODULES:
         try:
             module = importlib.import_module(f"facecap_bringup.verbs.{name}")
         except ModuleNotFoundError as e:
@@ -32,8 +35,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _verb_module(argv: list[str]) -> str | None:
+    """The module of the verb ``argv`` starts with, if it names one (``fit-model`` ->
+    ``fit_model``); None for ``--help``, a typo or nothing (the full parser answers those)."""
+    name = argv[0].replace("-", "_") if argv else ""
+    return name if name in VERB_MODULES else None
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_verb_module(argv))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
