@@ -33,6 +33,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -60,6 +61,10 @@ IMAGE_TRANSPORTS = ("auto", "raw", "compressed")
 DEFAULT_BLENDSHAPES = ["jawOpen", "mouthSmileLeft", "eyeBlinkLeft", "browInnerUp"]
 #: images waiting for the image worker: only the newest (a viewer never shows a stale frame)
 IMAGE_QUEUE_DEPTH = 1
+#: history of the image subscriptions: frames the executor has not taken yet wait there instead
+#: of being overwritten unseen (the worker then drops them, counted); a second of 30 Hz
+IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=30,
+                       reliability=qos.IMAGE_QOS.reliability, durability=qos.IMAGE_QOS.durability)
 #: where the mirror planes are drawn around until the first 3D markers say where the face is:
 #: the rig's face sits about this far in front of the camera (metres, camera optical z)
 DEFAULT_FACE_DEPTH_M = 0.5
@@ -184,11 +189,11 @@ class ViewerNode(StageNode):
                 sub(PointCloud2, topics.GT_MARKERS_3D, self._truth_3d, qos.BURST_QOS),
                 sub(PoseStamped, topics.GT_HEAD_POSE, self._truth_pose, qos.BURST_QOS)]
         if p.image in ("auto", "raw"):
-            self.subs.append(sub(Image, topics.IMAGE_RAW, self._image_raw, qos.IMAGE_QOS,
+            self.subs.append(sub(Image, topics.IMAGE_RAW, self._image_raw, IMAGE_QOS,
                                  self.images))
         if p.image in ("auto", "compressed"):
             self.subs.append(sub(CompressedImage, topics.IMAGE_COMPRESSED,
-                                 self._image_compressed, qos.IMAGE_QOS, self.images))
+                                 self._image_compressed, IMAGE_QOS, self.images))
         where = {"rrd": f"to {p.rrd}", "connect": f"to the viewer at {p.url}",
                  "spawn": f"to a spawned viewer ({self.log.url})",
                  "serve": f"served at {self.log.url}; web viewer: {self.log.web_url}"}[p.mode]
