@@ -510,6 +510,26 @@ def open_source(uri, *, width: int = 0, height: int = 0, fps: float = 0.0, fourc
     return src.open()
 
 
+class FramePastEndError(SourceError):
+    """The frame asked for lies beyond the end of the source."""
+
+
+def read_frame(uri, index: int) -> tuple[np.ndarray, int | None]:
+    """Frame ``index`` of a video, image folder or bag (a device: its next frame) as a BGR
+    image (H, W, 3), with the source's frame count (None when unknown): the one frame the set-up
+    tools (``facecap detect``, the ``facecap label`` pages) work on. One-line
+    :class:`SourceError` when it cannot be read, :class:`FramePastEndError` past the end."""
+    src = open_source(uri, start_frame=index)
+    try:
+        got = src.read()
+    finally:
+        src.close()
+    if got is None:
+        count = f" (it has {src.frame_count} frames)" if src.frame_count else ""
+        raise FramePastEndError(f"{uri}: frame {index} is past the end{count}")
+    return got.image, src.frame_count
+
+
 # ------------------------------------------------------------------------------------- pacing
 def parse_rate(rate, where: str = "rate") -> str | float:
     """:func:`facecap_common.session.parse_rate` (``"realtime"``, ``"max"`` or a positive float,

@@ -43,7 +43,7 @@ from facecap_common.session import (MARKER_REGIONS, VIEWS, MarkerSpec, Session, 
 from facecap_tracker.detect import (LABEL_GATE_PX, label_dots, labelled_initial,
                                     propose_mirrors)
 from facecap_tracker.dots import detect_dots
-from facecap_tracker.sources import open_source
+from facecap_tracker.sources import FramePastEndError, read_frame
 from facecap_tracker.tracker import snap
 
 from .http import App, HttpError, Response
@@ -227,7 +227,7 @@ class SetupApp(App):
         if not out_path.parent.is_dir():
             raise SetupError(f"--out {out_path}: folder {out_path.parent} does not exist")
         if base is None:
-            img = cls._read(source, frame)
+            img = read_frame(source, frame)[0]
             base, warnings = template_session(img.shape[1], img.shape[0])
             if camera:
                 warnings = [w.split(" and GUESSED")[0] for w in warnings]
@@ -251,38 +251,17 @@ class SetupApp(App):
         from ..verbs.detect import session_mapping
         return session_mapping(session, [dict(m.initial) for m in session.markers], out)
 
-    @staticmethod
-    def _read(source: str, frame: int) -> np.ndarray:
-        src = open_source(source, start_frame=frame)
-        try:
-            got = src.read()
-        finally:
-            src.close()
-        if got is None:
-            count = f" (it has {src.frame_count} frames)" if src.frame_count else ""
-            raise SetupError(f"{source}: frame {frame} is past the end{count}")
-        return got.image
-
     def image(self, n: int) -> np.ndarray:
         """Frame ``n`` (H, W, 3) uint8 BGR, decoded once."""
         if n not in self._frames:
             if len(self._frames) >= FRAME_CACHE:
                 self._frames.pop(next(iter(self._frames)))
             try:
-                src = open_source(self.source, start_frame=n)
-                try:
-                    got = src.read()
-                    self.frame_count = src.frame_count
-                finally:
-                    src.close()
+                self._frames[n], self.frame_count = read_frame(self.source, n)
             except SourceError as e:
-                if n == self.frame:
+                if n == self.frame and not isinstance(e, FramePastEndError):
                     raise
                 raise HttpError(404, str(e)) from None
-            if got is None:
-                raise HttpError(404, f"{self.source}: frame {n} is past the end"
-                                + (f" (it has {self.frame_count})" if self.frame_count else ""))
-            self._frames[n] = got.image
         return self._frames[n]
 
     # ---------------------------------------------------------------------- draft handling

@@ -24,7 +24,7 @@ from facecap_common.session import VIEWS, Session, load_session, parse_session
 from facecap_tracker.detect import (LINE_ONLY_CONFIDENCE, label_dots, labelled_initial,
                                     propose_mirrors)
 from facecap_tracker.dots import detect_dots
-from facecap_tracker.sources import open_source
+from facecap_tracker import sources
 
 PROPOSE_MODES = ("missing", "all", "off")
 #: Proposals below this confidence are reported but not written: the line-only proposals
@@ -68,15 +68,7 @@ def read_frame(uri: str, frame: int) -> np.ndarray:
     """The BGR image (H, W, 3) of frame ``frame`` of a source; one-line errors."""
     if frame < 0:
         raise DetectError(f"--frame must be >= 0, got {frame}")
-    src = open_source(uri, start_frame=frame)
-    try:
-        got = src.read()
-    finally:
-        src.close()
-    if got is None:
-        count = f" (it has {src.frame_count} frames)" if src.frame_count else ""
-        raise DetectError(f"{uri}: frame {frame} is past the end{count}")
-    return got.image
+    return sources.read_frame(uri, frame)[0]
 
 
 def _relative(path, folder: Path) -> str:
