@@ -12,7 +12,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 import types
 from pathlib import Path
@@ -21,6 +20,7 @@ import pytest
 import yaml
 
 from conftest import REPO, console_script
+from output_lines import OutputLines
 from facecap_bringup import graph_spec
 from facecap_bringup.supervisor import Action, RestartPolicy
 
@@ -33,52 +33,11 @@ PID = re.compile(r"(\w+) \(pid (\d+)\)")
 
 
 # ------------------------------------------------------------------------------ the launcher
-class Output:
-    """The launcher's stdout+stderr lines, read on a thread; wait for a line by pattern."""
-
-    def __init__(self, p: subprocess.Popen):
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        self._thread = threading.Thread(target=self._read, args=(p,), daemon=True)
-        self._thread.start()
-
-    def _read(self, p) -> None:
-        for line in p.stdout:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
-        with self._cond:
-            self.lines.append(None)    # end of output
-            self._cond.notify_all()
-
-    def wait_for(self, pattern: str, timeout: float, start: int = 0) -> re.Match:
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            i = start
-            while True:
-                while i < len(self.lines):
-                    line = self.lines[i]
-                    if line is None:
-                        pytest.fail(f"launcher ended without {pattern!r}:\n" + self.text())
-                    m = rx.search(line)
-                    if m:
-                        return m
-                    i += 1
-                left = deadline - time.monotonic()
-                if left <= 0 or not self._cond.wait(left):
-                    if i >= len(self.lines):
-                        pytest.fail(f"no {pattern!r} within {timeout} s:\n" + self.text())
-
-    def text(self) -> str:
-        return "\n".join(line for line in self.lines[-60:] if line is not None)
-
-
-def _launch(processes, tmp_path, *args) -> tuple[subprocess.Popen, Output, dict[str, int]]:
+def _launch(processes, tmp_path, *args) -> tuple[subprocess.Popen, OutputLines, dict[str, int]]:
     p = processes.start(console_script("facecap"), "launch", "--session", SESSION,
                         "--source", SAMPLE, "--run-dir", tmp_path / "run", *args,
                         stderr=subprocess.STDOUT)
-    out = Output(p)
+    out = OutputLines(p.stdout)
     pids = {name: int(pid) for name, pid in PID.findall(out.wait_for(UP.pattern, 60).group(1))}
     return p, out, pids
 
@@ -102,7 +61,11 @@ def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, pro
     ros_node.create_subscription(PointCloud2, "/facecap/markers_3d",
                                  lambda m: got_3d.append(m), DATA_QOS)
     bag = tmp_path / "take.mcap"
-    p, out, pids = _launch(processes, tmp_path, "--record", bag)
+    # as the demo: the tracker takes every frame (live it takes the newest: on 2 busy cores
+    # fewer than the reconstructor's 30 plane frames, and no markers_3d would ever come)
+    params = tmp_path / "params.yaml"
+    params.write_text("/facecap/tracker:\n  ros__parameters: {queue_depth: 100}\n")
+    p, out, pids = _launch(processes, tmp_path, "--record", bag, "--params-file", params)
     assert set(pids) == {"recorder", "animator", "reconstructor", "tracker", "frame_source"}
     assert out.wait_for(r"recording to (.*)$", 5).group(1) == str(bag)
     # the end of the file is the source finishing, not a death: it is not restarted
@@ -113,7 +76,7 @@ def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, pro
     assert ros_node.spin_until(lambda: got_3d, 30), out.text()
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=40) == 0, out.text()
-    out._thread.join(5)
+    out.join(5)
     assert "facecap launch: stopped" in out.lines
     assert [pid for pid in pids.values() if _alive(pid)] == []   # no process of the run left
     reader = BagReader(bag)                                      # closed with its summary

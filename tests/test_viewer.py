@@ -15,7 +15,6 @@ import re
 import signal
 import socket
 import subprocess
-import threading
 import time
 import urllib.request
 from collections import defaultdict
@@ -24,6 +23,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, console_script
+from output_lines import OutputLines
 from facecap_bringup.cli import main as facecap
 from facecap_bringup.viewer_node import DEFAULT_BLENDSHAPES
 from facecap_common.session import VIEWS
@@ -41,47 +41,6 @@ FINAL = re.compile(r"viewer: logged (\d+) images \((\d+) dropped\), .* \((\d+) d
 
 
 # ------------------------------------------------------------------------------ helpers
-class Lines:
-    """A process's output lines, read on a thread; wait for a line by pattern."""
-
-    def __init__(self, stream):
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._thread.start()
-
-    def _read(self, stream) -> None:
-        for line in stream:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
-        with self._cond:
-            self.lines.append(None)
-            self._cond.notify_all()
-
-    def wait_for(self, pattern: str, timeout: float) -> re.Match:
-        rx, deadline, i = re.compile(pattern), time.monotonic() + timeout, 0
-        with self._cond:
-            while True:
-                while i < len(self.lines):
-                    if self.lines[i] is None:
-                        pytest.fail(f"output ended without {pattern!r}:\n{self.text()}")
-                    m = rx.search(self.lines[i])
-                    if m:
-                        return m
-                    i += 1
-                left = deadline - time.monotonic()
-                if left <= 0 or not self._cond.wait(left):
-                    if i >= len(self.lines):
-                        pytest.fail(f"no {pattern!r} within {timeout} s:\n{self.text()}")
-
-    def join(self) -> None:
-        self._thread.join(10)
-
-    def text(self) -> str:
-        return "\n".join(x for x in self.lines[-40:] if x is not None)
-
-
 class Diagnostics:
     """The newest /diagnostics values of each node (by its fully qualified name)."""
 
@@ -209,7 +168,7 @@ def test_view_logs_a_replayed_take_and_clears_lost_markers(take, tmp_path, proce
     rrd = tmp_path / "view.rrd"
     p = processes.start(console_script("facecap"), "view", "--session", SESSION, "--rrd", rrd,
                         stderr=subprocess.STDOUT)
-    lines = Lines(p.stdout)
+    lines = OutputLines(p.stdout)
     lines.wait_for(r"\[facecap\.viewer\]: .* logging 57 markers", 60)
     player = _play(processes, take["bag"], [f"/facecap/{t}" for t in SHOWN])
     assert player.wait(timeout=60) == 0, player.stdout.read()
@@ -288,7 +247,7 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
     p = processes.start(console_script("facecap"), "launch", "--session", SESSION, "--source",
                         SAMPLE, "--run-dir", tmp_path / "run", "--rerun-rrd", rrd,
                         "--record", bag, "--params-file", params, stderr=subprocess.STDOUT)
-    out = Lines(p.stdout)
+    out = OutputLines(p.stdout)
     up = out.wait_for(r"every node is up: (.*)$", 90).group(1)
     assert "viewer (pid" in up and "recorder (pid" in up
     out.wait_for(rf"rerun view into {re.escape(str(rrd))}$", 5)
@@ -347,7 +306,7 @@ def _view_the_sample(processes, ros_node, *view_args) -> tuple[Lines, dict]:
     diag = Diagnostics(ros_node)
     p = processes.start(console_script("facecap"), "view", "--session", SESSION, *view_args,
                         stderr=subprocess.STDOUT)
-    lines = Lines(p.stdout)
+    lines = OutputLines(p.stdout)
     lines.wait_for(r"\[facecap\.viewer\]: .* logging 57 markers", 60)
     topics = ["/facecap/image_raw/compressed", "/facecap/ground_truth/markers_2d"]
     player = _play(processes, SAMPLE, topics)
@@ -387,7 +346,7 @@ def test_view_connects_to_a_running_viewer(tmp_path, processes, ros_node):
     server = processes.start(console_script("rerun"), "--port", port, "--save", saved,
                              env={**processes.env, "RERUN_APP_ONLY": "true"},
                              stderr=subprocess.STDOUT)
-    slines = Lines(server.stdout)
+    slines = OutputLines(server.stdout)
     slines.wait_for(rf"Listening for gRPC connections on .*:{port}", 30)
     lines, final = _view_the_sample(processes, ros_node, "--connect",
                                     f"rerun+http://127.0.0.1:{port}/proxy")
@@ -405,7 +364,7 @@ def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node
     diag = Diagnostics(ros_node)
     p = processes.start(console_script("facecap"), "view", "--session", SESSION, "--serve",
                         "--port", grpc, "--web-port", web, stderr=subprocess.STDOUT)
-    lines = Lines(p.stdout)
+    lines = OutputLines(p.stdout)
     url = lines.wait_for(r"open the web viewer at (\S+)", 60).group(1)
     assert url == f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
     with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
@@ -415,7 +374,7 @@ def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node
                              "--save", saved, "--port", _free_port(),
                              env={**processes.env, "RERUN_APP_ONLY": "true"},
                              stderr=subprocess.STDOUT)
-    clines = Lines(client.stdout)
+    clines = OutputLines(client.stdout)
     clines.wait_for("Saving incoming log stream", 30)
     player = _play(processes, SAMPLE, ["/facecap/image_raw/compressed"])
     assert player.wait(timeout=60) == 0
@@ -459,11 +418,11 @@ def test_view_without_session_takes_the_running_graphs(tmp_path, processes, ros_
     diag = Diagnostics(ros_node)
     stage = processes.start(console_script("animator"), "--ros-args", "-p",
                             f"session:={SESSION}", stderr=subprocess.STDOUT)
-    Lines(stage.stdout).wait_for(r"animating model", 60)
+    OutputLines(stage.stdout).wait_for(r"animating model", 60)
     rrd = tmp_path / "view.rrd"
     p = processes.start(console_script("facecap"), "view", "--rrd", rrd,
                         stderr=subprocess.STDOUT)
-    lines = Lines(p.stdout)
+    lines = OutputLines(p.stdout)
     lines.wait_for(r"\[facecap\.viewer\]: sim-seed0: logging 57 markers", 60)
     # spinning (its diagnostics timer runs): a SIGINT now closes the recording
     assert ros_node.spin_until(lambda: diag.get(VIEWER, "queued") == 0, 30), diag.counts()
