@@ -88,6 +88,9 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
                               # best by the colour and motion priors (faster, less accurate)
   interlace: 0                # 0 progressive; 1 interlaced, per frame (measurement moved back
                               # a quarter frame); 2 interlaced, the two fields tracked apart
+  initialise: auto            # seeds: start at the markers' initial positions; register: find
+                              # that layout in the first frame seen (a start mid-take); auto:
+                              # seeds on the session's own frame, register otherwise
 
 reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   plane_frames: 30            # frames at the start used to estimate the mirror planes

@@ -72,6 +72,13 @@ class TrackerConfig:
     #:                                 the N best by the colour and motion priors (faster)
     interlace: int = 0              #: 0 progressive; 1 interlaced, tracked per frame; 2
     #:                                 interlaced, the two fields tracked separately
+    initialise: str = "auto"        #: seeds: start at the session's initial positions; register:
+    #:                                 find that layout in the first frame seen (a start mid-take,
+    #:                                 docs/tracking.md); auto: seeds at the session's reference
+    #:                                 frame, register otherwise
+
+    #: allowed values of the string fields
+    CHOICES: ClassVar[dict] = {"initialise": ("seeds", "register", "auto")}
 
 
 @dataclass(frozen=True)

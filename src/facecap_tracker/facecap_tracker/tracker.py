@@ -35,6 +35,8 @@ from facecap_common.errors import FacecapError
 from facecap_common.session import VIEWS, Session, TrackerConfig
 from facecap_common.stages import Markers2D, MarkerStatus
 
+from .dots import detect_dots
+from .initialise import register_layout
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
@@ -87,15 +89,19 @@ class MarkerTracker:
 
     ``update(image_bgr (H, W, 3) uint8, stamp_ns) -> Markers2D`` with arrays (V, N) in
     :data:`VIEWS` order. The first call initialises from ``session.initial_positions()``,
-    snapping each click to the dot centre in that frame.
+    snapping each click to the dot centre in that frame (``tracker.initialise: seeds``), or
+    registers that layout to the dots of the first frame seen (``register``, :mod:`.initialise`:
+    a start mid-take); ``auto`` registers unless ``at_reference`` (the first frame given is the
+    one the session's positions were set on).
     """
 
     def __init__(self, session: Session, config: TrackerConfig | None = None, *,
-                 subpixel: str = "centroid"):
+                 subpixel: str = "centroid", at_reference: bool = True):
         if subpixel not in SUBPIXEL_METHODS:
             raise TrackerError(f"subpixel: expected one of {', '.join(SUBPIXEL_METHODS)}, "
                                f"got {subpixel!r}")
         self.subpixel = subpixel
+        self.at_reference = bool(at_reference)
         self.session = session
         self.config = cfg = config if config is not None else session.tracker
         if int(cfg.interlace) not in INTERLACE_MODES:
@@ -140,9 +146,9 @@ class MarkerTracker:
     def update(self, image: np.ndarray, stamp_ns: int) -> Markers2D:
         """Track one frame (H, W, 3) uint8 BGR; returns the markers of this frame."""
         self._check_image(image)
-        image = PackedImage(image)          # once per frame: every patch gather reads it
+        raw, image = image, PackedImage(image)          # once per frame: every patch gather reads it
         if self.frame == 0:
-            self._initialise(image)
+            self._initialise(image, raw)
             out = self._result(0, stamp_ns, self._measured_now)
         else:
             self._apply_pending(image)
@@ -179,10 +185,32 @@ class MarkerTracker:
             raise TrackerError(f"tracker: image is {image.shape[1]}x{image.shape[0]} but the "
                                f"session's camera is {cam.width}x{cam.height}")
 
-    def _initialise(self, image) -> None:
-        idx = np.flatnonzero(np.isfinite(self._initial[:, 0]))
-        self._start(image, idx, self._initial[idx], self._fields[0])
+    @property
+    def registers(self) -> bool:
+        """True when the first frame is initialised by registration (:mod:`.initialise`)."""
+        mode = getattr(self.config, "initialise", "seeds")
+        return mode == "register" or (mode == "auto" and not self.at_reference)
+
+    def _initialise(self, image, raw) -> None:
+        if not self.registers:
+            idx = np.flatnonzero(np.isfinite(self._initial[:, 0]))
+            self._start(image, idx, self._initial[idx], self._fields[0])
+        else:
+            self._register(image, raw)
         self._measured_now = self._status == MarkerStatus.MEASURED
+
+    def _register(self, image, raw) -> None:
+        """Start every seeded track at its marker's place in this frame (beyond the paper,
+        :func:`.initialise.register_layout`); a marker whose dot is not found there starts
+        LOST (searched, re-acquired near its neighbours' motion)."""
+        field = self._fields[0]
+        reg = register_layout(detect_dots(raw, self.session), self.session, image=raw)
+        uv = reg.uv.reshape(self._n, 2)
+        idx = np.flatnonzero(np.isfinite(uv[:, 0]))
+        self._start(image, idx, uv[idx], field)
+        lost = idx[self._status[idx] != MarkerStatus.MEASURED]
+        self._status[lost] = MarkerStatus.LOST
+        self._missed[lost] = int(self.config.predicted_frames) + 1
 
     def _start(self, image, idx: np.ndarray, uv: np.ndarray, field) -> None:
         """(Re)start tracks ``idx`` at the dots nearest to ``uv`` (k, 2)."""
