@@ -11,6 +11,12 @@ newest frame (``queue_depth`` frames may wait; beyond that the oldest is dropped
 frames are never queued without bound. A frame of the wrong size or
 encoding is refused with one logged error per cause, and the node keeps running.
 
+Initialisation (``tracker.initialise``, docs/tracking.md): with ``auto`` the node starts at the
+session's initial positions only when its first frame is the session's reference frame: the
+session's source is a bag and the frame carries the recorded stamp of its frame
+``source.start_frame``. Otherwise (a restart mid-stream, a live device, a video file whose frames
+carry publish times) it registers the session's layout to the dots of its first frame.
+
     tracker --ros-args -p session:=session.yaml
 """
 from __future__ import annotations
@@ -29,6 +35,7 @@ from facecap_common.wire.header import stamp_ns
 from facecap_common.wire.image import compressed_from_msg, image_from_msg
 from facecap_common.wire.markers import markers_2d_to_msg
 
+from .sources import SourceError, open_source
 from .tracker import MarkerTracker
 
 NODE_NAME = "tracker"
@@ -52,6 +59,7 @@ class TrackerNode(StageNode):
     def __init__(self):
         super().__init__(NODE_NAME, TrackerParams(), "marker tracking")
         self.tracker = MarkerTracker(self.session)
+        self._reference_ns = reference_stamp_ns(self.session)
         compressed = self.params.compressed
         self._decode = compressed_from_msg if compressed else image_from_msg
         self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
@@ -81,7 +89,13 @@ class TrackerNode(StageNode):
                                          f"{w}x{h} but the session's camera is "
                                          f"{cam.width}x{cam.height}")
             return
-        markers = self.tracker.update(image, stamp_ns(msg.header))
+        stamp = stamp_ns(msg.header)
+        if self.tracker.frame == 0:
+            self.tracker.at_reference = stamp == self._reference_ns
+            if self.tracker.registers:
+                self.get_logger().info(f"first frame (stamp {stamp}) is not the session's "
+                                       f"reference frame: registering its marker layout")
+        markers = self.tracker.update(image, stamp)
         self.pub.publish(markers_2d_to_msg(markers, msg.header.frame_id))
         counts = [int((markers.status == s).sum()) for s in MarkerStatus]
         with self._status_lock:
@@ -95,6 +109,27 @@ class TrackerNode(StageNode):
         return (f"{measured:.0f} measured / {predicted:.0f} predicted / {lost:.0f} lost per "
                 f"frame", {"measured": f"{measured:.1f}", "predicted": f"{predicted:.1f}",
                            "lost": f"{lost:.1f}"}, bool(frames) and predicted + lost > measured)
+
+
+def reference_stamp_ns(session) -> int | None:
+    """The recorded stamp (ns) of the frame the session's initial positions were set on: frame
+    ``source.start_frame`` of the session's source when that is a bag; None otherwise (a
+    device, a video file or image folder, which record no stamps, or a source that cannot be
+    read)."""
+    uri = session.source.uri
+    if not uri or not str(uri).endswith(".mcap"):
+        return None
+    try:
+        src = open_source(str(uri), start_frame=session.source.start_frame)
+    except SourceError:
+        return None
+    try:
+        frame = src.read()
+    except SourceError:
+        return None
+    finally:
+        src.close()
+    return None if frame is None else frame.stamp_ns
 
 
 def main(args=None):
