@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.optimize import least_squares, linear_sum_assignment
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from facecap_common.session import VIEWS, Session
 
@@ -81,6 +83,14 @@ LINE_ONLY_CONFIDENCE = 0.5
 #: (measured with 0.1: 1-3 markers of a profile90 mirror view lost, for one wrong proposal of
 #: ~50 saved on bags/sample.mcap).
 PROPOSAL_MIN_SCORE = 0.0
+#: Dots closer than this share of the measured dot diameter are one physical dot (a site): JPEG's
+#: 4:2:0 chroma splits a dot of one palette colour into blobs of two (blue and magenta, yellow
+#: and red) whose centres lie <= 1.43 px apart on the rig, while two markers' dots are >= 1.82 px
+#: apart even edge-on (measured over both rigs, seeds 0-1, frames 0/20/40; diameter 4.26 px).
+SITE_FRACTION = 0.38
+#: Largest leverage of a pair in the leave-one-out prediction of its k (a pair alone in its
+#: corner of the face has leverage near 1; its own k then says nothing about the others').
+MAX_LEVERAGE = 0.95
 #: Fewest consistent pairs for a proposal at all (the cubic k-model has 10 coefficients).
 MIN_PAIRS = 12
 
@@ -368,10 +378,25 @@ def _refine_epipole(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
-def fit_mirror(p: np.ndarray, m: np.ndarray):
-    """Fit the epipolar model to corresponding undistorted front points p (K, 2) and mirror
-    points m (K, 2): the least-squares epipole, then the cubic k-model (robust, soft-L1).
-    Returns (epipole (3,), (k_coef (10,), k_centre (2,), k_scale), along_sigma_px)."""
+@dataclass(frozen=True)
+class _KModel:
+    """The fitted k-model and what its uncertainty needs: coef (10,), centre (2,), scale; sigma
+    (px) the along-line scale of a pair's residual; cov (10, 10) = (A^T W A)^-1 with W the
+    fit's final weights (px^2 per unit k^2, robust weights included), so that the prediction
+    at a front point with design row a and along-line scale r px has variance
+    sigma^2 r^2 a^T cov a (px^2); k (K,) and w (K,) the pairs' k and weights."""
+
+    coef: np.ndarray
+    centre: np.ndarray
+    scale: float
+    sigma: float
+    cov: np.ndarray
+    k: np.ndarray
+    w: np.ndarray
+
+
+def _fit_k(p: np.ndarray, m: np.ndarray):
+    """(epipole (3,), :class:`_KModel`) of corresponding undistorted points p, m (K, 2)."""
     e = _refine_epipole(p, m)
     _, k, r = _line_geometry(e, p, m)
     centre, scale = p.mean(axis=0), max(float(np.ptp(p, axis=0).max()), 1.0)
@@ -382,7 +407,59 @@ def fit_mirror(p: np.ndarray, m: np.ndarray):
                         f_scale=ALONG_SIGMA_MIN_PX)
     resid = (A @ fit.x - k) * weight
     sigma = max(ALONG_SIGMA_MIN_PX, 1.4826 * float(np.median(np.abs(resid))))
-    return e, (fit.x, centre, scale), sigma
+    # soft-L1's effective weights at the solution (1 / sqrt(1 + (r / f)^2))
+    w = weight ** 2 / np.sqrt(1.0 + (resid / ALONG_SIGMA_MIN_PX) ** 2)
+    cov = np.linalg.pinv(A.T @ (A * w[:, None]))
+    return e, _KModel(fit.x, centre, scale, sigma, cov, k, w)
+
+
+def fit_mirror(p: np.ndarray, m: np.ndarray):
+    """Fit the epipolar model to corresponding undistorted front points p (K, 2) and mirror
+    points m (K, 2): the least-squares epipole, then the cubic k-model (robust, soft-L1).
+    Returns (epipole (3,), (k_coef (10,), k_centre (2,), k_scale), along_sigma_px)."""
+    e, km = _fit_k(p, m)
+    return e, (km.coef, km.centre, km.scale), km.sigma
+
+
+def _k_predict(km: _KModel, p: np.ndarray, r: np.ndarray, rows: np.ndarray):
+    """k predicted at front points p (N, 2) with along-line scales r (N,) px, and the along-line
+    sigma (N,) px of a dot against it. A marker among the fit's pairs (``rows`` (K,), in the
+    fit's order) is predicted *without its own pair* (leave-one-out: k - (k - k_hat) / (1 - h),
+    h its leverage), so that a wrong pair cannot pull the cubic onto itself and confirm itself;
+    the sigma adds the fit's own uncertainty there, sigma^2 (1 + r^2 a^T cov a), which is large
+    where the cubic extrapolates (beyond the markers the mirror sees: the far side of the face,
+    whose markers face away from the mirror)."""
+    A = _k_design(p, km.centre, km.scale)
+    k_hat = A @ km.coef
+    q = np.einsum("ni,ij,nj->n", A, km.cov, A)                      # a^T cov a
+    r = np.where(np.isfinite(r), r, 1.0)
+    g = r ** 2 * q
+    h = np.minimum(km.w * q[rows], MAX_LEVERAGE)
+    k_hat[rows] -= h * (km.k - k_hat[rows]) / (1.0 - h)
+    g[rows] /= 1.0 - h
+    return k_hat, km.sigma * np.sqrt(1.0 + g)
+
+
+def _sites(uv: np.ndarray, radius: float) -> tuple[np.ndarray, int]:
+    """Physical dots of one view: dots (M, 2) closer than ``radius`` are one site (a JPEG colour
+    fragment beside its dot). Returns the site of each dot (M,) and the number of sites."""
+    if not len(uv):
+        return np.zeros(0, int), 0
+    near = np.linalg.norm(uv[:, None] - uv[None], axis=2) < radius
+    n, site = connected_components(csr_matrix(near), directed=False)
+    return site, n
+
+
+def _site_cost(cost: np.ndarray, site: np.ndarray, n_sites: int):
+    """Per marker and site (N, S) the cheapest of the site's dots in ``cost`` (N, M), and that
+    dot's index (N, S)."""
+    n = cost.shape[0]
+    cs = np.full((n, n_sites), np.inf)
+    np.minimum.at(cs, (slice(None), site), cost)
+    j = np.where(cost == cs[:, site], np.arange(cost.shape[1])[None], cost.shape[1])
+    best = np.full((n, n_sites), cost.shape[1])
+    np.minimum.at(best, (slice(None), site), j)
+    return cs, best
 
 
 def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
@@ -444,20 +521,31 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         if len(clicks):
             free &= np.linalg.norm(vd.uv[:, None] - clicks[None], axis=2).min(axis=1) \
                 > LABEL_GATE_PX
+        # one physical dot, one marker: a dot and its colour fragments form a site, which the
+        # assignment gives to one marker at most and over which the confidence is computed
+        site, n_sites = _sites(vd.uv, SITE_FRACTION * dots.diameter_px)
+        free_site = np.ones(n_sites, bool)
+        np.logical_and.at(free_site, site, free)
+        free = free_site[site]
+        known_site = site[out.dot[v, fi[known]]]
         for _ in range(REFINE_ITERATIONS):
-            e, (coef, centre, scale), sigma = fit_mirror(p[rows], m[cols])
+            e, km = _fit_k(p[rows], m[cols])
             perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
             allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
-            k_hat = _k_design(p, centre, scale) @ coef
+            k_hat, along_sigma = _k_predict(km, p, r[:, 0], rows)
             along = (k - k_hat[:, None]) * np.where(np.isfinite(r), r, 1.0)
-            cost = np.sqrt((perp / EPIPOLAR_TOL_PX) ** 2 + (along / sigma) ** 2) \
+            cost = np.sqrt((perp / EPIPOLAR_TOL_PX) ** 2 + (along / along_sigma[:, None]) ** 2) \
                 + PROPOSAL_GATE * _colour_cost(dots, view, fi)
             cost = np.where(allowed, cost, _FORBIDDEN)
-            # all front markers against all dots: the known pairs keep their dots
-            c = cost.copy()
+            cs, best = _site_cost(cost, site, n_sites)
+            # all front markers against all sites: the known pairs keep their dots
+            c = cs.copy()
             c[known] = _FORBIDDEN
-            c[known, out.dot[v, fi[known]]] = 0.0
-            rows, cols = _assign(c, PROPOSAL_GATE)
+            c[known, known_site] = 0.0
+            rows, scols = _assign(c, PROPOSAL_GATE)
+            cols = best[rows, scols]
+            cols[known[rows]] = out.dot[v, fi[rows[known[rows]]]]
+        coef, centre, scale, sigma = km.coef, km.centre, km.scale, km.sigma
         support = float(np.mean(np.where(allowed, perp, np.inf).min(axis=1) < EPIPOLAR_TOL_PX))
         fits[view] = MirrorFit(e, coef, centre, scale, sigma, len(rows), support)
         new = target[rows] & free[cols]
@@ -466,18 +554,21 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         out.uv[v, idx] = vd.uv[tj]
         out.dot[v, idx] = tj
         out.proposed[v, idx] = True
-        cand = np.where(free[None], cost, _FORBIDDEN)
-        out.confidence[v, idx] = _posterior(cand, ti, tj, PROPOSAL_GATE, 1.0)
+        cand = np.where(free_site[None], cs, _FORBIDDEN)
+        out.confidence[v, idx] = _posterior(cand, ti, site[tj], PROPOSAL_GATE, 1.0)
         # markers the k-model cannot follow (the world-fixed ruler, the nose's relief): a free
         # dot of the marker's colour alone on its epipolar line, and claimed by no other line,
         # is still proposed, with a confidence capped at LINE_ONLY_CONFIDENCE
         left = target.copy()
         left[ti] = False
-        open_dot = free.copy()
-        open_dot[tj] = False
-        open_dot[cols] = False
+        open_site = free_site.copy()
+        open_site[site[cols]] = False
+        open_dot = open_site[site]
         line = allowed & (perp < EPIPOLAR_TOL_PX) & left[:, None] & open_dot[None]
-        line &= (line.sum(axis=1) == 1)[:, None] & (line.sum(axis=0) == 1)[None]
+        line_site = np.zeros((len(fi), n_sites), bool)
+        np.logical_or.at(line_site, (slice(None), site), line)
+        line &= (line_site.sum(axis=1) == 1)[:, None] & (line_site.sum(axis=0) == 1)[site][None]
+        line &= (line.sum(axis=1) == 1)[:, None]
         li, lj = np.nonzero(line)
         idx = fi[li]
         out.uv[v, idx] = vd.uv[lj]
