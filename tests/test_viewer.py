@@ -382,6 +382,10 @@ def test_view_serves_the_web_viewer_and_its_stream(tmp_path, processes, ros_node
     assert ros_node.spin_until(lambda: diag.settled(VIEWER, since), 30), diag.counts()
     final = _stop_viewer(processes, p, lines)
     clines.wait_for("File saved to", 30)
+    # rerun prints that line before its writer has flushed the file's last bytes: the client's
+    # exit is what says the file is complete
+    client.send_signal(signal.SIGINT)
+    assert client.wait(timeout=30) is not None
     r = read_rrd(saved)
     assert r["/world/camera/image"]["rows"]["EncodedImage:blob"] == final["images"] > 0
 
