@@ -46,12 +46,15 @@ VOTE_TOL_PX = 8.0
 ICP_STARTS = 6
 #: ICP gates (px), one iteration each: the first fits the similarity, the rest the affine.
 ICP_GATES_PX = (10.0, 7.0, 5.0, 4.0, 3.5)
+#: Plausible singular values of the head's 2D map since the reference frame (the face moving
+#: nearer or further, turning: the sample's and the rigs' 0.9-1.1).
+SCALE_RANGE = (0.7, 1.4)
 #: Fewest matched seeds for an affine fit (below: the similarity only).
 MIN_AFFINE = 6
 #: Non-rigid rounds (gate px, smoothing scale px in the seed layout): coarse to fine, the
 #: expression's deformation field is found from the well-matched markers out.
-COHERENT_SCHEDULE = ((8.0, 60.0), (6.0, 40.0), (5.0, 25.0), (4.0, 15.0), (3.0, 10.0),
-                     (3.0, 10.0))
+COHERENT_SCHEDULE = ((8.0, 60.0), (8.0, 40.0), (8.0, 25.0), (8.0, 15.0), (6.0, 10.0), (5.0, 10.0),
+                     (4.0, 8.0), (3.0, 8.0))
 #: Rounds on snapped dots after those (with the frame's image): (gate = snap radius px, scale).
 SNAP_SCHEDULE = ((4.0, 12.0), (3.0, 8.0), (3.0, 6.0))
 #: Weight of 'no deformation' in the field's weighted mean: a seed with matched neighbours of
@@ -62,7 +65,7 @@ COHERENT_PRIOR = 0.3
 ASSIGN_GATE_PX = 3.0
 #: A match is confident only when the nearest other dot of its colour is at least this much
 #: further from the prediction than the matched dot (px).
-AMBIGUITY_PX = 1.0
+AMBIGUITY_PX = 0.5
 #: A dot scoring less (``ViewDots.score``: silhouette fragments mostly < 0.3) never votes.
 MIN_VOTE_SCORE = 0.3
 _FORBIDDEN = 1e6
@@ -190,17 +193,22 @@ def _affine(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _icp(s, scol, d, dcol, t0) -> tuple:
-    """ICP from the translation ``t0``: (affine (2, 3), matched count, mean residual px)."""
+    """ICP from the translation ``t0``: (affine (2, 3), matched count, mean residual px); one
+    to one (:func:`_assign`), an implausible map (``SCALE_RANGE``, a mirror flip) ends it with
+    no match."""
     A = np.hstack([np.eye(2), t0[:, None]])
     k, resid = 0, np.inf
     for it, gate in enumerate(ICP_GATES_PX):
-        dist, ind = _nearest_same_colour(_apply(A, s), scol, d, dcol)
-        ok = dist[:, 0] <= gate
-        if ok.sum() < 2:
+        rows, cols = _assign(_apply(A, s), scol, d, dcol, gate)
+        if len(rows) < 2:
             return A, 0, np.inf
-        p, q = s[ok], d[ind[ok, 0]]
-        A = _affine(p, q) if it and ok.sum() >= MIN_AFFINE else _similarity(p, q)
-        k, resid = int(ok.sum()), float(dist[ok, 0].mean())
+        p, q = s[rows], d[cols]
+        A = _affine(p, q) if it and len(rows) >= MIN_AFFINE else _similarity(p, q)
+        sv = np.linalg.svd(A[:, :2], compute_uv=False)
+        if sv.min() < SCALE_RANGE[0] or sv.max() > SCALE_RANGE[1] \
+                or np.linalg.det(A[:, :2]) <= 0:
+            return A, 0, np.inf
+        k, resid = len(rows), float(np.linalg.norm(_apply(A, p) - q, axis=1).mean())
     return A, k, resid
 
 
