@@ -302,6 +302,45 @@ def test_no_proposal_for_markers_the_mirror_does_not_see(rig, artefacts):
     assert not np.any(lab.proposed & (lab.dot >= 0))
 
 
+#: The set-up page's "accept" threshold (label/setup_app.py ACCEPT_CONFIDENCE, as facecap detect's
+#: default --min-confidence): a proposal above it is pre-selected for the user.
+ACCEPT_CONFIDENCE = 0.6
+
+
+def test_no_confident_proposal_onto_another_markers_dot():
+    """The set-up page's case (tests/test_label_browser.py: triple24, seed 0, frame 0, every
+    artefact on, only the front view clicked): forehead_04 faces mirror_right exactly edge-on
+    (90 deg, hidden); its epipolar line passes over forehead_07's blue dot, which JPEG splits
+    into a blue and a magenta blob 1.2 px apart, and the magenta one (forehead_04's colour)
+    was proposed for it 39.5 px off its true position with confidence 0.97. One physical dot
+    is one marker's: forehead_07 keeps it, forehead_04 gets no confident proposal, and no
+    proposal above the accept threshold is a dot more than 3 px off its marker."""
+    cap = capture("triple24", artefacts=True)
+    session = front_only(cap)
+    pos = np.full((len(VIEWS), len(session.markers), 2), np.nan)
+    seen = cap.truth.visible[0]
+    pos[0, seen] = cap.session.initial_positions()[0, seen]
+    lab, _ = propose_mirrors(cap.dots, session, label_dots(cap.dots, session, pos))
+    v = VIEWS.index("mirror_right")
+    names = list(session.marker_names)
+    i, owner = names.index("forehead_04"), names.index("forehead_07")
+    assert not cap.truth.visible[v, i] and cap.truth.visible[v, owner]
+    assert not (lab.dot[v, i] >= 0 and lab.confidence[v, i] >= ACCEPT_CONFIDENCE), \
+        f"forehead_04 proposed {np.linalg.norm(lab.uv[v, i] - cap.truth.uv[v, i]):.1f} px " \
+        f"off with confidence {lab.confidence[v, i]:.2f}"
+    assert np.linalg.norm(lab.uv[v, owner] - cap.truth.uv[v, owner]) < ARTEFACT_TOL_PX
+    for w in (1, 2):
+        made = np.flatnonzero(lab.proposed[w] & (lab.dot[w] >= 0)
+                              & (lab.confidence[w] >= ACCEPT_CONFIDENCE))
+        err = np.linalg.norm(lab.uv[w, made] - cap.truth.uv[w, made], axis=1)
+        assert np.all(err <= 3.0), [(names[k], round(float(e), 1))
+                                    for k, e in zip(made, err) if e > 3.0]
+        # one physical dot, one marker: no two proposals within a fragment's distance
+        uv = lab.uv[w][lab.dot[w] >= 0]
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(uv)) * 1e9
+        assert d.min() > 1.5
+
+
 def test_proposal_keeps_given_mirror_positions():
     """In the default mode a marker already placed in a mirror keeps its snapped dot; 'replace'
     re-proposes it and agrees with the snap."""

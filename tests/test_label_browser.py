@@ -37,9 +37,6 @@ ARTEFACT_TOL_PX = 1.5
 ARTEFACT_SHARE = 0.9
 FACE_ON_DEG = 60.0
 LOOSE_TOL_PX = 4.0
-#: A dot seen exactly edge-on (the rig's truth: hidden beyond 90 deg) may still be proposed from
-#: its sliver (the rig has no true position for it to check).
-EDGE_ON_DEG = 2.0
 RULER_LENGTH_MM = 40.0       # facecap_sim RigConfig.ruler_spacing_mm
 
 
@@ -210,9 +207,10 @@ def test_new_rig_to_valid_session(browser, capture, server):
     assert session.marker_names == tuple(names)
     got = session.initial_positions()                               # (3, N, 2)
     placed = np.isfinite(got[..., 0])
-    edge_on = np.abs(truth["view_angle_deg"][0] - 90.0) < EDGE_ON_DEG
     assert not (visible & ~placed).any(), np.argwhere(visible & ~placed).tolist()
-    assert not (placed & ~visible & ~edge_on).any(), np.argwhere(placed & ~visible).tolist()
+    # nothing the rig hides is placed (an accepted proposal onto another marker's dot: the
+    # edge-on forehead_04 of mirror_right, issue 5/11, see tests/test_detect.py)
+    assert not (placed & ~visible).any(), np.argwhere(placed & ~visible).tolist()
     ok = placed & visible
     err = np.linalg.norm(got - uv, axis=2)[ok]
     click_err = float(np.hypot(*CLICK_OFFSET_PX))

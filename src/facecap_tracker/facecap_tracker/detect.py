@@ -503,12 +503,22 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         if e is None:
             fits[view] = None
             continue
+        # one physical dot, one marker: a dot and its colour fragments form a site, which the
+        # assignments give to one marker at most and over which the confidence is computed
+        site, n_sites = _sites(vd.uv, SITE_FRACTION * dots.diameter_px)
         # initial pairs: each front marker's nearest same-colour dot to its epipolar line
         perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
         same = (pcol[:, None] == vd.colour[None]) & usable[None]
         allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
-        d = np.where(allowed, perp, np.inf)
-        rows, cols = _assign(d, EPIPOLAR_TOL_PX)
+        d, best = _site_cost(np.where(allowed, perp, np.inf), site, n_sites)
+        # seeded by the unambiguous pairs (one candidate site for the marker, one candidate
+        # marker for the site), so that the first fit is not bent by a guess between two
+        near = d < EPIPOLAR_TOL_PX
+        rows, scols = np.nonzero(near & (near.sum(axis=1) == 1)[:, None]
+                                 & (near.sum(axis=0) == 1)[None])
+        if len(rows) < MIN_PAIRS:
+            rows, scols = _assign(d, EPIPOLAR_TOL_PX)
+        cols = best[rows, scols]
         if len(rows) < MIN_PAIRS:
             fits[view] = None
             continue
@@ -521,9 +531,6 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         if len(clicks):
             free &= np.linalg.norm(vd.uv[:, None] - clicks[None], axis=2).min(axis=1) \
                 > LABEL_GATE_PX
-        # one physical dot, one marker: a dot and its colour fragments form a site, which the
-        # assignment gives to one marker at most and over which the confidence is computed
-        site, n_sites = _sites(vd.uv, SITE_FRACTION * dots.diameter_px)
         free_site = np.ones(n_sites, bool)
         np.logical_and.at(free_site, site, free)
         free = free_site[site]
@@ -534,8 +541,9 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
             allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
             k_hat, along_sigma = _k_predict(km, p, r[:, 0], rows)
             along = (k - k_hat[:, None]) * np.where(np.isfinite(r), r, 1.0)
-            cost = np.sqrt((perp / EPIPOLAR_TOL_PX) ** 2 + (along / along_sigma[:, None]) ** 2) \
-                + PROPOSAL_GATE * _colour_cost(dots, view, fi)
+            vague = 2.0 * np.log(along_sigma / km.sigma)[:, None]
+            cost = np.sqrt((perp / EPIPOLAR_TOL_PX) ** 2 + (along / along_sigma[:, None]) ** 2
+                           + vague) + PROPOSAL_GATE * _colour_cost(dots, view, fi)
             cost = np.where(allowed, cost, _FORBIDDEN)
             cs, best = _site_cost(cost, site, n_sites)
             # all front markers against all sites: the known pairs keep their dots
