@@ -218,3 +218,59 @@ def test_node_knows_the_reference_frame_by_the_bags_recorded_stamp(sample, tmp_p
     assert reference_stamp_ns(session) == stamp0
     video = replace(session, source=replace(session.source, uri=str(Path(tmp_path) / "a.mkv")))
     assert reference_stamp_ns(video) is None          # no recorded stamps: register
+
+
+# ------------------------------------------------------------------------------------ the node
+#: The node started on the sample from frame NODE_START (a restart mid-stream): its markers over
+#: the rest of the bag against the truth of the same stamp; measured 1.4 px RMS, coverage 0.70
+#: offline (bench/initialise.py), the seeds-only start 6.1 px and 0.29.
+NODE_START = 40
+NODE_RMS_PX = 2.0
+NODE_COVERAGE = 0.6
+
+
+def test_tracker_node_started_mid_stream_registers(processes, ros_node):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from conftest import console_script
+    from facecap_common.bag import BagReader
+    from facecap_common.topics import GT_MARKERS_2D, MARKERS_2D, NAMESPACE
+    from facecap_common.wire.markers import markers_2d_from_msg
+
+    session = load_session(SAMPLE_SESSION)
+    n = len(session.markers)
+    truth = {}
+    for _, msg, _, _ in BagReader(REPO / "bags" / "sample.mcap").messages(
+            topics=[f"{NAMESPACE}/{GT_MARKERS_2D}"]):
+        m = markers_2d_from_msg(msg, n)
+        truth[m.stamp_ns] = m
+    stamps = sorted(truth)[NODE_START:]
+    got: list = []
+    sub = ros_node.create_subscription(
+        PointCloud2, f"{NAMESPACE}/{MARKERS_2D}",
+        lambda msg: got.append(markers_2d_from_msg(msg, n)),
+        QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+    tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
+                              f"session:={SAMPLE_SESSION}", "-p", "queue_depth:=100")
+    assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0, timeout=30)
+    source = processes.start(console_script("frame_source"), "--ros-args",
+                             "-p", f"source:={REPO / 'bags' / 'sample.mcap'}", "-p", "rate:=10.0",
+                             "-p", f"start_frame:={NODE_START}", "-p", "wait_for_subscribers:=1")
+    assert ros_node.spin_until(lambda: source.poll() is not None, timeout=60), "no end of bag"
+    assert source.returncode == 0, processes.stop(source)
+    ros_node.spin_until(lambda: len(got) >= len(stamps), timeout=10)
+    rc, _, err = processes.stop(tracker)
+    assert rc == 0, err
+    assert "registering its marker layout" in err
+    assert len(got) >= len(stamps) - 1, f"{len(got)} of {len(stamps)} frames tracked"
+    errors, visible, measured = [], 0, 0
+    for m in got:
+        t = truth[m.stamp_ns]
+        ok = t.measured & m.measured
+        visible += int(t.measured.sum())
+        measured += int(ok.sum())
+        errors.append(np.linalg.norm(m.uv[ok] - t.uv[ok], axis=1))
+    e = np.concatenate(errors)
+    assert np.sqrt(np.mean(e ** 2)) < NODE_RMS_PX
+    assert measured / visible > NODE_COVERAGE
