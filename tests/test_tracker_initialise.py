@@ -91,9 +91,10 @@ def _layout_session(seeds, colours):
 
 
 def test_register_layout_recovers_a_moved_turned_deformed_layout():
-    """Seeds on a jittered grid of random colours; the frame's dots are the layout rotated 8 deg, scaled, moved
-    30 px, with a smooth 'jaw' deformation of the lower rows, three dots missing and distractor
-    dots: every present marker takes its own dot, the missing ones are not matched."""
+    """Seeds on a jittered grid of random colours; the frame's dots are the layout rotated
+    8 deg, scaled, moved 30 px, with a smooth 'jaw' deformation of the lower rows, three dots
+    missing and distractor dots: every present marker takes its own dot, the missing ones are
+    not matched."""
     rng = np.random.default_rng(3)
     gy, gx = np.mgrid[0:8, 0:10]
     seeds = np.stack([100 + 20 * gx, 80 + 18 * gy], -1).reshape(-1, 2).astype(float)

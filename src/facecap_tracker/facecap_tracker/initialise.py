@@ -8,20 +8,24 @@ face in another expression, so those seed positions land on the wrong dots or on
 paper, :func:`register_layout` finds the seed layout again in the current frame, per view:
 
 1. the dots of the frame are detected (:func:`facecap_tracker.dots.detect_dots`);
-2. the head's motion since the reference frame is a 2D similarity in each view, to first order:
-   every (seed, same-coloured dot) pair votes for the translation that would move the seed
-   onto the dot; the translations that most seeds agree with (within ``VOTE_TOL_PX``) start an
-   ICP (iterative closest point) from each of them: colour-gated nearest dots, a weighted
-   similarity fit (Umeyama), then an affine fit, with a shrinking gate;
-3. the expression is the residual: each seed is predicted at its affine image plus the mean
-   residual of its nearest matched neighbours (a local, smooth deformation) and markers are
-   assigned to the same-coloured dots by one global assignment
-   (``scipy.optimize.linear_sum_assignment``) gated at ``ASSIGN_GATE_PX``;
-4. ruler markers (static in the world, the head moves) are matched with the identity.
+2. the head's motion since the reference frame is, to first order, a 2D similarity in each
+   view: every (seed, same-coloured dot) pair votes for the translation that would move the
+   seed onto the dot; the translations most seeds agree with (within ``VOTE_TOL_PX``), and the
+   identity, each start an ICP (iterative closest point): a one-to-one gated assignment of
+   seeds to dots of their colour (``scipy.optimize.linear_sum_assignment``), a similarity fit
+   (Umeyama), then affine fits, with a shrinking gate; a map outside ``SCALE_RANGE`` or
+   mirrored is dropped, the start matching most seeds wins;
+3. the expression is what remains: coarse to fine (``COHERENT_SCHEDULE``), the seeds are
+   matched again around their predictions and every prediction moves by the Gaussian-weighted
+   mean residual of the matched seeds near it in the layout (a smooth deformation field, the
+   jaw's opening found from the chin and lips that match first); with the frame's image, the
+   last rounds (``SNAP_SCHEDULE``) snap the predictions to their colour as the tracker does at
+   frame 0 (the detector misses the dots of edge-on lips and dim mirrors);
+4. ruler markers (static in the world while the head moves) keep their seed positions.
 
-A marker without a confident dot (none within the gate, or a runner-up dot of its colour almost as
-near) gets its predicted position and is not matched: the tracker starts it LOST and its
-re-acquisition logic picks it up when its dot is found near the neighbours' motion.
+``Registration.uv`` is a marker's matched dot or its predicted position; the tracker snaps
+there (:meth:`.tracker.MarkerTracker._register`) and starts a marker whose dot the snapping does
+not find LOST: its re-acquisition picks it up near its neighbours' motion.
 
 Pure numpy/scipy (no rclpy); positions are raw image pixels, views as
 :data:`facecap_common.session.VIEWS`.
@@ -53,8 +57,8 @@ SCALE_RANGE = (0.7, 1.4)
 MIN_AFFINE = 6
 #: Non-rigid rounds (gate px, smoothing scale px in the seed layout): coarse to fine, the
 #: expression's deformation field is found from the well-matched markers out.
-COHERENT_SCHEDULE = ((8.0, 60.0), (8.0, 40.0), (8.0, 25.0), (8.0, 15.0), (6.0, 10.0), (5.0, 10.0),
-                     (4.0, 8.0), (3.0, 8.0))
+COHERENT_SCHEDULE = ((8.0, 60.0), (8.0, 40.0), (8.0, 25.0), (8.0, 15.0), (6.0, 10.0),
+                     (5.0, 10.0), (4.0, 8.0), (3.0, 8.0))
 #: Rounds on snapped dots after those (with the frame's image): (gate = snap radius px, scale).
 SNAP_SCHEDULE = ((4.0, 12.0), (3.0, 8.0), (3.0, 6.0))
 #: Weight of 'no deformation' in the field's weighted mean: a seed with matched neighbours of
@@ -265,8 +269,9 @@ def _coherent_snapped(image, s, nominal, pred, config) -> np.ndarray:
 
 def _assign(p, pcol, d, dcol, gate: float = None) -> tuple:
     """Confident pairs (rows, cols) of points ``p`` (k, 2) and same-coloured dots ``d`` (m, 2):
-    one global assignment on the distances gated at ``gate`` (default ``ASSIGN_GATE_PX``), a point whose runner-up
-    dot of its colour lies within ``AMBIGUITY_PX`` of the matched one's distance dropped."""
+    one global assignment on the distances gated at ``gate`` (default ``ASSIGN_GATE_PX``), a
+    point whose runner-up dot of its colour lies within ``AMBIGUITY_PX`` of the matched one's
+    distance dropped."""
     gate = ASSIGN_GATE_PX if gate is None else gate
     ok = np.isfinite(p).all(axis=1)
     if not ok.any() or not len(d):

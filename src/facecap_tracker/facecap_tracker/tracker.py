@@ -146,7 +146,7 @@ class MarkerTracker:
     def update(self, image: np.ndarray, stamp_ns: int) -> Markers2D:
         """Track one frame (H, W, 3) uint8 BGR; returns the markers of this frame."""
         self._check_image(image)
-        raw, image = image, PackedImage(image)          # once per frame: every patch gather reads it
+        raw, image = image, PackedImage(image)   # once per frame: every patch gather reads it
         if self.frame == 0:
             self._initialise(image, raw)
             out = self._result(0, stamp_ns, self._measured_now)
