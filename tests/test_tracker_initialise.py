@@ -17,7 +17,7 @@ from facecap_common.session import VIEWS, load_session, parse_session
 from facecap_common.stages import MarkerStatus
 from facecap_tracker.dots import Dots, ViewDots
 from facecap_tracker.initialise import register_layout
-from facecap_tracker.tracker import MarkerTracker
+from facecap_tracker.tracker import MarkerTracker, TrackerError
 
 sys.path.insert(0, str(REPO / "bench"))
 import initialise as bench  # noqa: E402  (bench/initialise.py: the captures and the measures)
@@ -204,6 +204,9 @@ def test_initialise_key_is_read_and_checked(tmp_path):
     p.write_text(text.replace("initialise: register", "initialise: guess"))
     with pytest.raises(SessionError, match="tracker.initialise"):
         load_session(p)
+    with pytest.raises(TrackerError, match="tracker.initialise"):
+        MarkerTracker(load_session(SAMPLE_SESSION),
+                      replace(load_session(SAMPLE_SESSION).tracker, initialise="guess"))
 
 
 def test_node_knows_the_reference_frame_by_the_bags_recorded_stamp(sample, tmp_path):

@@ -107,6 +107,10 @@ class MarkerTracker:
         if int(cfg.interlace) not in INTERLACE_MODES:
             raise TrackerError(f"tracker.interlace: expected 0 (progressive), 1 (interlaced, "
                                f"per frame) or 2 (per field), got {cfg.interlace!r}")
+        if cfg.initialise not in TrackerConfig.CHOICES["initialise"]:
+            raise TrackerError(f"tracker.initialise: expected one of "
+                               f"{', '.join(TrackerConfig.CHOICES['initialise'])}, got "
+                               f"{cfg.initialise!r}")
         self.n_views, self.n_markers = len(VIEWS), len(session.markers)
         n = self.n_views * self.n_markers
         self._n = n
@@ -188,7 +192,7 @@ class MarkerTracker:
     @property
     def registers(self) -> bool:
         """True when the first frame is initialised by registration (:mod:`.initialise`)."""
-        mode = getattr(self.config, "initialise", "seeds")
+        mode = self.config.initialise
         return mode == "register" or (mode == "auto" and not self.at_reference)
 
     def _initialise(self, image, raw) -> None:
