@@ -42,6 +42,18 @@ def test_process_tracks_the_sample_against_its_ground_truth(processed):
     assert acc["rms_px"] < 2.0 and acc["coverage"] > 0.65 and acc["gross_share"] < 0.05
 
 
+def test_process_from_a_later_frame_finds_the_markers_again(tmp_path):
+    """--start-frame 40: the session's positions were clicked on frame 0, so the tracker
+    registers the layout in frame 40 (tracker.initialise: auto) instead of starting on the wrong
+    dots (seeds there: 6-12 px RMS, bench/initialise.py)."""
+    out = tmp_path / "late"
+    assert facecap(["process", str(SAMPLE), "--out", str(out), "--start-frame", "40",
+                    "--max-frames", "20", "--no-rrd", "--no-bag", "--quiet"]) == 0
+    acc = json.loads((out / "report.json").read_text())["tracking_accuracy"]
+    assert acc["frames_matched"] == 20
+    assert acc["rms_px"] < 2.0 and acc["coverage"] > 0.6, acc     # measured 1.4 px, 0.70
+
+
 def test_process_bag_carries_the_stage_topics_and_the_csv_matches_it(processed):
     from facecap_common.bag import BagReader
     from facecap_common.bag.session import session_from_bag

@@ -295,7 +295,10 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
         total = max(0, total - src.start_frame)
         if max_frames:
             total = min(total, max_frames)
-    tracker = MarkerTracker(session_with_first_frame(session, corrections))
+    # a run from another frame than the one the session's positions were clicked on finds the
+    # session's layout again in its first frame (tracker.initialise: auto)
+    tracker = MarkerTracker(session_with_first_frame(session, corrections),
+                            at_reference=src.start_frame == session.source.start_frame)
     bar = Progress(total, "facecap process: tracking") if progress else None
     frames: list[Markers2D] = []
     t_core, t_start = 0.0, time.monotonic()
