@@ -19,7 +19,12 @@ Beyond the paper (section 3.2, step 1: the user designates each marker h_i(0) in
   same-coloured front markers and mirror dots; k varies smoothly over the face (it follows the
   depth) and is fitted as a cubic in the front position; each marker then takes the mirror
   dot of its colour nearest its predicted position (perpendicular distance to its epipolar line
-  and along-line distance to the fitted k), again by a gated global assignment.
+  and along-line distance to the fitted k), again by a gated global assignment. Against
+  confident wrong proposals (a marker the mirror sees edge-on or not at all, whose line meets
+  another marker's dot): one physical dot (a dot and its JPEG colour fragments, a *site*) is
+  one marker's; the first fit uses only unambiguous pairs; a paired marker's k is predicted
+  leave-one-out with the cubic's own uncertainty, and a vague prediction (extrapolated) counts
+  as weaker evidence (docs/detect.md).
 
 Both are pure (no rclpy) and take/return plain arrays, for the ``facecap detect`` verb and the
 browser set-up page (issue 11). Positions are raw image pixels; views are indexed as
@@ -506,13 +511,14 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         # one physical dot, one marker: a dot and its colour fragments form a site, which the
         # assignments give to one marker at most and over which the confidence is computed
         site, n_sites = _sites(vd.uv, SITE_FRACTION * dots.diameter_px)
-        # initial pairs: each front marker's nearest same-colour dot to its epipolar line
+        # initial pairs, from the epipolar lines alone: the unambiguous ones (a single
+        # same-colour site near the marker's line, near no other marker's line), so that the
+        # first k-model is not bent by a guess between two (an edge-on marker whose line meets
+        # a neighbour's dot); a global assignment only if they are too few
         perp, k, r = _line_geometry(e[None, None], p[:, None], m[None])
         same = (pcol[:, None] == vd.colour[None]) & usable[None]
         allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
         d, best = _site_cost(np.where(allowed, perp, np.inf), site, n_sites)
-        # seeded by the unambiguous pairs (one candidate site for the marker, one candidate
-        # marker for the site), so that the first fit is not bent by a guess between two
         near = d < EPIPOLAR_TOL_PX
         rows, scols = np.nonzero(near & (near.sum(axis=1) == 1)[:, None]
                                  & (near.sum(axis=0) == 1)[None])
@@ -541,6 +547,9 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
             allowed = same & (k > K_RANGE[0]) & (k < K_RANGE[1])
             k_hat, along_sigma = _k_predict(km, p, r[:, 0], rows)
             along = (k - k_hat[:, None]) * np.where(np.isfinite(r), r, 1.0)
+            # the Gaussian's normaliser, 2 ln(sigma_i / sigma): a vague prediction (the cubic
+            # extrapolating) is weaker evidence than a sharp one at the same distance in sigmas,
+            # so it loses a dot two markers could take and its confidence is lower
             vague = 2.0 * np.log(along_sigma / km.sigma)[:, None]
             cost = np.sqrt((perp / EPIPOLAR_TOL_PX) ** 2 + (along / along_sigma[:, None]) ** 2
                            + vague) + PROPOSAL_GATE * _colour_cost(dots, view, fi)
@@ -576,7 +585,8 @@ def propose_mirrors(dots: Dots, session: Session, labelling: Labelling, *,
         line_site = np.zeros((len(fi), n_sites), bool)
         np.logical_or.at(line_site, (slice(None), site), line)
         line &= (line_site.sum(axis=1) == 1)[:, None] & (line_site.sum(axis=0) == 1)[site][None]
-        line &= (line.sum(axis=1) == 1)[:, None]
+        pl = np.where(line, perp, np.inf)                           # the site's best dot
+        line &= pl == pl.min(axis=1, keepdims=True)
         li, lj = np.nonzero(line)
         idx = fi[li]
         out.uv[v, idx] = vd.uv[lj]
