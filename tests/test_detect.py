@@ -27,7 +27,8 @@ from facecap_bringup.cli import main as facecap
 from facecap_common.session import VIEWS, load_session, parse_session
 from facecap_sim.capture import Simulator, session_dict, session_text
 from facecap_sim.config import RIG_PRESETS, SimConfig
-from facecap_tracker.detect import (LABEL_GATE_PX, label_dots, labelled_initial,
+from facecap_tracker.detect import (LABEL_GATE_PX, _fit_k, _k_design, _k_predict,
+                                    _line_geometry, label_dots, labelled_initial,
                                     propose_mirrors)
 from facecap_tracker.dots import ViewDots, detect_dots
 
@@ -339,6 +340,46 @@ def test_no_confident_proposal_onto_another_markers_dot():
         uv = lab.uv[w][lab.dot[w] >= 0]
         d = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(uv)) * 1e9
         assert d.min() > 1.5
+
+
+def test_k_model_leave_one_out_and_extrapolation():
+    """A synthetic mirror (epipole far to the side, k smooth over the face, 0.3 px noise): the
+    leave-one-out k of each pair agrees with a refit without that pair (median 0.06 px, max
+    0.46 px measured: the refit also moves the epipole); a pair put 15 px along its line at the
+    cloud's edge pulls its in-sample prediction ~12 px but not its leave-one-out one; and the
+    along-line sigma where the cubic extrapolates is several times the fit's own."""
+    rng = np.random.default_rng(5)
+    n = 30
+    p = rng.uniform([250, 100], [470, 380], size=(n, 2))
+    e = np.array([-1400.0, 239.5, 1.0])
+    k_true = 0.85 + 0.05 * (p[:, 0] - 360) / 200 + 0.02 * ((p[:, 1] - 240) / 200) ** 2
+    m = e[:2] + k_true[:, None] * (p - e[:2]) + rng.normal(0, 0.3, size=(n, 2))
+    _, km = _fit_k(p, m)
+    _, k, r = _line_geometry(e, p, m)
+    k_loo, sigma = _k_predict(km, p, r, np.arange(n))
+    refit = np.empty(n)
+    for i in range(n):
+        keep = np.arange(n) != i
+        _, kmi = _fit_k(p[keep], m[keep])
+        refit[i] = (_k_design(p[i:i + 1], kmi.centre, kmi.scale) @ kmi.coef)[0]
+    diff = np.abs(refit - k_loo) * r
+    assert np.median(diff) < 0.15 and diff.max() < 1.0, diff
+    # a wrong pair at the edge
+    i = int(np.argmax(p[:, 0]))
+    wrong = m.copy()
+    wrong[i] += 15.0 * (p[i] - e[:2]) / np.linalg.norm(p[i] - e[:2])
+    _, kmw = _fit_k(p, wrong)
+    _, kw, rw = _line_geometry(e, p, wrong)
+    k_loo_w, sigma_w = _k_predict(kmw, p, rw, np.arange(n))
+    in_sample = (_k_design(p, kmw.centre, kmw.scale) @ kmw.coef)[i]
+    assert abs(in_sample - k_true[i]) * rw[i] > 8.0             # the pull the old fit had
+    assert abs(k_loo_w[i] - k_true[i]) * rw[i] < 1.5
+    assert abs(kw[i] - k_loo_w[i]) * rw[i] > 1.8 * sigma_w[i]  # stands out (2.2 measured)
+    # extrapolation: a point far outside the pairs' front positions vs one in their middle
+    pa = np.vstack([p, [[150.0, 240.0], [360.0, 240.0]]])
+    _, _, ra = _line_geometry(e, pa, pa)
+    _, sa = _k_predict(km, pa, ra, np.arange(n))
+    assert sa[n] > 4.0 * km.sigma and sa[n + 1] < 1.5 * km.sigma
 
 
 def test_proposal_keeps_given_mirror_positions():
