@@ -162,6 +162,9 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     data["rulers"].append({"markers": ["ruler_left", "ruler_right"], "length_mm": 80.0})
     # planes from 15 frames: a busy machine's tracker drops frames (it keeps the newest)
     data["reconstruction"] = {"plane_frames": 15}
+    # the copy lives elsewhere: its source names the bag, so the tracker knows the bag's frame 0
+    # is the session's reference frame and starts at the clicked positions (tracker.initialise)
+    data["source"]["uri"] = str(sample)
     session_path.write_text(yaml.safe_dump(data, sort_keys=False))
     n = len(load_session(session_path).markers)
     truth = {}
