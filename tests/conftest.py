@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from facecap_bringup.launch import signal_group
+from facecap_bringup.launch import die_with_parent, signal_group
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -53,6 +53,8 @@ class Processes:
         kw.setdefault("stdout", subprocess.PIPE)
         kw.setdefault("stderr", subprocess.PIPE)
         kw.setdefault("text", True)
+        # the child dies with the test process however that ends (a killed pytest reaps nothing)
+        kw.setdefault("preexec_fn", die_with_parent(os.getpid()))
         p = subprocess.Popen([str(c) for c in cmd], start_new_session=True, **kw)
         self.procs.append(p)
         return p

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+from facecap_bringup.launch import die_with_parent
+
 #: Debian's chromium (the ``chromium`` package); FACECAP_CHROMIUM overrides.
 CHROMIUM = os.environ.get("FACECAP_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 #: Seconds for ``facecap label`` to print its URL (imports, first frame decode).
@@ -90,9 +92,11 @@ class LabelServer:
 
     def __enter__(self) -> "LabelServer":
         cmd = [sys.executable, "-m", "facecap_bringup.cli", "label", *self.args, "--port", "0"]
+        # dies with the test process however that ends (a killed pytest runs no __exit__)
         self.proc = subprocess.Popen(cmd, cwd=self.cwd, env=self.env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True,
-                                     start_new_session=True)
+                                     start_new_session=True,
+                                     preexec_fn=die_with_parent(os.getpid()))
         threading.Thread(target=self._read, daemon=True).start()
         while True:
             try:
