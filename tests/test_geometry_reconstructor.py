@@ -73,6 +73,23 @@ def test_frames_before_the_planes_are_pending_then_drained_in_order(sim):
     assert not rec.update(frames[5]).pending and rec.drain() == []
 
 
+def test_frames_wait_for_a_neutral_frame_and_say_how_many(sim):
+    """Section 4.2 needs three rigid markers in 3D for the neutral frame: until one comes, the
+    frames are kept (counted by ``waiting_for_neutral``), then handed out in order."""
+    session = session_for(sim, plane_frames=4)
+    rec = Reconstructor(session)
+    frames = markers_2d(sim, range(10))
+    rigid = session.rigid_indices()
+    hidden = [replace(m, uv=m.uv.copy(), status=m.status.copy()) for m in frames[:7]]
+    for m in hidden:
+        m.uv[:, rigid] = np.nan
+        m.status[:, rigid] = MarkerStatus.LOST
+    assert all(rec.update(m).pending for m in hidden)
+    assert rec.drain() == [] and rec.waiting_for_neutral == 7     # the plane frames too
+    assert not rec.update(frames[7]).pending
+    assert [r.frame for r in rec.drain()] == list(range(7)) and rec.waiting_for_neutral == 0
+
+
 def test_finish_estimates_from_a_short_capture(sim):
     session = session_for(sim, plane_frames=50)
     rec = Reconstructor(session)

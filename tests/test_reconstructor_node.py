@@ -138,6 +138,48 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     assert abs(1000 * mirrors[0].d_m - sim.rig.mirrors[0].d) < 3.0
 
 
+def test_without_a_neutral_frame_the_node_says_so(capture, processes, ros_node):
+    """Rigid markers never reconstructed: nothing can be published (section 4.2 needs them);
+    the node says why, once in its log and in every /diagnostics status."""
+    from dataclasses import replace
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.session import load_session
+    from facecap_common.stages import MarkerStatus
+    from facecap_common.wire.diagnostics import status_values
+    from facecap_common.wire.markers import markers_2d_to_msg
+
+    sim, session = capture
+    rigid = load_session(session).rigid_indices()
+    proc = processes.start(console_script("reconstructor"), "--ros-args", "-p",
+                           f"session:={session}", "-p", "diagnostics_period:=0.2")
+    diag = {}
+
+    def on_diag(msg):
+        for name, values in status_values(msg).items():
+            if name.endswith("reconstructor: reconstruction"):
+                diag.update(values)
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    pub = ros_node.create_publisher(PointCloud2, "/facecap/markers_2d",
+                                    QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, 30)
+    frames = 40
+    for m in markers_2d(sim, range(frames)):
+        m = replace(m, uv=m.uv.copy(), status=m.status.copy())
+        m.uv[:, rigid] = np.nan
+        m.status[:, rigid] = MarkerStatus.LOST
+        pub.publish(markers_2d_to_msg(m, "facecap_camera_optical"))
+    assert ros_node.spin_until(
+        lambda: diag.get("frames_waiting_for_neutral") == str(frames), 60), diag
+    rc, out, err = processes.stop(proc)
+    assert diag["frames_published"] == "0" and diag["planes"] == "refined"
+    assert "no neutral frame after 30 frames" in err and "ear_l_upper" in err, err[-2000:]
+
+
 def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(processes,
                                                                            ros_node, tmp_path):
     """The graph's first three nodes as separate processes on bags/sample.mcap (every artefact

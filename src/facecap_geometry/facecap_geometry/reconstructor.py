@@ -110,6 +110,12 @@ class Reconstructor:
                                                    and r.stamp_ns == m.stamp_ns))
         return mine[-1] if mine else self._pending_result(m)
 
+    @property
+    def waiting_for_neutral(self) -> int:
+        """Frames reconstructed but kept because no neutral frame (at least three rigid markers
+        in 3D, section 4.2) has been seen yet."""
+        return len(self._waiting_head)
+
     def drain(self) -> list[Reconstruction]:
         """Frames completed late (kept while the planes or the neutral frame were unknown)."""
         out, self._late = self._late, []

@@ -51,6 +51,9 @@ NODE_NAME = "reconstructor"
 MARKERS_QUEUE_DEPTH = 100
 # camera_info differing from the session's by more than this (pixels in K) is "another camera".
 CAMERA_TOLERANCE_PX = 1e-3
+# Frames kept without a neutral frame (fewer than three rigid markers in 3D) before the node
+# says so in its log, once: about a second of video.
+NEUTRAL_WAIT_WARN_FRAMES = 30
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,11 @@ class ReconstructorNode(StageNode):
             self._publish_mirrors()
         for r in ready:
             self._publish(r)
+        if self.rec.waiting_for_neutral == NEUTRAL_WAIT_WARN_FRAMES:
+            self.get_logger().warning(
+                f"no neutral frame after {NEUTRAL_WAIT_WARN_FRAMES} frames: fewer than three of "
+                f"the rigid markers ({', '.join(self.session.rigid_markers)}) are reconstructed, "
+                f"so nothing is published yet (head motion removal needs them, section 4.2)")
 
     # -- outputs -------------------------------------------------------------------------------
     def _publish(self, r) -> None:
@@ -219,8 +227,13 @@ class ReconstructorNode(StageNode):
                   "single_view_per_frame": f"{s['single_view'] / per:.2f}",
                   "residual_px_median": median, "head_pose_held": s["held"],
                   "planes": planes, "max_residual_px": self.config.max_residual_px}
-        return (f"{s['points'] / per:.0f} points per frame, planes {planes}", values,
-                bool(s["held"] or s["rejected"]))
+        waiting = self.rec.waiting_for_neutral
+        values["frames_waiting_for_neutral"] = waiting
+        message = f"{s['points'] / per:.0f} points per frame, planes {planes}"
+        if waiting:
+            message += (f", {waiting} frames kept: no neutral frame yet (fewer than three rigid "
+                        f"markers in 3D)")
+        return message, values, bool(s["held"] or s["rejected"] or waiting)
 
 
 def main(args=None):
