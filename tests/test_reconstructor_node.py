@@ -29,6 +29,23 @@ def capture(tmp_path_factory):
     return sim, d / "session.yaml"
 
 
+def _reconstruction_status(ros_node) -> dict:
+    """The values of the reconstructor's latest /diagnostics status, kept up to date."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from facecap_common.wire.diagnostics import status_values
+
+    diag: dict = {}
+
+    def on_diag(msg):
+        for name, values in status_values(msg).items():
+            if name.endswith("reconstructor: reconstruction"):
+                diag.update(values)
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    return diag
+
+
 def test_wire_layouts_round_trip():
     from facecap_common.stages import Markers3D
     from facecap_common.wire.markers import markers_3d_stage_from_msg, markers_3d_stage_to_msg
@@ -86,17 +103,7 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     subs.append(ros_node.create_subscription(
         PointCloud2, "/facecap/facial_motion",
         lambda m: got.__setitem__("motion", got["motion"] + 1), reliable))
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from facecap_common.wire.diagnostics import status_values
-    diag = {}
-
-    def on_diag(msg):
-        for name, values in status_values(msg).items():
-            if name.endswith("reconstructor: reconstruction"):
-                diag.update(values)
-
-    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    diag = _reconstruction_status(ros_node)
     ros_node.create_subscription(
         MarkerArray, "/facecap/mirrors", lambda m: got.__setitem__("mirrors", m),
         QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -143,27 +150,18 @@ def test_without_a_neutral_frame_the_node_says_so(capture, processes, ros_node):
     the node says why, once in its log and in every /diagnostics status."""
     from dataclasses import replace
 
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
     from facecap_common.session import load_session
     from facecap_common.stages import MarkerStatus
-    from facecap_common.wire.diagnostics import status_values
     from facecap_common.wire.markers import markers_2d_to_msg
 
     sim, session = capture
     rigid = load_session(session).rigid_indices()
     proc = processes.start(console_script("reconstructor"), "--ros-args", "-p",
                            f"session:={session}", "-p", "diagnostics_period:=0.2")
-    diag = {}
-
-    def on_diag(msg):
-        for name, values in status_values(msg).items():
-            if name.endswith("reconstructor: reconstruction"):
-                diag.update(values)
-
-    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    diag = _reconstruction_status(ros_node)
     pub = ros_node.create_publisher(PointCloud2, "/facecap/markers_2d",
                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
     assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0, 30)
