@@ -36,7 +36,7 @@ from facecap_common.stages import Markers2D, MarkerStatus
 from facecap_geometry.baseline_rt import RtRig
 from facecap_geometry.planes import Ruler3D
 from facecap_geometry.projection import undistort_normalised
-from facecap_geometry.reconstructor import Reconstructor
+from facecap_geometry.reconstructor import Reconstructor, reconstruct_frames
 from facecap_sim.capture import Simulator, session_dict
 from facecap_sim.config import RIG_PRESETS, SimConfig
 
@@ -204,12 +204,8 @@ def pose_and_speed(session, truth, seeds):
     for seed in range(seeds):
         rng = np.random.default_rng(50 + seed)
         frames = truth.markers(range(CAL_FRAMES + EVAL_FRAMES), POSE_SIGMA, rng)
-        rec = Reconstructor(session, config=replace(session.reconstruction,
-                                                    plane_frames=CAL_FRAMES))
-        res = []
-        for m in frames:
-            r = rec.update(m)
-            res += ([] if r.pending else [r]) + rec.drain()
+        res, rec = reconstruct_frames(session, frames, config=replace(
+            session.reconstruction, plane_frames=CAL_FRAMES))
         for r in res:
             f = r.frame
             if r.head_pose.held:      # fewer than three rigid markers: the last pose, flagged
@@ -243,12 +239,8 @@ def exact_pose(session, truth):
     from scipy.spatial.transform import Rotation
 
     frames = truth.markers(range(CAL_FRAMES + EVAL_FRAMES), 0.0, np.random.default_rng(0))
-    rec = Reconstructor(session, config=replace(session.reconstruction,
-                                                plane_frames=CAL_FRAMES))
-    res = []
-    for m in frames:
-        r = rec.update(m)
-        res += ([] if r.pending else [r]) + rec.drain()
+    res, _ = reconstruct_frames(session, frames, config=replace(session.reconstruction,
+                                                                plane_frames=CAL_FRAMES))
     res = [r for r in res if not r.head_pose.held]
     ang = [np.degrees(Rotation.from_matrix(r.head_pose.R.T @ truth.R[r.frame]).magnitude())
            for r in res]
@@ -293,12 +285,7 @@ def dummy_head(rig_name: str):
         frames.append(Markers2D.from_truth(np.nan_to_num(uv), vis, frame=f,
                                            stamp_ns=sim.stamp_ns(f)))
     errs_px = np.concatenate(errs_px)
-    rec = Reconstructor(session)
-    res = []
-    for m in frames:
-        r = rec.update(m)
-        res += ([] if r.pending else [r]) + rec.drain()
-    res += rec.finish()
+    res, _ = reconstruct_frames(session, frames)
     X = np.stack([r.markers_3d.xyz_m for r in res])
     ok = np.isfinite(X).all(-1)                                   # (F, N)
     count = ok.sum(0)
