@@ -4,16 +4,23 @@ import threading
 from facecap_common.worker import LatestWorker
 
 
+class Held:
+    """A worker whose ``process`` records each item and then waits until ``gate`` is set, so a
+    test can fill its queue while it holds the first item."""
+
+    def __init__(self, depth: int = 1):
+        self.gate, self.first_taken, self.seen = threading.Event(), threading.Event(), []
+        self.worker = LatestWorker(self._process, name="test", depth=depth)
+
+    def _process(self, item):
+        self.seen.append(item)
+        self.first_taken.set()
+        self.gate.wait(10)
+
+
 def test_newest_item_wins_and_replaced_items_are_counted():
-    gate, seen = threading.Event(), []
-    first_taken = threading.Event()
-
-    def process(item):
-        seen.append(item)
-        first_taken.set()
-        gate.wait(10)
-
-    w = LatestWorker(process, name="test")
+    held = Held()
+    w, gate, first_taken, seen = held.worker, held.gate, held.first_taken, held.seen
     try:
         w.submit(0)
         assert first_taken.wait(10)          # the worker holds item 0
@@ -48,15 +55,8 @@ def test_errors_are_reported_and_the_worker_goes_on():
 
 
 def test_a_deeper_queue_keeps_order_and_drops_the_oldest():
-    gate, seen = threading.Event(), []
-    first_taken = threading.Event()
-
-    def process(item):
-        seen.append(item)
-        first_taken.set()
-        gate.wait(10)
-
-    w = LatestWorker(process, name="test", depth=3)
+    held = Held(depth=3)
+    w, gate, first_taken, seen = held.worker, held.gate, held.first_taken, held.seen
     try:
         w.submit(0)
         assert first_taken.wait(10)
