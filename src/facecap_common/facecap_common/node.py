@@ -113,7 +113,12 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
         executor.add_node(node)
         done = getattr(node, "done", None)
         while rclpy.ok() and not (done is not None and done.done()):
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            try:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            except Exception:  # noqa: BLE001 - only a shutdown race is swallowed
+                if rclpy.ok():
+                    raise
+                break   # SIGINT/SIGTERM shut the context down under a take: a clean stop
         if done is None or not done.done():
             return EXIT_OK  # context shut down (SIGINT / SIGTERM)
         error = done.exception()
