@@ -133,3 +133,24 @@ def test_process_rrd_has_the_image_and_each_views_tracks(processed):
         assert rows[measured] == FRAMES, sorted(rows)
         assert rows[("/world/camera/image/tracked/" + view + "/tracks",
                      "LineStrips2D:strips")] >= FRAMES - 1
+
+
+def test_process_report_splits_per_frame_from_fixed_costs(processed):
+    """report.json ``timing``: ms/frame of each stage's parts and the fixed seconds add up to
+    the run's wall time, and the long-take speed is the frame period over the per-frame cost."""
+    t = json.loads((processed / "report.json").read_text())["timing"]
+    assert t["frames"] == FRAMES and t["rate_hz"] == pytest.approx(30.0, rel=1e-3)
+    per = t["per_frame_ms"]
+    assert {"read", "core", "write"} <= set(per["tracking"])
+    assert {"core", "write"} <= set(per["reconstruction"]) and "core" in per["animation"]
+    parts = sum(v for stage in ("tracking", "reconstruction", "animation")
+                for v in per[stage].values())
+    assert per["total"] == pytest.approx(parts, abs=0.01)
+    assert {"outputs.open", "reconstruction.planes", "animation.model",
+            "animation.glb"} <= set(t["fixed_s"])
+    assert "startup" not in t["fixed_s"]    # cli.main in this process: pytest's start-up
+    assert t["fixed_total_s"] == pytest.approx(sum(t["fixed_s"].values()), abs=0.02)
+    assert t["wall_s"] == pytest.approx(t["fixed_total_s"] + FRAMES * per["total"] / 1000,
+                                        abs=0.01)
+    assert t["steady_x_real_time"] == pytest.approx(1000 / 30.0 / per["total"], rel=1e-3)
+    assert t["x_real_time"] == pytest.approx(FRAMES / 30.0 / t["wall_s"], abs=2e-3)

@@ -33,7 +33,10 @@ class FaceStage:
         self.animator: Animator | None = None
         self.solver: BlendshapeSolver | None = None
 
-    def _start(self, motion: FacialMotion) -> None:
+    def start(self, motion: FacialMotion) -> None:
+        """Attach the markers (from ``motion``'s neutral positions, unless an attachment was
+        given) and build the animator and the solver; ``update`` does it on its first frame
+        when not called before (``facecap process`` calls it to time it apart)."""
         if self.attachment is None:
             regions = [m.region for m in self.session.markers]
             self.attachment = attach_markers(self.model, motion.neutral_m, regions,
@@ -44,6 +47,6 @@ class FaceStage:
 
     def update(self, motion: FacialMotion) -> tuple[FaceMesh, Blendshapes]:
         if self.animator is None:
-            self._start(motion)
+            self.start(motion)
         mesh = self.animator.update(motion)
         return mesh, self.solver.update(motion, blink=mesh.eye_closure)

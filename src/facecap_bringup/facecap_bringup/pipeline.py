@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +45,65 @@ IMAGE_JPEG_QUALITY = 85
 BLENDSHAPE_REPORTED = 0.1
 # Progress line: refresh at most this often (s).
 PROGRESS_PERIOD_S = 0.5
+
+
+class StageClock:
+    """Wall time of one ``facecap process`` run by stage and part (``time.perf_counter``).
+
+    ``frame(stage, part)`` times work done once per frame (reading, a stage core's ``update``,
+    writing the frame's rows and messages): it scales with the take. ``once(stage, part)``
+    times work paid once per run whatever its length (opening the files, building the face
+    model, the mirror-plane estimate, the exports and flushes at the end). :meth:`report` turns
+    both into ms/frame per stage and the fixed seconds, so a long take's speed is
+    ``fixed_s + frames * per_frame_ms`` (report.json ``timing``)."""
+
+    def __init__(self):
+        self.per_frame: dict = defaultdict(float)      # (stage, part) -> s over the run
+        self.fixed: dict = defaultdict(float)          # (stage, part) -> s
+        self.t0 = time.perf_counter()
+
+    @contextmanager
+    def frame(self, stage: str, part: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.per_frame[stage, part] += time.perf_counter() - t
+
+    @contextmanager
+    def once(self, stage: str, part: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.fixed[stage, part] += time.perf_counter() - t
+
+    def report(self, frames: int, rate_hz: float, startup_s: float | None = None) -> dict:
+        """``per_frame_ms`` {stage: {part: ms}} and its ``total``; ``fixed_s`` {stage.part: s}
+        with ``startup`` (interpreter and imports before the pipeline, when known) and
+        ``other`` (what neither clock saw: the report, the ground truth); ``wall_s``; and the
+        speeds against real time at ``rate_hz``: of this run (``x_real_time``) and of a long
+        take where the fixed costs vanish (``steady_x_real_time``)."""
+        pipeline_s = time.perf_counter() - self.t0
+        n = max(frames, 1)
+        per_frame: dict = {}
+        for (stage, part), s in self.per_frame.items():
+            per_frame.setdefault(stage, {})[part] = round(1000.0 * s / n, 3)
+        frame_ms = 1000.0 * sum(self.per_frame.values()) / n
+        per_frame["total"] = round(frame_ms, 3)
+        fixed = {f"{stage}.{part}": round(s, 3) for (stage, part), s in self.fixed.items()}
+        seen = sum(self.per_frame.values()) + sum(self.fixed.values())
+        fixed["other"] = round(max(pipeline_s - seen, 0.0), 3)
+        wall = pipeline_s
+        if startup_s is not None:
+            fixed["startup"] = round(startup_s, 3)
+            wall += startup_s
+        period_ms = 1000.0 / rate_hz
+        return {"frames": frames, "rate_hz": round(rate_hz, 3), "per_frame_ms": per_frame,
+                "fixed_s": fixed, "fixed_total_s": round(wall - frame_ms * frames / 1000, 3),
+                "wall_s": round(wall, 3),
+                "x_real_time": round(frames * period_ms / 1000 / wall, 3) if wall else None,
+                "steady_x_real_time": round(period_ms / frame_ms, 3) if frame_ms else None}
 
 
 class Progress:
@@ -211,15 +272,19 @@ def output_names(bag: bool = True, rrd: bool = True) -> list[str]:
 
 def process_capture(input_uri, session: Session, out, *, start_frame: int = 0,
                     max_frames: int = 0, bag: bool = True, rrd: bool = True,
-                    progress: bool = True, corrections=None) -> dict:
+                    progress: bool = True, corrections=None,
+                    startup_s: float | None = None) -> dict:
     """Run every stage over the frames of ``input_uri`` and write the files into ``out``
     (which must exist); returns the report (also written to ``out/report.json``).
     ``corrections``: a corrections file (:mod:`facecap_tracker.corrections`) applied in the
-    tracking pass."""
+    tracking pass. ``startup_s``: what the process spent before this call (imports, the
+    session), counted in the report's ``timing`` as a fixed cost."""
     from facecap_tracker.corrections import Corrections, load_corrections
 
+    clock = StageClock()
     out = Path(out)
-    src = open_source(input_uri, start_frame=start_frame)
+    with clock.once("tracking", "open"):
+        src = open_source(input_uri, start_frame=start_frame)
     fixes = Corrections.empty()
     if corrections is not None:
         count = src.frame_count
@@ -229,12 +294,14 @@ def process_capture(input_uri, session: Session, out, *, start_frame: int = 0,
         except FacecapError:
             src.close()
             raise
-    outputs = Outputs(out, session, bag=bag, rrd=rrd).open()
+    with clock.once("outputs", "open"):
+        outputs = Outputs(out, session, bag=bag, rrd=rrd).open()
     report: dict = {}
+    frames_2d: list[Markers2D] = []
     try:
         with src:
             report, frames_2d = _tracking_pass(src, session, outputs, max_frames, progress,
-                                               fixes)
+                                               fixes, clock)
         report.update({"input": str(input_uri), "session": str(session.path or session.name),
                        "start_frame": int(start_frame), "outputs": output_names(bag, rrd)})
         if corrections is not None:
@@ -245,14 +312,19 @@ def process_capture(input_uri, session: Session, out, *, start_frame: int = 0,
         if truth is not None:
             report["tracking_accuracy"] = tracking_accuracy(frames_2d, truth)
         try:
-            frames_3d = _reconstruction_pass(session, frames_2d, outputs, report)
-            report["animation"] = _animation_pass(session, frames_3d, outputs)
+            frames_3d = _reconstruction_pass(session, frames_2d, outputs, report, clock)
+            report["animation"] = _animation_pass(session, frames_3d, outputs, clock)
         except FacecapError as e:
             # the files of the stages before stay; the report says where the run stopped
             report["failed"] = str(e)
             raise StageError(str(e)) from None
     finally:
-        outputs.close()
+        with clock.once("outputs", "close"):
+            outputs.close()
+        if frames_2d:
+            from .verbs.export import rate_of
+            rate = src.fps or rate_of(np.array([m.stamp_ns for m in frames_2d], np.int64))
+            report["timing"] = clock.report(len(frames_2d), rate, startup_s)
         (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     return report
 
@@ -262,32 +334,41 @@ class StageError(FacecapError):
 
 
 def _reconstruction_pass(session: Session, frames_2d: list[Markers2D], outputs: Outputs,
-                         report: dict) -> list:
+                         report: dict, clock: StageClock | None = None) -> list:
     """Paper section 4 over the tracked frames (the geometry stage's own offline driver writes
     its files); the 3D results also go to the bag and the recording."""
+    clock = clock if clock is not None else StageClock()
     t0 = time.monotonic()
     reconstruction = write_reconstruction(session, frames_2d, outputs.out, force=True)
     frames_3d = reconstruction.pop("results")
+    spent = reconstruction.pop("timing")
+    clock.fixed["reconstruction", "planes"] += spent["planes_s"]
+    clock.per_frame["reconstruction", "core"] += spent["reconstruct_s"] - spent["planes_s"]
+    clock.per_frame["reconstruction", "write"] += spent["write_s"]
     reconstruction["elapsed_s"] = round(time.monotonic() - t0, 2)
     report["reconstruction"] = reconstruction
-    outputs.write_reconstruction(frames_3d, frames_3d[-1].mirrors if frames_3d else ())
+    with clock.frame("reconstruction", "write"):
+        outputs.write_reconstruction(frames_3d, frames_3d[-1].mirrors if frames_3d else ())
     if frames_3d:
         from .exports import write_c3d
         from .verbs.export import rate_of
-        stamps = np.array([r.stamp_ns for r in frames_3d], np.int64)
-        report["c3d"] = write_c3d(outputs.out / "markers.c3d",
-                                  np.array([r.markers_3d.xyz_m for r in frames_3d]),
-                                  session.marker_names, rate_of(stamps))
+        with clock.once("reconstruction", "c3d"):
+            stamps = np.array([r.stamp_ns for r in frames_3d], np.int64)
+            report["c3d"] = write_c3d(outputs.out / "markers.c3d",
+                                      np.array([r.markers_3d.xyz_m for r in frames_3d]),
+                                      session.marker_names, rate_of(stamps))
     return frames_3d
 
 
 def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
-                   progress: bool, corrections=None) -> tuple[dict, list[Markers2D]]:
+                   progress: bool, corrections=None, clock: StageClock | None = None
+                   ) -> tuple[dict, list[Markers2D]]:
     """Paper section 3 over every frame of ``src``: the tracker core, one frame at a time;
     the user's ``corrections`` re-place markers from their frames on."""
     from facecap_tracker.corrections import (Corrections, CorrectionSchedule,
                                              session_with_first_frame)
 
+    clock = clock if clock is not None else StageClock()
     corrections = corrections if corrections is not None else Corrections.empty()
     schedule = CorrectionSchedule(corrections)
     total = src.frame_count
@@ -297,13 +378,17 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
             total = min(total, max_frames)
     # a run from another frame than the one the session's positions were clicked on finds the
     # session's layout again in its first frame (tracker.initialise: auto)
-    tracker = MarkerTracker(session_with_first_frame(session, corrections),
-                            at_reference=src.start_frame == session.source.start_frame)
+    with clock.once("tracking", "setup"):
+        tracker = MarkerTracker(session_with_first_frame(session, corrections),
+                                at_reference=src.start_frame == session.source.start_frame)
     bar = Progress(total, "facecap process: tracking") if progress else None
     frames: list[Markers2D] = []
     t_core, t_start = 0.0, time.monotonic()
-    for frame in src:
-        if max_frames and len(frames) >= max_frames:
+    frame_iter = iter(src)
+    while not (max_frames and len(frames) >= max_frames):
+        with clock.frame("tracking", "read"):
+            frame = next(frame_iter, None)
+        if frame is None:
             break
         stamp = frame.stamp_ns if frame.stamp_ns is not None else \
             _nominal_stamp(frame.index, src.fps)
@@ -311,10 +396,12 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
         schedule.apply(tracker, len(frames))
         m = tracker.update(frame.image, stamp)
         t_core += time.perf_counter() - t0
-        outputs.write_tracking(frame.image, m)
+        with clock.frame("tracking", "write"):
+            outputs.write_tracking(frame.image, m)
         frames.append(m)
         if bar is not None:
             bar.update(len(frames))
+    clock.per_frame["tracking", "core"] += t_core
     if bar is not None:
         bar.close()
     if not frames:
@@ -325,28 +412,35 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
     return report, frames
 
 
-def _animation_pass(session: Session, frames_3d: list, outputs: Outputs) -> dict:
+def _animation_pass(session: Session, frames_3d: list, outputs: Outputs,
+                    clock: StageClock | None = None) -> dict:
     """Paper section 5 and the blendshapes over every frame with facial motion: the face stage
     core per frame, then ``face.glb`` and ``blendshapes.csv``."""
-    from facecap_animator.arkit import ARKIT_NAMES
-    from facecap_animator.export_gltf import export_glb
-    from facecap_animator.face_stage import FaceStage
-
+    clock = clock if clock is not None else StageClock()
     t0 = time.monotonic()
     motions = [r.facial_motion for r in frames_3d if r.facial_motion is not None]
     if not motions:
         return {"frames": 0, "note": "no facial motion (no head pose): nothing to animate"}
-    stage = FaceStage(session)
+    with clock.once("animation", "model"):
+        from facecap_animator.arkit import ARKIT_NAMES
+        from facecap_animator.export_gltf import export_glb
+        from facecap_animator.face_stage import FaceStage
+        stage = FaceStage(session)
+    with clock.once("animation", "attach"):
+        stage.start(motions[0])
     meshes, weights = [], []
     with BlendshapesWriter(outputs.out / "blendshapes.csv", ARKIT_NAMES) as csv_b:
         for motion in motions:
-            mesh, b = stage.update(motion)
-            csv_b.write(motion.frame, motion.stamp_ns, b.weights)
-            outputs.write_face(mesh, b, stage.model)
+            with clock.frame("animation", "core"):
+                mesh, b = stage.update(motion)
+            with clock.frame("animation", "write"):
+                csv_b.write(motion.frame, motion.stamp_ns, b.weights)
+                outputs.write_face(mesh, b, stage.model)
             meshes.append(mesh.vertices_m)
             weights.append(b.weights)
-    glb = export_glb(outputs.out / "face.glb", stage.model, np.array(meshes),
-                     [m.stamp_ns for m in motions])
+    with clock.once("animation", "glb"):
+        glb = export_glb(outputs.out / "face.glb", stage.model, np.array(meshes),
+                         [m.stamp_ns for m in motions])
     w = np.array(weights)
     return {"frames": len(motions), "markers_attached": int(stage.attachment.attached.sum()),
             "glb": {k: glb[k] for k in ("frames", "morph_targets", "max_error_m", "bytes")

@@ -15,6 +15,7 @@ CSV layouts are :mod:`facecap_common.csvfiles`'.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +36,13 @@ def write_reconstruction(session: Session, frames, out_dir, *, force: bool = Fal
                          camera: CameraIntrinsics | None = None,
                          config: ReconstructionConfig | None = None) -> dict:
     """Reconstruct ``frames`` (a list of :class:`~facecap_common.stages.Markers2D`) and write
-    the stage's files to ``out_dir``; returns the report (also ``reconstruction.json``) and the
-    results under ``"results"`` (not in the file)."""
+    the stage's files to ``out_dir``; returns the report (also ``reconstruction.json``), the
+    results under ``"results"`` and the wall times under ``"timing"`` (``reconstruct_s`` of
+    which ``planes_s``, ``write_s``; neither in the file)."""
     out = prepare_output_dir(out_dir, OUTPUT_FILES, force)
+    t0 = time.perf_counter()
     results, rec = reconstruct_frames(session, frames, camera, config)
+    t1 = time.perf_counter()
     names = session.marker_names
     posed = 0
     with Points3DWriter(out / "markers_3d.csv", names) as w3, \
@@ -55,7 +59,9 @@ def write_reconstruction(session: Session, frames, out_dir, *, force: bool = Fal
     report = summary(results, rec)
     report["head_pose_frames"] = posed
     (out / "reconstruction.json").write_text(json.dumps(report, indent=2) + "\n")
-    return {**report, "results": results}
+    timing = {"reconstruct_s": t1 - t0, "planes_s": rec.report.elapsed_s,
+              "write_s": time.perf_counter() - t1}
+    return {**report, "results": results, "timing": timing}
 
 
 def summary(results, rec) -> dict:

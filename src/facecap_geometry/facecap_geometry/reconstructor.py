@@ -26,6 +26,7 @@ what was still kept. A node publishes ``drain()`` after each ``update``; the off
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -59,6 +60,7 @@ class PlaneReport:
     rms_before_px: list | None = None
     rms_after_px: list | None = None
     message: str = ""
+    elapsed_s: float = 0.0            # wall time of the estimate (facecap process timing)
 
 
 class Reconstructor:
@@ -136,6 +138,7 @@ class Reconstructor:
     # -- planes ------------------------------------------------------------------------------
     def estimate_planes(self) -> None:
         """Estimate the planes from the kept plane frames (linear, then refined if asked)."""
+        t0 = time.perf_counter()
         frames = self._calib
         uv = np.stack([self._measured_uv(m) for m in frames])        # (F, V, N, 2)
         xy = undistort_normalised(uv, self.camera)
@@ -155,6 +158,7 @@ class Reconstructor:
         residual = self._view_residuals(planes, frames)
         mirrors = tuple(Mirror(VIEWS[k + 1], p.u, p.d, residual[k + 1])
                         for k, p in enumerate(planes) if p is not None)
+        report.elapsed_s = time.perf_counter() - t0
         self.report = report
         self._use_mirrors(mirrors, report.method)
         self._calib = []

@@ -9,12 +9,17 @@ input and session give the same files. Writes, per stage that exists, the files 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 from pathlib import Path
 
 from facecap_common.errors import FacecapError
 from facecap_common.outputs import prepare_output_dir
 from facecap_common.session import load_session
+
+# sys.argv[0] of the facecap command: the console script, or python -m facecap_bringup.cli
+FACECAP_PROGRAMS = ("facecap", "cli.py")
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -54,6 +59,22 @@ def session_for(input_uri: str, session_path: str | None):
     raise FacecapError("--session is required for a video or an image folder")
 
 
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux ``/proc/self/stat``: the interpreter and the
+    imports before the pipeline are part of what ``facecap process`` costs) when the process is
+    the ``facecap`` command; None elsewhere (another OS, or ``cli.main`` called from a test,
+    whose own start-up is not facecap's)."""
+    if Path(sys.argv[0]).name not in FACECAP_PROGRAMS:
+        return None
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")    # field 22: starttime, ticks
+        return max(time.clock_gettime(time.CLOCK_BOOTTIME) - started, 0.0)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
 def run(args) -> int:
     from ..pipeline import StageError, output_names, process_capture
 
@@ -62,11 +83,12 @@ def run(args) -> int:
     session = session_for(args.input, args.session)
     out = prepare_output_dir(args.out, output_names(bag=not args.no_bag, rrd=not args.no_rrd),
                              force=args.force)
+    startup_s = process_age_s()
     try:
         report = process_capture(args.input, session, out, start_frame=args.start_frame,
                                  max_frames=args.max_frames, bag=not args.no_bag,
                                  rrd=not args.no_rrd, progress=not args.quiet,
-                                 corrections=args.corrections)
+                                 corrections=args.corrections, startup_s=startup_s)
     except StageError as e:
         print(f"facecap process: error: {e} (the files of the earlier stages are in {out})",
               file=sys.stderr)
@@ -102,8 +124,22 @@ def _print_summary(report: dict, out: Path) -> None:
                                                          key=lambda kv: -kv[1])[:4])
         rows.append(("animation", f"{anim['frames']} frames, {anim['markers_attached']} markers "
                                   f"on the face model; peak weights {peaks}"))
+    timing = report.get("timing")
+    if timing:
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in _stage_ms(timing).items())
+        rows.append(("speed", f"{timing['per_frame_ms']['total']:.1f} ms/frame ({stages}) + "
+                              f"{timing['fixed_total_s']:.2f} s fixed: "
+                              f"{timing['x_real_time']}x real time here, "
+                              f"{timing['steady_x_real_time']}x on a long take "
+                              f"at {timing['rate_hz']:g} fps"))
     rows.append(("outputs", f"{out}/ " + ", ".join(report["outputs"])))
     width = max(len(k) for k, _ in rows)
     print("facecap process")
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
+
+
+def _stage_ms(timing: dict) -> dict:
+    """{stage: ms/frame over its parts} of report.json ``timing``."""
+    return {stage: sum(parts.values()) for stage, parts in timing["per_frame_ms"].items()
+            if isinstance(parts, dict)}
