@@ -115,7 +115,7 @@ def _write_rrd(path: Path, session: Session, reader: BagReader, frame_of: dict, 
     from .rerun_log import RerunLog
 
     triangles = generic_model().triangles if meshes else None
-    with RerunLog(session, save=path) as log:
+    with RerunLog(session, save=path, columns=True) as log:
         for s, msg in _by_stamp(reader, f"{NS}/{topics.IMAGE_COMPRESSED}"):
             log.set_frame(frame_of[s], s)
             log.log_image(jpeg=bytes(msg.data))

@@ -165,7 +165,8 @@ class Outputs:
         self._rrd = None
         if self.rrd:
             from .rerun_log import RerunLog
-            self._rrd = self._keep(RerunLog(s, save=self.out / "facecap.rrd"))
+            # offline: every per-frame row is sent as columns (send_columns), not logged one by one
+            self._rrd = self._keep(RerunLog(s, save=self.out / "facecap.rrd", columns=True))
         return self
 
     def _keep(self, closable):

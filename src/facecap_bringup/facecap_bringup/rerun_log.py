@@ -19,6 +19,10 @@ live viewer (:mod:`facecap_bringup.viewer_node`) logs on ``stamp`` only (:meth:`
 a topic message carries no frame index), from one thread per stream (rerun's time is per thread).
 Sinks: an ``.rrd`` file (``save``), a running viewer (``connect``), a spawned native viewer
 (``spawn``) or rerun's gRPC server with its web viewer (``serve``).
+Offline (``columns=True``: ``facecap process``, the files of a recorded bag) the per-frame data
+is not logged call by call: each entity's rows are kept with their times and sent as columns
+(``send_columns``, :data:`COLUMN_ROWS` rows at a time and at :meth:`RerunLog.close`), the same
+components at the same times, ~10x cheaper than one ``log`` per entity per frame.
 Markers carry class ids = their index in the session, so names and colours come from one static
 annotation context.
 """
@@ -28,6 +32,7 @@ import os
 import shutil
 import socket
 import sys
+from collections import defaultdict
 from pathlib import Path
 from urllib.parse import quote
 
@@ -47,7 +52,9 @@ TRACK_FRAMES = 15
 #: predicted markers (occluded, following their neighbours) are drawn in this colour, larger
 PREDICTED_COLOUR = (255, 190, 0)
 MARKER_RADIUS_PX = {"measured": 2.5, "predicted": 4.0, "truth": 1.2}
+TRACK_RADIUS_PX = 0.6             # the 2D track segments
 MARKER_RADIUS_M = 0.0015          # 3D markers: the 3 mm dots
+HEAD_AXES_M = 0.05                # drawn length of the head frame's axes
 #: blendshape weights plotted over time (the ones the rig's motions drive, and the blinks)
 PLOTTED_BLENDSHAPES = ("jawOpen", "mouthFunnel", "mouthPucker", "mouthSmileLeft",
                        "mouthSmileRight", "browInnerUp", "eyeBlinkLeft", "eyeBlinkRight")
@@ -58,6 +65,9 @@ DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
 #: at close, how long a live sink may take to send what is buffered (a file: as long as it takes)
 LIVE_FLUSH_TIMEOUT_S = 5.0
+#: ``columns`` mode: an entity's kept rows are sent once it has this many (bounds the memory: the
+#: face mesh is ~100 kB a row)
+COLUMN_ROWS = 128
 
 
 class ViewerError(FacecapError):
@@ -116,14 +126,20 @@ class RerunLog:
     ``spawn`` starts a native viewer listening on ``grpc_port`` (or joins the one there) and
     streams to it; ``serve`` hosts rerun's gRPC server on ``grpc_port`` and its web viewer on
     ``web_port`` (:attr:`url`, :attr:`web_url`). ``plotted``: the blendshape names plotted.
+    ``columns``: keep the per-frame rows and send them as columns (one thread only: the times
+    are the instance's, not rerun's per-thread ones).
     """
 
     def __init__(self, session: Session, *, save: str | Path | None = None,
                  connect: str | None = None, spawn: bool = False, serve: bool = False,
                  grpc_port: int | None = None, web_port: int | None = None,
                  recording_id: str | None = None,
-                 plotted: tuple[str, ...] = PLOTTED_BLENDSHAPES):
+                 plotted: tuple[str, ...] = PLOTTED_BLENDSHAPES, columns: bool = False):
         self.session = session
+        self.columns = columns
+        self._time: tuple[int | None, int | None] = (None, None)     # (frame, stamp ns)
+        # columns mode: (entity, kind) -> [(frame, stamp, data)] not yet sent
+        self._rows: dict[tuple[str, str], list] = defaultdict(list)
         self.plotted = tuple(plotted)
         self.url: str | None = connect
         self.web_url: str | None = None
@@ -176,23 +192,69 @@ class RerunLog:
                 static=True)
 
     def set_frame(self, index: int, stamp_ns: int) -> None:
+        if self.columns:
+            self._time = (int(index), int(stamp_ns))
+            return
         self.rec.set_time("frame", sequence=int(index))
         self.set_stamp(stamp_ns)
 
     def set_stamp(self, stamp_ns: int) -> None:
         """The ``stamp`` timeline only (live: a message has a stamp, not a frame index); for
         the calling thread."""
+        if self.columns:
+            self._time = (None, int(stamp_ns))
+            return
         self.rec.set_time("stamp", timestamp=np.datetime64(int(stamp_ns), "ns"))
+
+    def _put(self, entity: str, kind: str, **data) -> None:
+        """One row of ``entity`` at the current time: logged now, or kept for its columns."""
+        if not self.columns:
+            self.rec.log(entity, _ARCHETYPE[kind](**data))
+            return
+        rows = self._rows[entity, kind]
+        rows.append((*self._time, data))
+        if len(rows) >= COLUMN_ROWS:
+            self._send(entity, kind)
+
+    def _send(self, entity: str, kind: str) -> None:
+        """The kept rows of ``entity``/``kind`` as one ``send_columns`` per timeline set."""
+        rows = self._rows.pop((entity, kind), [])
+        groups: dict[tuple[bool, bool], list] = defaultdict(list)
+        for frame, stamp, data in rows:
+            groups[frame is not None, stamp is not None].append((frame, stamp, data))
+        for (has_frame, has_stamp), group in groups.items():
+            indexes = []
+            if has_frame:
+                indexes.append(rr.TimeColumn("frame", sequence=[r[0] for r in group]))
+            if has_stamp:
+                indexes.append(rr.TimeColumn("stamp", timestamp=np.array(
+                    [r[1] for r in group], np.int64).astype("datetime64[ns]")))
+            self.rec.send_columns(entity, indexes=indexes,
+                                  columns=_COLUMNS[kind]([r[2] for r in group]))
+
+    def _log_now(self, entity: str, archetype) -> None:
+        """``log`` at once, also in ``columns`` mode (at the instance's current time)."""
+        if self.columns:
+            frame, stamp = self._time
+            if frame is not None:
+                self.rec.set_time("frame", sequence=frame)
+            if stamp is not None:
+                self.rec.set_time("stamp", timestamp=np.datetime64(stamp, "ns"))
+        self.rec.log(entity, archetype)
+
+    def send_kept(self) -> None:
+        """Send every row kept in ``columns`` mode (done by :meth:`close`)."""
+        for entity, kind in list(self._rows):
+            self._send(entity, kind)
 
     def log_image(self, *, bgr: np.ndarray | None = None, jpeg: bytes | None = None,
                   media_type: str = "image/jpeg") -> None:
         """The camera frame: encoded bytes passed through (``jpeg``, of ``media_type``) or a
         BGR array (H, W, 3) uint8."""
         if jpeg is not None:
-            self.rec.log("/world/camera/image", rr.EncodedImage(contents=jpeg,
-                                                                media_type=media_type))
+            self._put("/world/camera/image", "image", blob=bytes(jpeg), media_type=media_type)
         elif bgr is not None:
-            self.rec.log("/world/camera/image", rr.Image(bgr, color_model="BGR"))
+            self._log_now("/world/camera/image", rr.Image(bgr, color_model="BGR"))
 
     def log_markers_2d(self, m: Markers2D, source: str = "tracked") -> None:
         """Each view's markers by status (measured in the marker's colour, predicted in
@@ -207,31 +269,31 @@ class RerunLog:
                                  (MarkerStatus.PREDICTED, "predicted")):
                 (marker,) = np.nonzero(m.status[v] == status)
                 if not len(marker):
-                    self.rec.log(f"{base}/{name}", rr.Clear(recursive=False))
+                    self._put(f"{base}/{name}", "clear")
                     continue
                 radius = MARKER_RADIUS_PX["truth" if source == "truth" else name]
                 colours = PREDICTED_COLOUR if status == MarkerStatus.PREDICTED else None
-                self.rec.log(f"{base}/{name}", rr.Points2D(
-                    m.uv[v, marker], class_ids=marker, radii=radius, colors=colours))
+                self._put(f"{base}/{name}", "points2d", positions=m.uv[v, marker],
+                          class_ids=marker, radius=radius, colour=colours)
             # segments between consecutive positions where both exist: (M, 2, 2)
             a, b = past[:-1, v], past[1:, v]                       # (K-1, N, 2)
             ok = np.isfinite(a).all(-1) & np.isfinite(b).all(-1)
             if ok.any():
                 seg = np.stack([a[ok], b[ok]], axis=1)
-                self.rec.log(f"{base}/tracks", rr.LineStrips2D(
-                    seg, class_ids=np.nonzero(ok)[1], radii=0.6))
+                self._put(f"{base}/tracks", "strips2d", strips=seg,
+                          class_ids=np.nonzero(ok)[1], radius=TRACK_RADIUS_PX)
             else:
-                self.rec.log(f"{base}/tracks", rr.Clear(recursive=False))
+                self._put(f"{base}/tracks", "clear")
 
     def log_markers_3d(self, xyz_m: np.ndarray, source: str = "tracked") -> None:
         """3D markers (N, 3) metres, camera optical frame, NaN where missing (not drawn; a
         frame without any clears the entity)."""
         ok = np.isfinite(xyz_m).all(axis=1)
         if not ok.any():
-            self.rec.log(f"/world/{source}_3d", rr.Clear(recursive=False))
+            self._put(f"/world/{source}_3d", "clear")
             return
-        self.rec.log(f"/world/{source}_3d", rr.Points3D(xyz_m[ok], class_ids=np.nonzero(ok)[0],
-                                                        radii=MARKER_RADIUS_M))
+        self._put(f"/world/{source}_3d", "points3d", positions=xyz_m[ok],
+                  class_ids=np.nonzero(ok)[0], radius=MARKER_RADIUS_M)
 
     def log_mirrors(self, mirrors, centre_m: np.ndarray) -> None:
         """The mirror planes (paper eq. 4) as outlined squares of side MIRROR_DRAWN_M around the
@@ -258,7 +320,7 @@ class RerunLog:
                                                              albedo_factor=SKIN_RGBA),
                          static=True)
             self._mesh_logged = True
-        self.rec.log("/face/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices_m))
+        self._put("/face/mesh", "mesh", vertex_positions=vertices_m)
 
     def log_blendshapes(self, b) -> None:
         """The weights of :attr:`plotted` (default :data:`PLOTTED_BLENDSHAPES`) of a
@@ -266,16 +328,17 @@ class RerunLog:
         index = {n: i for i, n in enumerate(b.names)}
         for name in self.plotted:
             if name in index:
-                self.rec.log(f"/blendshapes/{name}", rr.Scalars(float(b.weights[index[name]])))
+                self._put(f"/blendshapes/{name}", "scalar", value=float(b.weights[index[name]]))
 
     def log_head_pose(self, R: np.ndarray, t: np.ndarray, source: str = "tracked") -> None:
-        self.rec.log(f"/world/{source}_head", rr.Transform3D(translation=t, mat3x3=R))
-        self.rec.log(f"/world/{source}_head", rr.TransformAxes3D(axis_length=0.05))
+        self._put(f"/world/{source}_head", "transform", translation=t, mat3x3=R)
+        self._put(f"/world/{source}_head", "axes", length=HEAD_AXES_M)
 
     def close(self) -> None:
         """Flush and close (an .rrd gets its footer); a live viewer that went away is
         :class:`ViewerError`."""
         try:
+            self.send_kept()
             if self._live:
                 self.rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
             else:
@@ -291,3 +354,69 @@ class RerunLog:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# -- the per-frame rows: as one archetype (``log``) or as columns of many rows (``send_columns``)
+def _flat(rows: list, key: str, width: int) -> tuple[np.ndarray, list[int]]:
+    """The ``key`` arrays of ``rows`` stacked to (sum, width), and each row's length."""
+    parts = [np.asarray(r[key], float).reshape(-1, width) for r in rows]
+    return np.concatenate(parts), [len(p) for p in parts]
+
+
+def _points_columns(archetype, width: int):
+    def columns(rows: list) -> list:
+        xyz, lengths = _flat(rows, "positions", width)
+        ids = np.concatenate([np.asarray(r["class_ids"], np.uint16) for r in rows])
+        cols = [*archetype.columns(positions=xyz, class_ids=ids).partition(lengths),
+                *archetype.columns(radii=[r["radius"] for r in rows])]
+        coloured = [r.get("colour") is not None for r in rows]
+        if any(coloured):
+            if not all(coloured):
+                raise ValueError("rows of one entity with and without colours")
+            cols += archetype.columns(colors=[r["colour"] for r in rows])
+        return cols
+    return columns
+
+
+def _strips_columns(rows: list) -> list:
+    lengths = [len(r["strips"]) for r in rows]
+    strips = np.concatenate([np.asarray(r["strips"], float).reshape(-1, 2, 2) for r in rows])
+    ids = np.concatenate([np.asarray(r["class_ids"], np.uint16) for r in rows])
+    return [*rr.LineStrips2D.columns(strips=strips, class_ids=ids).partition(lengths),
+            *rr.LineStrips2D.columns(radii=[r["radius"] for r in rows])]
+
+
+def _mesh_columns(rows: list) -> list:
+    xyz, lengths = _flat(rows, "vertex_positions", 3)
+    return list(rr.Mesh3D.columns(vertex_positions=xyz).partition(lengths))
+
+
+_ARCHETYPE = {
+    "clear": lambda: rr.Clear(recursive=False),
+    "image": lambda blob, media_type: rr.EncodedImage(contents=blob, media_type=media_type),
+    "points2d": lambda positions, class_ids, radius, colour: rr.Points2D(
+        positions, class_ids=class_ids, radii=radius, colors=colour),
+    "points3d": lambda positions, class_ids, radius: rr.Points3D(
+        positions, class_ids=class_ids, radii=radius),
+    "strips2d": lambda strips, class_ids, radius: rr.LineStrips2D(
+        strips, class_ids=class_ids, radii=radius),
+    "mesh": lambda vertex_positions: rr.Mesh3D.from_fields(vertex_positions=vertex_positions),
+    "scalar": lambda value: rr.Scalars(value),
+    "transform": lambda translation, mat3x3: rr.Transform3D(translation=translation,
+                                                           mat3x3=mat3x3),
+    "axes": lambda length: rr.TransformAxes3D(axis_length=length),
+}
+_COLUMNS = {
+    "clear": lambda rows: rr.Clear.columns(is_recursive=[False] * len(rows)),
+    "image": lambda rows: rr.EncodedImage.columns(blob=[r["blob"] for r in rows],
+                                                  media_type=[r["media_type"] for r in rows]),
+    "points2d": _points_columns(rr.Points2D, 2),
+    "points3d": _points_columns(rr.Points3D, 3),
+    "strips2d": _strips_columns,
+    "mesh": _mesh_columns,
+    "scalar": lambda rows: rr.Scalars.columns(scalars=[r["value"] for r in rows]),
+    "transform": lambda rows: rr.Transform3D.columns(
+        translation=np.array([r["translation"] for r in rows], float).reshape(-1, 3),
+        mat3x3=np.array([r["mat3x3"] for r in rows], float).reshape(-1, 3, 3)),
+    "axes": lambda rows: rr.TransformAxes3D.columns(axis_length=[r["length"] for r in rows]),
+}
