@@ -77,7 +77,10 @@ def morph_basis(displacements: np.ndarray, tolerance_m: float = PCA_TOLERANCE_M,
         r = (D[:, cols] - U[:, :K] @ SVt[:K, cols]).reshape(F, len(verts), 3)
         if np.einsum("fvc,fvc->fv", r, r).max(initial=0.0) <= tol2:
             break
-    err = float(np.linalg.norm((U[:, :K] @ SVt[:K] - D).reshape(F, V, 3), axis=2).max())
+    # the largest vertex error: sqrt of the largest squared norm (sqrt is monotonic: the same
+    # number as the max of np.linalg.norm(axis=2), without F x V square roots)
+    r = (U[:, :K] @ SVt[:K] - D).reshape(F, V, 3)
+    err = float(np.sqrt((r * r).sum(axis=2).max()))
     W = U[:, :K] * S[:K]
     # scale each target to the largest displacement it carries, weights to about [-1, 1]
     scale = np.abs(W).max(axis=0)
