@@ -91,6 +91,8 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   initialise: auto            # seeds: start at the markers' initial positions; register: find
                               # that layout in the first frame seen (a start mid-take); auto:
                               # seeds on the session's own frame, register otherwise
+  kernel: auto                # the per-frame search: compiled (numba), numpy (the reference
+                              # implementation), auto: compiled when numba is installed
 
 reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   plane_frames: 30            # frames at the start used to estimate the mirror planes

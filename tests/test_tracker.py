@@ -130,14 +130,18 @@ def test_polygons_of_different_sizes_are_tested_at_once():
 @pytest.mark.parametrize("field", [None, 0, 1])
 def test_patches_of_a_packed_frame_equal_the_image_s(field):
     """The per-frame BGRA packing (fast gathers) gives exactly the patches of the image, at
-    the borders (edge repeated) and in either interlaced field."""
+    the borders (edge repeated) and in either interlaced field, packed or not yet packed (a
+    small gather reads the BGR rows)."""
     img = np.random.default_rng(3).integers(0, 256, (H, W, 3), np.uint8)
     centres = np.array([[0, 0], [W - 1, H - 1], [100, 80], [3, 150], [199, 2]])
+    packed = PackedImage(img)
+    assert packed.pixels.shape == (H * W,)          # packed now: every gather reads it
     for half in (0, 3, 7):
         a = extract(img, centres, half, field)
-        b = extract(PackedImage(img), centres, half, field)
-        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
-        np.testing.assert_array_equal(a, b)
+        for b in (extract(packed, centres, half, field),
+                  extract(PackedImage(img), centres, half, field)):
+            assert a.dtype == b.dtype == np.float32 and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
     assert extract(PackedImage(img), centres[:0], 3, field).shape == (0, 7, 7, 3)
 
 

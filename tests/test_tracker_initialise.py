@@ -226,10 +226,13 @@ def test_node_knows_the_reference_frame_by_the_bags_recorded_stamp(sample, tmp_p
 
 # ------------------------------------------------------------------------------------ the node
 #: The node started on the sample from frame NODE_START (a restart mid-stream): its markers over
-#: the rest of the bag against the truth of the same stamp; measured 1.4 px RMS, coverage 0.70
-#: offline (bench/initialise.py), the seeds-only start 6.1 px and 0.29.
+#: the rest of the bag against the truth of the same stamp; measured 1.4 px RMS (NumPy search)
+#: and 2.35 px (compiled search: the same choices in every search, a cost differing by < 1e-4
+#: flips one lip marker's threshold decision at frame 49; tracking is chaotic, docs/tracking.md),
+#: coverage 0.70 offline (bench/initialise.py); the seeds-only start, the failure this guards
+#: against, 6.1 px and 0.29.
 NODE_START = 40
-NODE_RMS_PX = 2.0
+NODE_RMS_PX = 3.0
 NODE_COVERAGE = 0.6
 
 

@@ -76,9 +76,13 @@ class TrackerConfig:
     #:                                 find that layout in the first frame seen (a start mid-take,
     #:                                 docs/tracking.md); auto: seeds at the session's reference
     #:                                 frame, register otherwise
+    kernel: str = "auto"            #: the search of each frame: compiled (numba), numpy (the
+    #:                                 reference implementation), auto: compiled when numba is
+    #:                                 installed
 
     #: allowed values of the string fields
-    CHOICES: ClassVar[dict] = {"initialise": ("seeds", "register", "auto")}
+    CHOICES: ClassVar[dict] = {"initialise": ("seeds", "register", "auto"),
+                               "kernel": ("auto", "compiled", "numpy")}
 
 
 @dataclass(frozen=True)

@@ -44,22 +44,40 @@ def patch_offsets(half: int) -> np.ndarray:
 
 
 class PackedImage:
-    """An (H, W, 3) uint8 BGR image packed once per frame as one uint32 per pixel (BGRA), so
+    """An (H, W, 3) uint8 BGR image packed, on first need, as one uint32 per pixel (BGRA), so
     that the patches of all tracks are gathered as 4-byte items: numpy gathers those ~10x
-    faster than 3-byte rows (measured: 60 vs 650 us for 123 windows of 21 x 21 px). Every
-    function here that takes an image takes either."""
+    faster than 3-byte rows (measured: 60 vs 650 us for 123 windows of 21 x 21 px). Packing a
+    720x480 frame costs ~0.25 ms, so a gather of fewer than ``PACKED_GATHER_MIN_PIXELS``
+    pixels reads the BGR rows instead (the compiled search, :mod:`.search_kernel`, reads
+    ``bgr`` itself and leaves only small gathers). Every function here that takes an image
+    takes either."""
 
-    __slots__ = ("pixels", "shape")
+    __slots__ = ("bgr", "shape", "_pixels")
 
     def __init__(self, image: np.ndarray):
         self.shape = image.shape
-        bgra = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2BGRA)
-        self.pixels = bgra.view(np.uint32).reshape(-1)                  # (H W,)
+        self.bgr = np.ascontiguousarray(image)                            # (H, W, 3) uint8
+        self._pixels = None
+
+    @property
+    def pixels(self) -> np.ndarray:
+        """(H W,) uint32 BGRA pixels."""
+        if self._pixels is None:
+            bgra = cv2.cvtColor(self.bgr, cv2.COLOR_BGR2BGRA)
+            self._pixels = bgra.view(np.uint32).reshape(-1)
+        return self._pixels
+
+
+#: Below this many pixels a gather reads 3-byte BGR rows rather than packing the frame.
+PACKED_GATHER_MIN_PIXELS = 20000
 
 
 def _gather(image, index: np.ndarray) -> np.ndarray:
     """(..., 3) float32 BGR of the pixels at flat ``index`` (M, S, S) of ``image`` (an (H, W, 3)
     uint8 array or a :class:`PackedImage`)."""
+    if isinstance(image, PackedImage) and image._pixels is None \
+            and index.size < PACKED_GATHER_MIN_PIXELS:
+        image = image.bgr
     if not isinstance(image, PackedImage):
         return image.reshape(-1, image.shape[2])[index].astype(np.float32)
     if index.size == 0:
@@ -165,6 +183,12 @@ class Templates:
         a dim dot in a mirror. The tracker judges ``(Cost - c0) / (1 - c0)``, the cost beyond
         what the noise explains, so faint dots are not rejected for being faint."""
         return self._noise_cost[index]
+
+    def correlation_terms(self, index) -> tuple:
+        """What eq. 3 needs of the templates ``index``: the zero-mean templates (k, S, S, 3)
+        float32, their regularised channel norms (k, 3) and the channel weights w_c (k, 3)
+        (:mod:`.search_kernel` evaluates eq. 3 from them)."""
+        return self._zero_mean[index], self._norm[index], self._weight[index]
 
     def weights(self, index) -> np.ndarray:
         """(k, 3) channel weights w_c of eq. 3 (sum 1)."""

@@ -37,6 +37,7 @@ from facecap_common.stages import Markers2D, MarkerStatus
 
 from .dots import detect_dots
 from .initialise import register_layout
+from . import search_kernel
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
@@ -107,10 +108,17 @@ class MarkerTracker:
         if int(cfg.interlace) not in INTERLACE_MODES:
             raise TrackerError(f"tracker.interlace: expected 0 (progressive), 1 (interlaced, "
                                f"per frame) or 2 (per field), got {cfg.interlace!r}")
-        if cfg.initialise not in TrackerConfig.CHOICES["initialise"]:
-            raise TrackerError(f"tracker.initialise: expected one of "
-                               f"{', '.join(TrackerConfig.CHOICES['initialise'])}, got "
-                               f"{cfg.initialise!r}")
+        for key in ("initialise", "kernel"):
+            if getattr(cfg, key) not in TrackerConfig.CHOICES[key]:
+                raise TrackerError(f"tracker.{key}: expected one of "
+                                   f"{', '.join(TrackerConfig.CHOICES[key])}, got "
+                                   f"{getattr(cfg, key)!r}")
+        if cfg.kernel == "compiled" and not search_kernel.available():
+            raise TrackerError("tracker.kernel: compiled needs numba (pip install numba, or "
+                               "make venv); set kernel: numpy or auto")
+        #: the compiled search (:mod:`.search_kernel`) implements the centroid refinement only
+        self.compiled = (cfg.kernel != "numpy" and search_kernel.available()
+                         and subpixel == "centroid")
         self.n_views, self.n_markers = len(VIEWS), len(session.markers)
         n = self.n_views * self.n_markers
         self._n = n
@@ -395,6 +403,8 @@ class MarkerTracker:
         """Best match near ``centres`` (k, 2) within ``gate`` (k,) px for tracks ``idx``:
         sub-pixel positions (k, 2), eq. 3 cost (k,), and (k,) True where the minimum lies on
         the gate's rim."""
+        if self.compiled:
+            return self._search_compiled(image, idx, centres, gate, field, exclude)
         cfg = self.config
         k = len(idx)
         z = np.full((k, 2), np.nan)
@@ -426,6 +436,26 @@ class MarkerTracker:
             if self.subpixel == "centroid":
                 pos, _ = intensity_centroid(image, best[ok], int(cfg.centroid_px), field)
                 z[ok] = np.where(np.isfinite(pos), pos, z[ok])
+        return z, cost, rim | (margin < cfg.ambiguity_margin), best
+
+    def _search_compiled(self, image, idx, centres, gate, field, exclude) -> tuple:
+        """:meth:`_search` by the compiled kernel (:func:`.search_kernel.search`, one loop over
+        the tracks; the same procedure, float64 sums)."""
+        cfg = self.config
+        zero_mean, norm, weight = self.templates.correlation_terms(idx)
+        if exclude is None:
+            exclude = np.empty((len(idx), 0, 2))
+        best, sub, cost, margin, rim = search_kernel.search(
+            image.bgr, search_kernel.NO_FIELD if field is None else int(field),
+            np.ascontiguousarray(centres, float), np.ascontiguousarray(gate, float),
+            self._dot[idx], self._bg[idx], self._dotness[idx], zero_mean, norm, weight,
+            np.ascontiguousarray(exclude, float), int(cfg.template_px),
+            float(cfg.colour_weight), float(cfg.distance_weight), int(cfg.search_candidates),
+            float(cfg.min_separation_px * EXCLUSION_SCALE), float(cfg.search_window_px),
+            RIM_MARGIN_PX, UNIQUE_RADIUS_PX, int(cfg.centroid_px))
+        ok = np.isfinite(cost)
+        z = np.where(np.isfinite(sub), sub, best + self._offset[idx])
+        z[~ok] = np.nan
         return z, cost, rim | (margin < cfg.ambiguity_margin), best
 
     def _search_bucket(self, image, idx, centres, gate, field, exclude, ci, sel, r,

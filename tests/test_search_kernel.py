@@ -1,0 +1,109 @@
+"""The compiled search (facecap_tracker.search_kernel) against the NumPy reference
+(MarkerTracker._search): on rig frames, every search of a tracking run (first pass, retries
+around the neighbours' motion, searches with held dots excluded) is made by both, for whole
+frames, for separate interlaced fields and exhaustively; they must choose the same pixel and
+agree on the cost and sub-pixel position to float rounding."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from facecap_sim.capture import Simulator, session_dict
+from facecap_sim.config import SimConfig
+from facecap_common.session import parse_session
+from facecap_tracker import search_kernel
+from facecap_tracker.tracker import MarkerTracker, TrackerError
+
+pytestmark = pytest.mark.skipif(not search_kernel.available(), reason="numba not installed")
+
+FRAMES = 12
+
+
+@pytest.fixture(scope="module")
+def capture():
+    sim = Simulator(SimConfig(frames=FRAMES))
+    truth0 = sim.truth(0)
+    sd = session_dict(sim, truth0, None)
+    K = sim.rig.K
+    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
+                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                    "cy": float(K[1, 2])}
+    return parse_session(sd), [sim.image(i) for i in range(FRAMES)]
+
+
+@pytest.mark.parametrize("settings", [{"interlace": 1}, {"interlace": 2},
+                                      {"interlace": 0, "search_candidates": 0}],
+                         ids=["frames", "fields", "exhaustive"])
+def test_the_compiled_search_makes_the_numpy_search_s_choices(capture, settings):
+    session, images = capture
+    session = replace(session, tracker=replace(session.tracker, kernel="numpy", **settings))
+    tracker = MarkerTracker(session)
+    assert not tracker.compiled
+    reference = tracker._search
+    seen = {"tracks": 0, "excluded": 0}
+
+    def compare(image, idx, centres, gate, field, exclude):
+        z, cost, flag, best = reference(image, idx, centres, gate, field, exclude)
+        z2, cost2, flag2, best2 = tracker._search_compiled(image, idx, centres, gate, field,
+                                                           exclude)
+        found = np.isfinite(cost)
+        np.testing.assert_array_equal(np.isfinite(cost2), found)
+        np.testing.assert_array_equal(best2[found], best[found])
+        np.testing.assert_allclose(cost2[found], cost[found], atol=2e-4)
+        np.testing.assert_allclose(z2[found], z[found], atol=1e-5)
+        np.testing.assert_array_equal(flag2[found], flag[found])
+        seen["tracks"] += int(found.sum())
+        seen["excluded"] += 0 if exclude is None else len(idx)
+        return z, cost, flag, best
+
+    def both(image, idx, centres, gate, field, exclude=None):
+        out = compare(image, idx, centres, gate, field, exclude)
+        if exclude is None:      # and as if the dots of the nearest matches (its own) were held
+            z = out[0]
+            d = np.linalg.norm(z[:, None] - z[None], axis=2)
+            near = np.argsort(np.where(np.isnan(d), np.inf, d), axis=1)[:, :3]
+            compare(image, idx, centres, gate, field, z[near])
+        return out
+
+    tracker._search = both
+    for i, image in enumerate(images):
+        tracker.update(image, i)
+    assert seen["tracks"] > 2 * 100 * (FRAMES - 1)
+    assert seen["excluded"] > 100 * (FRAMES - 1)    # the searches with held dots too
+
+
+def test_auto_uses_the_compiled_search_and_its_run_tracks_as_the_numpy_one(capture):
+    session, images = capture
+    runs = {}
+    for kernel in ("auto", "numpy"):
+        tr = MarkerTracker(replace(session, tracker=replace(session.tracker, kernel=kernel)))
+        runs[kernel] = np.stack([tr.update(im, i).uv for i, im in enumerate(images)])
+        assert tr.compiled == (kernel == "auto")
+    a, b = runs["auto"], runs["numpy"]
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    assert np.nanmax(np.abs(a - b)) < 1e-3
+
+
+def test_compiled_without_numba_is_refused_in_one_line(capture, monkeypatch):
+    session, _ = capture
+    monkeypatch.setattr(search_kernel, "numba", None)
+    with pytest.raises(TrackerError, match="tracker.kernel: compiled needs numba"):
+        MarkerTracker(replace(session, tracker=replace(session.tracker, kernel="compiled")))
+    assert not MarkerTracker(session).compiled          # auto falls back to NumPy
+    with pytest.raises(TrackerError, match="tracker.kernel: expected one of"):
+        MarkerTracker(replace(session, tracker=replace(session.tracker, kernel="gpu")))
+
+
+def test_selection_of_the_smallest_matches_numpy():
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 56, 289, 961):
+        values = rng.integers(0, 20, n).astype(float)       # many ties
+        values[rng.random(n) < 0.2] = np.inf
+        for k in sorted({1, max(1, n // 3), n}):
+            buf = values.copy()
+            assert search_kernel._kth_smallest(buf, n, k - 1) == np.sort(values)[k - 1]
+            out = np.zeros(n, np.int64)
+            m = search_kernel._smallest(values, n, k, np.empty(n), out)
+            # the k smallest, ties broken by the lower index (a stable sort's first k)
+            np.testing.assert_array_equal(np.sort(out[:m]),
+                                          np.sort(np.argsort(values, kind="stable")[:k]))
