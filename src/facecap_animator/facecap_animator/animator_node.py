@@ -8,11 +8,13 @@ frame, one point per session marker with its neutral position); publishes ``face
 [0, 1], :mod:`facecap_common.wire.blendshapes`; eyeBlinkLeft/Right are the mesh's own blinks),
 all with the input's stamp, and a ``/diagnostics`` status.
 
-The node only converts messages: :class:`~facecap_animator.face_stage.FaceStage` (the same
-object ``facecap process`` runs) attaches the markers to the model from the first message's
-neutral positions (or reads ``attachment``), deforms the model and solves the blendshapes, on a
-worker thread (``queue_depth`` messages may wait). A malformed message is refused with one
-logged error per cause and the node keeps running.
+The node only converts messages (facial_motion taken and the clouds published serialised, by
+:mod:`facecap_common.wire`; the ``face_mesh`` Marker built only while it has a subscriber):
+:class:`~facecap_animator.face_stage.FaceStage` (the same object ``facecap process`` runs)
+attaches the markers to the model from the first message's neutral positions (or reads
+``attachment``), deforms the model and solves the blendshapes, on a worker thread
+(``queue_depth`` messages may wait). A malformed message is refused with one logged error per
+cause and the node keeps running.
 
     animator --ros-args -p session:=session.yaml [-p model:=head.obj] [-p attachment:=att.json]
 """
@@ -34,8 +36,8 @@ from facecap_common.outputs import check_output
 from facecap_common.stage_node import StageNode
 from facecap_common.wire.blendshapes import blendshapes_to_msg
 from facecap_common.wire.markers import facial_motion_from_msg
-from facecap_common.wire.mesh import mesh_marker_cdr, vertices_to_cloud
-from facecap_common.wire.pointcloud import PointCloudLayoutError
+from facecap_common.wire.mesh import mesh_marker_cdr, vertices_to_cloud_cdr
+from facecap_common.wire.pointcloud import PointCloudLayoutError, cloud_from_cdr
 
 from .attach import load_attachment
 from .face_model import generic_model, load_model
@@ -88,15 +90,16 @@ class AnimatorNode(StageNode):
         self._missing = 0
         worker = self.start_worker(self._animate, self.params.queue_depth)
         self.sub = self.create_subscription(PointCloud2, topics.FACIAL_MOTION, worker.submit,
-                                            qos.BURST_QOS)
+                                            qos.BURST_QOS, raw=True)   # the worker reads it
         model = self.stage.model
         self.get_logger().info(
             f"{self.session.name}: animating model {model.name!r} ({model.n_vertices} "
             f"vertices) from {self.sub.topic_name}, publishing {self.pub_vertices.topic_name}"
             + (f" and {self.pub_blend.topic_name}" if self.pub_blend else ""))
 
-    def _animate(self, msg) -> None:
+    def _animate(self, data: bytes) -> None:
         try:
+            msg = cloud_from_cdr(data)
             motion = facial_motion_from_msg(msg, len(self.session.markers),
                                             self.published_count)
         except PointCloudLayoutError as e:
@@ -108,8 +111,11 @@ class AnimatorNode(StageNode):
         if first:
             self._attached()
         frame_id = msg.header.frame_id or topics.HEAD_FRAME
-        self.pub_vertices.publish(vertices_to_cloud(mesh.vertices_m, mesh.stamp_ns, frame_id))
-        if self.params.publish_marker:
+        self.pub_vertices.publish(vertices_to_cloud_cdr(mesh.vertices_m, mesh.stamp_ns,
+                                                        frame_id))
+        # The Marker (16k triangles, ~1.2 MB) only when someone listens: it is volatile, so a
+        # subscriber gets the same messages either way (docs/performance.md, "Node overhead")
+        if self.params.publish_marker and self.pub_mesh.get_subscription_count() > 0:
             self.pub_mesh.publish(mesh_marker_cdr(mesh.vertices_m, self.stage.model.triangles,
                                                   mesh.stamp_ns, frame_id))
         if self.pub_blend is not None:

@@ -9,8 +9,10 @@ Subscribes ``markers_2d`` (the tracker's PointCloud2) and ``camera_info``; publi
 ``/diagnostics`` status (rate, points per frame, dropped for their residual, seen in one view,
 median residual, held head poses, plane state).
 
-The node only converts messages: :class:`~facecap_geometry.reconstructor.Reconstructor` (the
-object ``facecap reconstruct`` / ``facecap process`` run) does the work, on a worker thread
+The node only converts messages (markers_2d taken and the point clouds published serialised, by
+:mod:`facecap_common.wire`: docs/performance.md, "Node overhead"):
+:class:`~facecap_geometry.reconstructor.Reconstructor` (the object ``facecap reconstruct`` /
+``facecap process`` run) does the work, on a worker thread
 (well under a millisecond per frame). The one-off plane estimate after the first
 ``plane_frames`` frames takes one to several seconds: the executor keeps taking messages
 meanwhile and the worker's queue (``queue_depth``) holds them, and the frames received before
@@ -37,9 +39,10 @@ from facecap_common.node import param, run_node
 from facecap_common.stage_node import StageNode
 from facecap_common.wire.camera_info import camera_info_from_msg
 from facecap_common.wire.header import header
-from facecap_common.wire.markers import (facial_motion_to_msg, markers_2d_from_msg,
-                                         markers_3d_stage_to_msg)
+from facecap_common.wire.markers import (facial_motion_to_cdr, markers_2d_from_msg,
+                                         markers_3d_stage_to_cdr)
 from facecap_common.wire.mirrors import mirrors_to_msg
+from facecap_common.wire.pointcloud import cloud_from_cdr
 from facecap_common.wire.pose import pose_to_msg
 from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 
@@ -95,10 +98,11 @@ class ReconstructorNode(StageNode):
                                       "(head_pose carries the same transform)")
         depth = QoSProfile(depth=MARKERS_QUEUE_DEPTH, reliability=qos.DATA_QOS.reliability,
                            durability=qos.DATA_QOS.durability, history=qos.DATA_QOS.history)
-        # camera_info goes through the same worker: the reconstructor's state has one thread
+        # camera_info goes through the same worker: the reconstructor's state has one thread.
+        # markers_2d is taken serialised (raw): the worker reads the bytes (wire.pointcloud)
         worker = self.start_worker(self._on_message, p.queue_depth)
         self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, worker.submit,
-                                            depth)
+                                            depth, raw=True)
         self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO, worker.submit,
                                                  qos.LATCHED_QOS)
         self.frames = 0                   # markers_2d messages accepted (the frame index)
@@ -145,7 +149,13 @@ class ReconstructorNode(StageNode):
             self.get_logger().warning(f"{self.sub_info.topic_name}: differs from the session's "
                                       f"camera; keeping the session's")
 
-    def _on_markers(self, msg: PointCloud2) -> None:
+    def _on_markers(self, data: bytes) -> None:
+        try:
+            msg = cloud_from_cdr(data)
+        except ValueError as e:           # PointCloudLayoutError: not a serialised PointCloud2
+            self.refuse(f"layout {type(e).__name__}: {str(e)[:40]}",
+                        f"{self.sub.topic_name}: message refused: {e}")
+            return
         if msg.header.frame_id and msg.header.frame_id != self.frame_id:
             self.refuse(f"frame_id {msg.header.frame_id}",
                          f"{self.sub.topic_name}: frame_id '{msg.header.frame_id}' is not the "
@@ -186,7 +196,7 @@ class ReconstructorNode(StageNode):
 
     # -- outputs -------------------------------------------------------------------------------
     def _publish(self, r) -> None:
-        self.pub_3d.publish(markers_3d_stage_to_msg(r.markers_3d, self.frame_id))
+        self.pub_3d.publish(markers_3d_stage_to_cdr(r.markers_3d, self.frame_id))
         pose = r.head_pose
         if pose is not None and np.isfinite(pose.R).all():
             hdr = header(r.stamp_ns, self.frame_id)
@@ -195,7 +205,7 @@ class ReconstructorNode(StageNode):
                 self.pub_tf.publish(tf_message([transform_stamped(pose.R, pose.t_m, hdr,
                                                                   topics.HEAD_FRAME)]))
         if r.facial_motion is not None:
-            self.pub_motion.publish(facial_motion_to_msg(r.facial_motion, topics.HEAD_FRAME))
+            self.pub_motion.publish(facial_motion_to_cdr(r.facial_motion, topics.HEAD_FRAME))
         self.published()
         s = self._sums
         s["frames"] += 1

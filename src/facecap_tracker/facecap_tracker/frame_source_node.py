@@ -38,6 +38,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -47,8 +48,8 @@ from facecap_common.errors import FacecapError, SessionError
 from facecap_common.node import declare_parameters, param, run_node, wait_for_acks
 from facecap_common.session import parse_rate
 from facecap_common.wire.camera_info import camera_info_to_msg
-from facecap_common.wire.header import header
-from facecap_common.wire.image import compressed_to_msg, image_to_msg
+from facecap_common.wire.header import cdr_with_stamp, header
+from facecap_common.wire.image import compressed_to_msg, image_to_cdr
 
 from .sources import Pacer, open_source
 
@@ -201,6 +202,7 @@ class FrameSourceNode(Node):
         clock = self.get_clock()
         self._t_first = None
         size_checked = False
+        info_cdr = None
         while not self._stop.is_set() and not (p.max_frames and self.published >= p.max_frames):
             frame = src.read()
             if frame is None:
@@ -211,18 +213,21 @@ class FrameSourceNode(Node):
                 if (w, h) != (self.camera.width, self.camera.height):
                     self.get_logger().warning(f"frames are {w}x{h} but camera_info is "
                                               f"{self.camera.width}x{self.camera.height}")
-            hdr = header(0, p.frame_id)
-            image_msg = image_to_msg(frame.image, hdr)   # packed before the deadline
+            # serialised before the deadline (wire.image: rclpy neither converts nor serialises
+            # the 1 MB again); only the stamp is written after it
+            image_cdr = image_to_cdr(frame.image, 0, p.frame_id)
             pacer.wait(frame)
             if self._stop.is_set():
                 break
             keep = frame.stamp_ns and (src.live or not p.restamp)   # recorded or acquired
             stamp = frame.stamp_ns if keep else clock.now().nanoseconds
             hdr = header(stamp, p.frame_id)
-            image_msg.header = hdr
-            self.pub_image.publish(image_msg)
+            self.pub_image.publish(cdr_with_stamp(image_cdr, stamp))
             if self.pub_info is not None:
-                self.pub_info.publish(camera_info_to_msg(self.camera, hdr))
+                if info_cdr is None:     # the same camera every frame: serialised once
+                    info_cdr = serialize_message(camera_info_to_msg(self.camera, header(
+                        0, p.frame_id)))
+                self.pub_info.publish(cdr_with_stamp(info_cdr, stamp))
             if self.pub_compressed is not None:
                 self.pub_compressed.publish(compressed_to_msg(frame.image, hdr,
                                                               quality=p.jpeg_quality))

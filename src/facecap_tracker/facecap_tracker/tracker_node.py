@@ -32,8 +32,8 @@ from facecap_common.node import param, run_node
 from facecap_common.stage_node import StageNode
 from facecap_common.stages import MarkerStatus
 from facecap_common.wire.header import stamp_ns
-from facecap_common.wire.image import compressed_from_msg, image_from_msg
-from facecap_common.wire.markers import markers_2d_to_msg
+from facecap_common.wire.image import compressed_from_msg, image_from_cdr, image_from_msg
+from facecap_common.wire.markers import markers_2d_to_cdr
 
 from .sources import SourceError, open_source
 from .tracker import MarkerTracker
@@ -68,7 +68,10 @@ class TrackerNode(StageNode):
         kind, topic = ((CompressedImage, topics.IMAGE_COMPRESSED) if compressed
                        else (Image, topics.IMAGE_RAW))
         worker = self.start_worker(self._track, self.params.queue_depth)
-        self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS)
+        # image_raw is taken serialised (raw): a frame the worker drops costs no deserialising,
+        # one it tracks is read in place (wire.image.image_from_cdr)
+        self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS,
+                                            raw=not compressed)
         cam = self.session.camera
         self.get_logger().info(
             f"{self.session.name}: tracking {len(self.session.markers)} markers in "
@@ -77,6 +80,8 @@ class TrackerNode(StageNode):
 
     def _track(self, msg) -> None:
         try:
+            if isinstance(msg, bytes):
+                msg = image_from_cdr(msg)
             image = self._decode(msg)
         except ValueError as e:                 # ImageEncodingError: malformed / unsupported
             cause = getattr(msg, "encoding", getattr(msg, "format", ""))
@@ -96,7 +101,7 @@ class TrackerNode(StageNode):
                 self.get_logger().info(f"first frame (stamp {stamp}) is not the session's "
                                        f"reference frame: registering its marker layout")
         markers = self.tracker.update(image, stamp)
-        self.pub.publish(markers_2d_to_msg(markers, msg.header.frame_id))
+        self.pub.publish(markers_2d_to_cdr(markers, msg.header.frame_id))
         counts = [int((markers.status == s).sum()) for s in MarkerStatus]
         with self._status_lock:
             self._status_sum = [a + b for a, b in zip(self._status_sum, counts)]

@@ -42,3 +42,14 @@ def stamp_ns_from_cdr(data: bytes) -> int | None:
                                       CDR_ENCAPSULATION_SIZE)
     ns = sec * 1_000_000_000 + nanosec
     return ns if ns >= 0 else None
+
+
+def cdr_with_stamp(data: bytes, stamp: int) -> bytes:
+    """A serialised message whose FIRST field is a ``std_msgs/Header`` (little-endian plain CDR,
+    :data:`CDR_LE`) with ``header.stamp`` set to ``stamp`` ns: a message packed ahead of its
+    publish time gets its stamp at the last moment (one copy of the bytes)."""
+    if len(data) < CDR_ENCAPSULATION_SIZE + _STAMP.size or ((data[0] << 8) | data[1]) != CDR_LE:
+        raise ValueError("not a little-endian plain-CDR message with a header")
+    return b"".join((data[:CDR_ENCAPSULATION_SIZE],
+                     struct.pack("<" + _STAMP.format, *divmod(int(stamp), 1_000_000_000)),
+                     data[CDR_ENCAPSULATION_SIZE + _STAMP.size:]))

@@ -1,9 +1,26 @@
-"""``sensor_msgs/Image`` (bgr8 / rgb8 / mono8) and ``sensor_msgs/CompressedImage`` (jpeg, png)."""
+"""``sensor_msgs/Image`` (bgr8 / rgb8 / mono8) and ``sensor_msgs/CompressedImage`` (jpeg, png).
+
+Images also have a serialised path: :func:`image_to_cdr` writes the bytes ``serialize_message``
+gives of :func:`image_to_msg`'s message (publish them; rclpy then neither converts a 1 MB Python
+array to C nor serialises it again), :func:`image_from_cdr` reads such bytes (a ``raw=True``
+subscription: the executor takes them without building a message) into an :class:`ImageView`
+that :func:`image_from_msg` takes like a message, without copying the pixels.
+
+CDR of an Image (little-endian plain CDR, fields aligned to their size relative to the body after
+the 4-byte encapsulation header): ``stamp`` (int32 sec, uint32 nanosec), ``frame_id`` (uint32
+length with the NUL, chars, NUL), ``height``, ``width`` (uint32), ``encoding`` (string),
+``is_bigendian`` (uint8), ``step`` (uint32), ``data`` (uint32 length, bytes).
+"""
 from __future__ import annotations
+
+import struct
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 from sensor_msgs.msg import CompressedImage, Image
+
+from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, header as make_header
 
 _CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
 
@@ -25,8 +42,88 @@ def image_to_msg(bgr: np.ndarray, header, encoding: str = "bgr8") -> Image:
     return msg
 
 
+def image_to_cdr(bgr: np.ndarray, stamp: int, frame_id: str, encoding: str = "bgr8") -> bytes:
+    """The serialised Image of :func:`image_to_msg` (``header(stamp, frame_id)``)."""
+    img = np.ascontiguousarray(bgr, dtype=np.uint8)
+    head = bytearray(struct.pack(">HH", CDR_LE, 0))
+    head += struct.pack("<iI", *divmod(int(stamp), 1_000_000_000))
+    _put_string(head, frame_id)
+    _align(head, 4)
+    head += struct.pack("<II", int(img.shape[0]), int(img.shape[1]))
+    _put_string(head, encoding)
+    head += b"\0"                                   # is_bigendian
+    _align(head, 4)
+    head += struct.pack("<II", int(img.strides[0]), img.nbytes)
+    return b"".join((head, img.tobytes()))
+
+
+def _align(buf: bytearray, n: int) -> None:
+    buf.extend(b"\0" * (-(len(buf) - CDR_ENCAPSULATION_SIZE) % n))
+
+
+def _put_string(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    _align(buf, 4)
+    buf += struct.pack("<I", len(raw) + 1) + raw + b"\0"
+
+
+class ImageView(NamedTuple):
+    """A serialised Image, read (:func:`image_from_cdr`): the message's attributes, ``header`` a
+    ``std_msgs/Header`` and ``data`` a memoryview of the serialised bytes."""
+
+    header: object
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: memoryview
+
+
+def image_from_cdr(data) -> ImageView:
+    """Read a serialised Image (plain CDR, either byte order); raises
+    :class:`ImageEncodingError` (one line) when the bytes are not one."""
+    view = memoryview(data).cast("B")
+    if len(view) < CDR_ENCAPSULATION_SIZE or view[0] != 0 or view[1] not in (0, 1):
+        raise ImageEncodingError("not a plain-CDR serialised Image")
+    e = "<" if view[1] == 1 else ">"
+    body, pos = CDR_ENCAPSULATION_SIZE, 0
+
+    def take(fmt: str):
+        nonlocal pos
+        pos += -pos % 4
+        values = struct.unpack_from(e + fmt, view, body + pos)
+        pos += struct.calcsize(e + fmt)
+        return values
+
+    def string() -> str:
+        nonlocal pos
+        (n,) = take("I")
+        if n < 1 or body + pos + n > len(view):
+            raise ImageEncodingError("serialised Image: a string runs past the end")
+        text = bytes(view[body + pos:body + pos + n - 1]).decode(errors="replace")
+        pos += n
+        return text
+    try:
+        sec, nanosec = take("iI")
+        frame_id = string()
+        height, width = take("II")
+        encoding = string()
+        (is_bigendian,) = struct.unpack_from("B", view, body + pos)
+        pos += 1
+        step, n_data = take("II")
+    except struct.error:
+        raise ImageEncodingError("serialised Image is truncated") from None
+    start = body + pos
+    if start + n_data > len(view):
+        raise ImageEncodingError(f"serialised Image: data of {n_data} bytes runs past the end")
+    return ImageView(make_header(sec * 1_000_000_000 + nanosec, frame_id), height, width,
+                     encoding, is_bigendian, step, view[start:start + n_data])
+
+
 def image_from_msg(msg: Image) -> np.ndarray:
-    """Unpack an Image into an HxWx3 uint8 BGR array (a copy-free view where possible)."""
+    """Unpack an Image (or an :class:`ImageView`) into an HxWx3 uint8 BGR array (a copy-free
+    view where possible)."""
     ch = _CHANNELS.get(msg.encoding)
     if ch is None:
         raise ImageEncodingError(f"encoding '{msg.encoding}' is not supported "
@@ -35,8 +132,11 @@ def image_from_msg(msg: Image) -> np.ndarray:
     if step < w * ch or len(msg.data) < h * step or h == 0 or w == 0:
         raise ImageEncodingError(f"{w}x{h} {msg.encoding} image with step {step} does not fit "
                                  f"its {len(msg.data)} data bytes")
-    buf = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, bytes) else msg.data,
-                        dtype=np.uint8, count=h * step).reshape(h, step)
+    data = msg.data   # bytes, a memoryview (ImageView) or rclpy's array.array: no copy
+    if not isinstance(data, (bytes, memoryview)):
+        data = memoryview(data).cast("B") if hasattr(data, "itemsize") else bytes(data)
+    buf = np.frombuffer(data, dtype=np.uint8, count=h * step).reshape(h, step)
+    buf.flags.writeable = False   # a view of the message, read-only whatever holds the bytes
     img = buf[:, : w * ch].reshape(h, w, ch) if ch > 1 else buf[:, :w]
     if msg.encoding == "bgr8":
         return img

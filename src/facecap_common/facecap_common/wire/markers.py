@@ -29,7 +29,8 @@ import numpy as np
 from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
 from ..stages import FacialMotion, MarkerStatus, Markers2D, Markers3D
 from .header import header, stamp_ns
-from .pointcloud import PointCloudLayoutError, cloud_to_points, points_to_cloud
+from .pointcloud import (PointCloudLayoutError, cloud_from_cdr, cloud_to_points,
+                         points_to_cloud, points_to_cloud_cdr)
 
 MARKERS_2D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("marker", "<u2"), ("view", "u1"),
                              ("status", "u1"), ("cost", "<f4"), ("sigma", "<f4")])
@@ -124,6 +125,12 @@ def markers_2d_to_msg(m: Markers2D, frame_id: str):
     return msg
 
 
+def markers_2d_to_cdr(m: Markers2D, frame_id: str) -> bytes:
+    """The serialised :func:`markers_2d_to_msg`."""
+    points = points_from_markers_2d(m)
+    return points_to_cloud_cdr(points, m.stamp_ns, frame_id, bool(np.isfinite(points["x"]).all()))
+
+
 def markers_2d_points_from_msg(msg) -> np.ndarray:
     """The raw ``markers_2d`` points of a message (structured array, :data:`MARKERS_2D_DTYPE`)."""
     return cloud_to_points(msg, MARKERS_2D_DTYPE)
@@ -147,14 +154,25 @@ def markers_3d_from_msg(msg) -> np.ndarray:
 def facial_motion_to_msg(m: FacialMotion, frame_id: str):
     """The ``facial_motion`` PointCloud2 of a :class:`FacialMotion` (head frame), stamped with
     its stamp; one point per marker, x, y, z NaN where missing."""
+    points = _facial_motion_points(m)
+    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
+    msg.is_dense = bool(np.isfinite(m.xyz_m).all())
+    return msg
+
+
+def facial_motion_to_cdr(m: FacialMotion, frame_id: str) -> bytes:
+    """The serialised :func:`facial_motion_to_msg`."""
+    return points_to_cloud_cdr(_facial_motion_points(m), m.stamp_ns, frame_id,
+                               bool(np.isfinite(m.xyz_m).all()))
+
+
+def _facial_motion_points(m: FacialMotion) -> np.ndarray:
     xyz, neutral = np.asarray(m.xyz_m, float), np.asarray(m.neutral_m, float)
     points = np.zeros(len(xyz), FACIAL_MOTION_DTYPE)
     points["x"], points["y"], points["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     points["nx"], points["ny"], points["nz"] = neutral[:, 0], neutral[:, 1], neutral[:, 2]
     points["marker"] = np.arange(len(xyz))
-    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
-    msg.is_dense = bool(np.isfinite(xyz).all())
-    return msg
+    return points
 
 
 def facial_motion_from_msg(msg, n_markers: int | None = None, frame: int = 0) -> FacialMotion:
@@ -179,12 +197,21 @@ def markers_3d_stage_to_msg(m: Markers3D, frame_id: str):
     """The ``markers_3d`` PointCloud2 of a :class:`Markers3D` (camera optical frame), stamped
     with its stamp; one point per marker, x, y, z NaN where the marker has no point, residual
     its reprojection residual in pixels."""
-    xyz = np.asarray(m.xyz_m, float)
-    points = markers_3d_from_positions(xyz)
-    points["residual"] = np.asarray(m.residual_px, float)
-    msg = points_to_cloud(points, header(m.stamp_ns, frame_id))
-    msg.is_dense = bool(np.isfinite(xyz).all())
+    msg = points_to_cloud(_markers_3d_points(m), header(m.stamp_ns, frame_id))
+    msg.is_dense = bool(np.isfinite(m.xyz_m).all())
     return msg
+
+
+def markers_3d_stage_to_cdr(m: Markers3D, frame_id: str) -> bytes:
+    """The serialised :func:`markers_3d_stage_to_msg`."""
+    return points_to_cloud_cdr(_markers_3d_points(m), m.stamp_ns, frame_id,
+                               bool(np.isfinite(m.xyz_m).all()))
+
+
+def _markers_3d_points(m: Markers3D) -> np.ndarray:
+    points = markers_3d_from_positions(np.asarray(m.xyz_m, float))
+    points["residual"] = np.asarray(m.residual_px, float)
+    return points
 
 
 def markers_3d_stage_from_msg(msg, n_markers: int | None = None, frame: int = 0) -> Markers3D:

@@ -21,11 +21,12 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker
 
 from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, header, stamp_ns
-from .pointcloud import PointCloudLayoutError, cloud_to_points, points_to_cloud
+from .pointcloud import (PointCloudLayoutError, cloud_to_points, points_to_cloud,
+                         points_to_cloud_cdr)
 
 __all__ = ["VERTICES_DTYPE", "MESH_NAMESPACE", "SKIN_RGBA", "mesh_marker_cdr", "mesh_marker",
            "mesh_marker_from_cdr", "triangle_points_from_marker", "vertices_to_cloud",
-           "vertices_from_cloud"]
+           "vertices_to_cloud_cdr", "vertices_from_cloud"]
 
 VERTICES_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
 MESH_NAMESPACE = "facecap_face"
@@ -95,10 +96,19 @@ def triangle_points_from_marker(msg: Marker) -> np.ndarray:
 
 def vertices_to_cloud(vertices_m: np.ndarray, stamp: int, frame_id: str):
     """The ``face_mesh/vertices`` PointCloud2 of vertices (V, 3) m."""
+    return points_to_cloud(_vertex_points(vertices_m), header(stamp, frame_id))
+
+
+def vertices_to_cloud_cdr(vertices_m: np.ndarray, stamp: int, frame_id: str) -> bytes:
+    """The serialised :func:`vertices_to_cloud` (what the animator publishes)."""
+    return points_to_cloud_cdr(_vertex_points(vertices_m), stamp, frame_id)
+
+
+def _vertex_points(vertices_m: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices_m, float)
     points = np.zeros(len(v), VERTICES_DTYPE)
     points["x"], points["y"], points["z"] = v[:, 0], v[:, 1], v[:, 2]
-    return points_to_cloud(points, header(stamp, frame_id))
+    return points
 
 
 def vertices_from_cloud(msg, n_vertices: int | None = None) -> tuple[np.ndarray, int]:

@@ -1,8 +1,29 @@
-"""numpy structured arrays <-> ``sensor_msgs/PointCloud2`` (unorganised, height 1, little endian)."""
+"""numpy structured arrays <-> ``sensor_msgs/PointCloud2`` (unorganised, height 1, little endian).
+
+Two paths with the same result: message objects (:func:`points_to_cloud`, :func:`cloud_to_points`)
+and serialised messages (:func:`points_to_cloud_cdr` writes the bytes ``serialize_message`` would
+of the same cloud; :func:`cloud_from_cdr` reads such bytes, e.g. from a ``raw=True``
+subscription, into a :class:`CloudView` that every ``*_from_msg`` of the topic layouts takes like
+a message). The nodes use the serialised path: building a PointCloud2 in Python (a PointField
+object per field, the Header), and rclpy converting it to C and back, cost more per message than
+the stages' own work (docs/performance.md, "Node overhead").
+
+CDR of a PointCloud2 (plain CDR, little endian, as rmw_fastrtps writes it; every field aligned to
+its size relative to the body, which starts after the 4-byte encapsulation header):
+``stamp`` (int32 sec, uint32 nanosec), ``frame_id`` (uint32 length with the NUL, chars, NUL),
+``height``, ``width`` (uint32), ``fields`` (uint32 count, then per field: ``name`` string,
+``offset`` uint32, ``datatype`` uint8, ``count`` uint32), ``is_bigendian`` (uint8),
+``point_step``, ``row_step`` (uint32), ``data`` (uint32 length, bytes), ``is_dense`` (uint8).
+"""
 from __future__ import annotations
+
+import struct
+from typing import NamedTuple
 
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
+
+from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, header
 
 # PointField datatype <-> numpy dtype (sensor_msgs/PointField constants).
 _TO_NUMPY = {
@@ -41,8 +62,8 @@ def points_to_cloud(points: np.ndarray, header) -> PointCloud2:
     return msg
 
 
-def cloud_to_points(msg: PointCloud2, required: np.dtype | None = None) -> np.ndarray:
-    """Unpack a PointCloud2 into a structured array.
+def cloud_to_points(msg, required: np.dtype | None = None) -> np.ndarray:
+    """Unpack a PointCloud2 (or a :class:`CloudView`) into a structured array.
 
     With ``required``, the result has exactly that dtype (fields converted by name) and a message
     lacking one of its fields raises :class:`PointCloudLayoutError` naming the field.
@@ -65,7 +86,8 @@ def cloud_to_points(msg: PointCloud2, required: np.dtype | None = None) -> np.nd
                                     f"{count * msg.point_step} for {count} points")
     dt = np.dtype({"names": names, "formats": formats, "offsets": offsets,
                    "itemsize": max(msg.point_step, 1)})
-    raw = np.frombuffer(bytes(msg.data), dtype=dt, count=count)
+    data = msg.data if isinstance(msg.data, (bytes, memoryview)) else bytes(msg.data)
+    raw = np.frombuffer(data, dtype=dt, count=count)
     if required is None:
         return raw
     out = np.empty(count, dtype=required)
@@ -74,3 +96,145 @@ def cloud_to_points(msg: PointCloud2, required: np.dtype | None = None) -> np.nd
             raise PointCloudLayoutError(f"field '{name}' is missing (has: {', '.join(names)})")
         out[name] = raw[name]
     return out
+
+
+# ------------------------------------------------------------------------------ serialised
+# The encapsulation header of little-endian plain CDR (identifier, then 2 option bytes).
+_ENCAPSULATION = struct.pack(">HH", CDR_LE, 0)
+_U32 = struct.Struct("<I")
+_fields_cdr: dict = {}
+
+
+class Field(NamedTuple):
+    """One ``sensor_msgs/PointField`` of a :class:`CloudView`."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+
+class CloudView(NamedTuple):
+    """A serialised PointCloud2, read (:func:`cloud_from_cdr`): the message's attributes, with
+    ``header`` a ``std_msgs/Header`` and ``data`` a memoryview of the serialised bytes."""
+
+    header: object
+    height: int
+    width: int
+    fields: list
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: memoryview
+    is_dense: bool
+
+
+def _cdr_string(text: str, pos: int) -> bytes:
+    """A CDR string (uint32 length with the NUL, chars, NUL) at body offset ``pos`` (4-aligned
+    first: the padding is included)."""
+    raw = text.encode()
+    return b"\0" * (-pos % 4) + _U32.pack(len(raw) + 1) + raw + b"\0"
+
+
+def _fields_block(dtype: np.dtype, pos: int) -> bytes:
+    """The ``fields`` sequence of ``dtype``'s fields at body offset ``pos`` (cached)."""
+    key = (dtype, pos)
+    hit = _fields_cdr.get(key)
+    if hit is not None:
+        return hit
+    out = bytearray()
+
+    def align(n):
+        out.extend(b"\0" * (-(pos + len(out)) % n))
+    align(4)
+    out += _U32.pack(len(dtype.names))
+    for name in dtype.names:
+        dt, offset = dtype.fields[name][:2]
+        k = dt.newbyteorder("<") if dt.itemsize > 1 else dt
+        if k not in _FROM_NUMPY:
+            raise TypeError(f"field '{name}': dtype {dt} has no PointField equivalent")
+        out += _cdr_string(name, pos + len(out))
+        align(4)
+        out += struct.pack("<IB", offset, _FROM_NUMPY[k])
+        align(4)
+        out += _U32.pack(1)
+    hit = _fields_cdr[key] = bytes(out)
+    return hit
+
+
+def points_to_cloud_cdr(points: np.ndarray, stamp_ns: int, frame_id: str,
+                        is_dense: bool = True) -> bytes:
+    """The serialised PointCloud2 of a 1-D structured array: the bytes
+    ``serialize_message(points_to_cloud(points, header(stamp_ns, frame_id)))`` gives (with
+    ``is_dense`` set), written from numpy; publish them with ``Publisher.publish``."""
+    points = np.ascontiguousarray(points)
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    parts = [_ENCAPSULATION, struct.pack("<iI", sec, nanosec)]
+    pos = 8
+    name = _cdr_string(frame_id, pos)
+    parts.append(name)
+    pos += len(name)
+    pad = -pos % 4
+    parts.append(b"\0" * pad + struct.pack("<II", 1, points.shape[0]))
+    pos += pad + 8
+    fields = _fields_block(points.dtype, pos)
+    parts.append(fields)
+    pos += len(fields) + 1                            # + is_bigendian
+    step = points.dtype.itemsize
+    parts.append(b"\0" + b"\0" * (-pos % 4)
+                 + struct.pack("<III", step, step * points.shape[0], step * points.shape[0]))
+    parts.append(points.tobytes())
+    parts.append(b"\1" if is_dense else b"\0")
+    return b"".join(parts)
+
+
+def cloud_from_cdr(data) -> CloudView:
+    """Read a serialised PointCloud2 (little- or big-endian plain CDR); raises
+    :class:`PointCloudLayoutError` (one line) when the bytes are not one."""
+    view = memoryview(data).cast("B")
+    if len(view) < CDR_ENCAPSULATION_SIZE or view[0] != 0 or view[1] not in (0, 1):
+        raise PointCloudLayoutError("not a plain-CDR serialised PointCloud2")
+    e = "<" if view[1] == 1 else ">"
+    body = CDR_ENCAPSULATION_SIZE
+    pos = 0
+
+    def take(fmt: str, size: int):
+        nonlocal pos
+        pos += -pos % size
+        values = struct.unpack_from(e + fmt, view, body + pos)
+        pos += struct.calcsize(e + fmt)
+        return values
+
+    def string() -> str:
+        nonlocal pos
+        (n,) = take("I", 4)
+        if n < 1 or body + pos + n > len(view):
+            raise PointCloudLayoutError("serialised PointCloud2: a string runs past the end")
+        text = bytes(view[body + pos:body + pos + n - 1]).decode(errors="replace")
+        pos += n
+        return text
+    try:
+        sec, nanosec = take("iI", 4)
+        frame_id = string()
+        height, width = take("II", 4)
+        (n_fields,) = take("I", 4)
+        if n_fields > len(view):
+            raise PointCloudLayoutError("serialised PointCloud2: field count past the end")
+        fields = []
+        for _ in range(n_fields):
+            name = string()
+            offset, datatype = take("IB", 4)
+            (count,) = take("I", 4)
+            fields.append(Field(name, offset, datatype, count))
+        (is_bigendian,) = take("B", 1)
+        point_step, row_step, n_data = take("III", 4)
+        start = body + pos
+        if start + n_data + 1 > len(view):
+            raise PointCloudLayoutError(f"serialised PointCloud2: data of {n_data} bytes runs "
+                                        f"past the end")
+        is_dense = bool(view[start + n_data])
+    except struct.error:
+        raise PointCloudLayoutError("serialised PointCloud2 is truncated") from None
+    return CloudView(header(sec * 1_000_000_000 + nanosec, frame_id), height, width, fields,
+                     bool(is_bigendian), point_step, row_step, view[start:start + n_data],
+                     is_dense)
