@@ -127,6 +127,9 @@ class Animator:
         self._present_prev = None
         self._stamp_prev = None
         self._estimators: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # per region: the eq. 17 weights (missing x present of the region) by the region's
+        # own presence mask (a new whole-face mask mostly repeats the masks of its regions)
+        self._region_weights: dict[tuple[int, bytes], np.ndarray | None] = {}
         self.last_jaw: JawPose = JawPose(0.0, 1.0, False)
 
     # ---- missing markers -----------------------------------------------------------------
@@ -147,12 +150,18 @@ class Animator:
         for r in np.unique(reg[missing]):
             rows = np.flatnonzero(reg[missing] == r)
             cols = np.flatnonzero(reg[pres] == r)
-            fx = fixed_pts[fixed_reg == r]
-            centres = np.vstack([self.control_m[pres[cols]], fx])
-            if not len(centres):
+            region_key = (int(r), present[reg == r].tobytes())
+            if region_key in self._region_weights:
+                w = self._region_weights[region_key]
+            else:
+                fx = fixed_pts[fixed_reg == r]
+                centres = np.vstack([self.control_m[pres[cols]], fx])
+                w = None if not len(centres) else \
+                    RBFInterpolator(centres, self.config.rbf_scale_mm).weights(
+                        self.control_m[missing[rows]])
+                self._region_weights[region_key] = w
+            if w is None:
                 continue                  # nothing known in the region: estimate rest (0)
-            w = RBFInterpolator(centres, self.config.rbf_scale_mm).weights(
-                self.control_m[missing[rows]])
             E[np.ix_(rows, cols)] = w[:, :len(cols)]              # fixed points contribute 0
         hit = (missing, pres, E)
         self._estimators[key] = hit
