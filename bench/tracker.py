@@ -20,10 +20,11 @@ gross errors (> 3 px, and those within 60 deg of facing the view), coverage (mea
 visible marker-views), ms per frame of the core (decoding and rendering excluded, one process,
 one thread). With ``--seeds N`` (N > 1) a second table pools every method over all captures.
 A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK, in wall
-time and in the main thread's CPU time (steadier on a shared machine).
+time and in the main thread's CPU time (steadier on a shared machine), with the compiled search
+(``tracker.kernel: compiled``, the default where numba is installed) and the NumPy one.
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
-        [--seeds N] [--variants tracker/frames,...] [--profile]
+        [--seeds N] [--variants 'tracker/frames;tracker/frames, exhaustive'] [--profile]
 """
 from __future__ import annotations
 
@@ -62,6 +63,7 @@ LK_WINDOW = (9, 9)
 #: The tracker runs of the table: label, MarkerTracker keyword / TrackerConfig overrides.
 TRACKER_VARIANTS = (
     ("tracker/frames", {"interlace": 1}),
+    ("tracker/frames (numpy search)", {"interlace": 1, "kernel": "numpy"}),
     ("tracker/fields", {"interlace": 2}),
     ("tracker/frames, exhaustive", {"interlace": 1, "search_candidates": 0}),
     ("tracker/frames, quadratic", {"interlace": 1, "subpixel": "quadratic"}),
@@ -232,9 +234,9 @@ def print_table(rows: list[tuple[str, dict]]) -> None:
 def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> None:
     """Core time per frame for synthetic sessions of n markers x 3 views on real rig frames:
     markers are placed on a grid over the image (the rig's own dots, replicated)."""
-    print("\n| tracks | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK | "
-          "tracker cpu ms/frame | LK cpu ms/frame | cpu ratio |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| tracks | search | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK | "
+          "tracker cpu ms/frame | frames/s (cpu) | LK cpu ms/frame | cpu ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     h, w = images[0].shape[:2]
     base = session.initial_positions()
     ok = np.isfinite(base[..., 0])
@@ -249,13 +251,6 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
                                                  else 0))
                 for v in range(len(VIEWS)) if ok[v, src]}))
         s = replace(session, markers=tuple(markers), rigid_markers=session.rigid_markers)
-        tracker = MarkerTracker(s, replace(s.tracker, interlace=1))
-        tracker.update(images[0], 0)
-        t0, c0 = time.perf_counter(), time.thread_time()
-        for i in range(1, frames):
-            tracker.update(images[i % len(images)], i)
-        dt = (time.perf_counter() - t0) / (frames - 1)
-        ct = (time.thread_time() - c0) / (frames - 1)
         init = s.initial_positions()
         pts = init[np.isfinite(init[..., 0])].astype(np.float32).reshape(-1, 1, 2)
         grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images[:frames]]
@@ -266,8 +261,17 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
                                                maxLevel=LK_LEVELS)
         dlk = (time.perf_counter() - t0) / (len(grey) - 1)
         clk = (time.thread_time() - c0) / (len(grey) - 1)
-        print(f"| {len(pts)} ({n} x views) | {dt * 1e3:.2f} | {1 / dt:.0f} | {dlk * 1e3:.2f} | "
-              f"{dt / dlk:.1f} | {ct * 1e3:.2f} | {clk * 1e3:.2f} | {ct / clk:.1f} |")
+        for kernel in ("compiled", "numpy"):
+            tracker = MarkerTracker(s, replace(s.tracker, interlace=1, kernel=kernel))
+            tracker.update(images[0], 0)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            for i in range(1, frames):
+                tracker.update(images[i % len(images)], i)
+            dt = (time.perf_counter() - t0) / (frames - 1)
+            ct = (time.thread_time() - c0) / (frames - 1)
+            print(f"| {len(pts)} ({n} x views) | {kernel} | {dt * 1e3:.2f} | {1 / dt:.0f} | "
+                  f"{dlk * 1e3:.2f} | {dt / dlk:.1f} | {ct * 1e3:.2f} | {1 / ct:.0f} | "
+                  f"{clk * 1e3:.2f} | {ct / clk:.1f} |")
 
 
 def main(argv=None) -> None:
@@ -281,10 +285,15 @@ def main(argv=None) -> None:
                     help="captures per rig preset (seeds 0..N-1): single threshold decisions "
                          "change whole tracks, so compare settings over several")
     ap.add_argument("--variants", default=None,
-                    help="comma-separated labels of TRACKER_VARIANTS to run (default: all)")
+                    help="semicolon-separated labels of TRACKER_VARIANTS to run (default: "
+                         "all); labels contain commas")
     args = ap.parse_args(argv)
     variants = [v for v in TRACKER_VARIANTS
-                if args.variants is None or v[0] in args.variants.split(",")]
+                if args.variants is None
+                or v[0] in [x.strip() for x in args.variants.split(";")]]
+    if args.variants is not None and not variants:
+        ap.error(f"--variants: none of {args.variants!r} is one of "
+                 f"{'; '.join(v[0] for v in TRACKER_VARIANTS)}")
     rows = []
     pools: dict[str, list] = {}     # label -> per capture (uv, measured, truth, visible, angle)
     first = None

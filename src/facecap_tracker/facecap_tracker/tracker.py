@@ -119,6 +119,8 @@ class MarkerTracker:
         #: the compiled search (:mod:`.search_kernel`) implements the centroid refinement only
         self.compiled = (cfg.kernel != "numpy" and search_kernel.available()
                          and subpixel == "centroid")
+        if self.compiled:     # load it from numba's cache now, not on the first frame (~0.3 s)
+            search_kernel.compile_now()
         self.n_views, self.n_markers = len(VIEWS), len(session.markers)
         n = self.n_views * self.n_markers
         self._n = n
