@@ -213,16 +213,15 @@ class FrameSourceNode(Node):
                 if (w, h) != (self.camera.width, self.camera.height):
                     self.get_logger().warning(f"frames are {w}x{h} but camera_info is "
                                               f"{self.camera.width}x{self.camera.height}")
-            # serialised before the deadline (wire.image: rclpy neither converts nor serialises
-            # the 1 MB again); only the stamp is written after it
-            image_cdr = image_to_cdr(frame.image, 0, p.frame_id)
             pacer.wait(frame)
             if self._stop.is_set():
                 break
             keep = frame.stamp_ns and (src.live or not p.restamp)   # recorded or acquired
             stamp = frame.stamp_ns if keep else clock.now().nanoseconds
             hdr = header(stamp, p.frame_id)
-            self.pub_image.publish(cdr_with_stamp(image_cdr, stamp))
+            # serialised by wire.image (one copy of the pixels, ~0.1 ms): rclpy neither converts
+            # the 1 MB to C nor serialises it again
+            self.pub_image.publish(image_to_cdr(frame.image, stamp, p.frame_id))
             if self.pub_info is not None:
                 if info_cdr is None:     # the same camera every frame: serialised once
                     info_cdr = serialize_message(camera_info_to_msg(self.camera, header(

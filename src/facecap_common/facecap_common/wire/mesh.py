@@ -71,7 +71,7 @@ def mesh_marker_cdr(vertices_m: np.ndarray, triangles: np.ndarray, stamp: int, f
     stamp_bytes = struct.pack("<iI", int(stamp // 1_000_000_000), int(stamp % 1_000_000_000))
     return b"".join((buf[:CDR_ENCAPSULATION_SIZE], stamp_bytes,
                      buf[CDR_ENCAPSULATION_SIZE + 8:len_off], struct.pack("<I", len(pts)),
-                     buf[len_off + 4:data_off], pts.tobytes(), buf[data_off + 24:]))
+                     buf[len_off + 4:data_off], memoryview(pts).cast("B"), buf[data_off + 24:]))
 
 
 def mesh_marker_from_cdr(data: bytes) -> Marker:

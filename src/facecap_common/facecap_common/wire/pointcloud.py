@@ -183,7 +183,7 @@ def points_to_cloud_cdr(points: np.ndarray, stamp_ns: int, frame_id: str,
     step = points.dtype.itemsize
     parts.append(b"\0" + b"\0" * (-pos % 4)
                  + struct.pack("<III", step, step * points.shape[0], step * points.shape[0]))
-    parts.append(points.tobytes())
+    parts.append(memoryview(points).cast("B"))
     parts.append(b"\1" if is_dense else b"\0")
     return b"".join(parts)
 
