@@ -283,7 +283,8 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     vbuf = np.empty(cw * cw, np.float32)
     sep2 = exclusion_px * exclusion_px
     for t in range(k):
-        if not (np.isfinite(centres[t, 0]) and np.isfinite(centres[t, 1])):
+        if not (np.isfinite(centres[t, 0]) and np.isfinite(centres[t, 1])
+                and np.isfinite(gate[t]) and gate[t] > 0):
             continue
         g = gate[t]
         r = max(int(np.ceil(g)), 1)

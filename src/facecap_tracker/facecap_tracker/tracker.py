@@ -559,13 +559,25 @@ class MarkerTracker:
 
     def _same_view_distances(self, act, z) -> np.ndarray:
         """(k, k) distances between the points ``z`` (k, 2) of tracks ``act`` in the same
-        view; inf across views, on the diagonal and for NaN points."""
-        x, y = z[:, 0], z[:, 1]
-        d = np.sqrt((x[:, None] - x[None]) ** 2 + (y[:, None] - y[None]) ** 2)
+        view; inf across views, on the diagonal and for NaN points. Computed per view block
+        (<= 3 blocks: a third of the pairs)."""
+        k = len(act)
+        d = np.full((k, k), np.inf)
         v = self._view[act]
-        d = np.where(v[:, None] == v[None], d, np.inf)
-        d[np.isnan(d)] = np.inf
-        np.fill_diagonal(d, np.inf)
+        order = np.argsort(v, kind="stable")
+        bounds = np.searchsorted(v[order], np.arange(self.n_views + 1))
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b - a < 2:
+                continue
+            s = order[a:b]
+            x, y = z[s, 0], z[s, 1]
+            block = np.sqrt((x[:, None] - x[None]) ** 2 + (y[:, None] - y[None]) ** 2)
+            block[np.isnan(block)] = np.inf
+            np.fill_diagonal(block, np.inf)
+            if s[-1] - s[0] == b - a - 1 and (np.diff(s) == 1).all():   # act sorted by view
+                d[s[0]:s[-1] + 1, s[0]:s[-1] + 1] = block
+            else:
+                d[np.ix_(s, s)] = block
         return d
 
     def _inside_views(self, act, points) -> np.ndarray:
