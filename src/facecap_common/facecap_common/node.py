@@ -49,6 +49,11 @@ EXIT_USAGE_ERROR = 2
 SPIN_TIMEOUT_S = 0.1
 # How long run_node waits for the executor's callbacks to finish when shutting it down.
 EXECUTOR_SHUTDOWN_TIMEOUT_S = 1.0
+# The executor of every node: rclpy's EventsExecutor (C++; the installed rclpy 7.1 has it as
+# experimental) takes a message for ~0.4 ms of CPU where the SingleThreadedExecutor, which
+# rebuilds its wait set in Python twice per message, takes ~2 ms (docs/performance.md, "Node
+# overhead"). FACECAP_EXECUTOR=single selects the SingleThreadedExecutor.
+EXECUTOR_ENV = "FACECAP_EXECUTOR"
 # Publisher.wait_for_all_acked holds the GIL while it blocks (rclpy 7.1): wait_for_acks waits in
 # slices this long so that the executor thread (timers, services, signal handling) keeps running.
 ACK_POLL_S = 0.05
@@ -88,7 +93,7 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
         return EXIT_USAGE_ERROR
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     try:
         rclpy.init(args=args)
@@ -109,7 +114,7 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
             print_error(name, e)
             return EXIT_USAGE_ERROR
         warn_unknown_parameters(node)
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         done = getattr(node, "done", None)
         while rclpy.ok() and not (done is not None and done.done()):
@@ -146,6 +151,23 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
                 # fetch it so that rclpy does not print "exception was never retrieved".
                 done.exception()
         rclpy.try_shutdown()
+
+
+def make_executor(context=None):
+    """The executor :func:`run_node` spins a node with: the EventsExecutor when this rclpy has
+    it (and ``FACECAP_EXECUTOR`` is not ``single``), else the SingleThreadedExecutor."""
+    import os
+
+    if os.environ.get(EXECUTOR_ENV, "").strip().lower() != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
 
 
 def _non_ros_args(argv: list[str]) -> list[str]:
