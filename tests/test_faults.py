@@ -578,7 +578,10 @@ def test_write_error_cuts_back_to_complete_chunks(tmp_path, processes):
 
 
 def test_sigint_at_rate_max_prints_nothing_unexpected(tmp_path, processes):
-    for _ in range(2):
+    """SIGINT just after start-up: it used to abort 1 run in 3 ("terminate called without an
+    active exception", exit -6) when it came during the constructor (a half-built node freed
+    after the context's shutdown, a worker left in cv2 at exit: node._construct, start())."""
+    for _ in range(6):
         src = processes.start(console_script("frame_source"), "--ros-args", "-p",
                               f"source:={SAMPLE}", "-p", "loop:=true", "-p", "rate:=max")
         line = ""
@@ -599,3 +602,4 @@ def test_sigint_during_recorder_start_leaves_no_unreadable_bag(tmp_path, process
     rc, _, err = processes.stop(rec)
     assert rc == 0, err
     BagReader(out)   # complete (empty) bag, not a 56-byte header
+

@@ -19,6 +19,7 @@ the reliable subscribers acknowledged the last messages (at most ``FINAL_ACK_TIM
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import threading
 import time
@@ -98,10 +99,14 @@ class PlayerNode(Node):
         self.published = 0
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name="player", daemon=True)
-        self._worker.start()
         self.get_logger().info(
             f"playing {p.bag} ({self.reader.message_count} messages, "
             f"{self.reader.duration:.2f} s) at rate {p.rate:g}{' in a loop' if p.loop else ''}")
+
+    def start(self) -> None:
+        """Start publishing (:func:`~facecap_common.node.run_node` calls it once the node is
+        constructed)."""
+        self._worker.start()
 
     # --- worker thread -------------------------------------------------------------------------
     def _run(self) -> None:
@@ -189,7 +194,7 @@ class PlayerNode(Node):
 
 def run(args=None, parameters: dict | None = None) -> int:
     """Run the node in this process (``parameters`` override the declared defaults)."""
-    return run_node(lambda: PlayerNode(parameters), args, name="player",
+    return run_node(functools.partial(PlayerNode, parameters), args, name="player",
                     parameters=(PlayerParams,), description=__doc__.split("\n\n")[0])
 
 

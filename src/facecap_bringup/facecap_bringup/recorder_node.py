@@ -41,6 +41,7 @@ recorder logs ``<topic>: no publisher left, <N> messages recorded``. ``/diagnost
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import threading
 
@@ -390,7 +391,7 @@ class RecorderNode(Node):
 
 def run(args=None, parameters: dict | None = None) -> int:
     """Run the node in this process (``parameters`` override the declared defaults)."""
-    return run_node(lambda: RecorderNode(parameters), args, name="recorder",
+    return run_node(functools.partial(RecorderNode, parameters), args, name="recorder",
                     parameters=(RecorderParams,), description=__doc__.split("\n\n")[0])
 
 

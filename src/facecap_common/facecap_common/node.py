@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import sys
 import time
@@ -109,10 +110,17 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
     executor = None
     try:
         try:
-            node = node_factory()
+            node = _construct(node_factory)
         except FacecapError as e:
             print_error(name, e)
             return EXIT_USAGE_ERROR
+        # a node's own threads start only now that ``node`` is set: a SIGINT during the
+        # constructor (KeyboardInterrupt below) then never leaves a worker running in C++ code
+        # (cv2, rclpy) at interpreter exit, where it aborts the process ("terminate called
+        # without an active exception", exit -6); destroy_node below stops a started one
+        start = getattr(node, "start", None)
+        if callable(start):
+            start()
         warn_unknown_parameters(node)
         executor = make_executor()
         executor.add_node(node)
@@ -168,6 +176,38 @@ def make_executor(context=None):
     from rclpy.executors import SingleThreadedExecutor
 
     return SingleThreadedExecutor(context=context)
+
+
+def _construct(factory):
+    """The node made by ``factory`` (a node class, a ``functools.partial`` of one, or any
+    callable). For a class, what its constructor built is destroyed when the constructor
+    raises (a bad session, or SIGINT's KeyboardInterrupt halfway): left to the garbage
+    collector, its rcl handles would be freed after the context's shutdown, and rclpy aborts
+    in their destructors ("terminate called without an active exception", exit -6)."""
+    cls, args, kwargs = factory, (), {}
+    if isinstance(factory, functools.partial):
+        cls, args, kwargs = factory.func, factory.args, factory.keywords
+    if not isinstance(cls, type):
+        return factory()
+    node = cls.__new__(cls)
+    try:
+        node.__init__(*args, **kwargs)
+    except BaseException:
+        _destroy_partial(node)
+        raise
+    return node
+
+
+def _destroy_partial(node) -> None:
+    """Destroy a node whose constructor raised: its own ``destroy_node`` if it can run on the
+    half-built object, else rclpy's."""
+    from rclpy.node import Node
+    for destroy in (getattr(node, "destroy_node", None), lambda: Node.destroy_node(node)):
+        try:
+            destroy()
+            return
+        except Exception:  # noqa: BLE001 - half-built: attributes may be missing
+            continue
 
 
 def _non_ros_args(argv: list[str]) -> list[str]:

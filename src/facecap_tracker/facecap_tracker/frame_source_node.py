@@ -164,6 +164,10 @@ class FrameSourceNode(Node):
         self.get_logger().info(f"{self.src.name}: {self.src.frame_count or 'unknown'} frames, "
                                f"rate {self.rate}, publishing {self.pub_image.topic_name}")
         self._worker = threading.Thread(target=self._run, name="frame_source", daemon=True)
+
+    def start(self) -> None:
+        """Start publishing (:func:`~facecap_common.node.run_node` calls it once the node is
+        constructed)."""
         self._worker.start()
 
     # -- the worker ----------------------------------------------------------------------------

@@ -36,7 +36,6 @@ from facecap_common.wire.image import compressed_from_msg, image_from_cdr, image
 from facecap_common.wire.markers import markers_2d_to_cdr
 
 from .sources import SourceError, open_source
-from .tracker import MarkerTracker
 
 NODE_NAME = "tracker"
 
@@ -58,8 +57,6 @@ class TrackerParams:
 class TrackerNode(StageNode):
     def __init__(self):
         super().__init__(NODE_NAME, TrackerParams(), "marker tracking")
-        self.tracker = MarkerTracker(self.session)
-        self._reference_ns = reference_stamp_ns(self.session)
         compressed = self.params.compressed
         self._decode = compressed_from_msg if compressed else image_from_msg
         self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
@@ -72,6 +69,12 @@ class TrackerNode(StageNode):
         # one it tracks is read in place (wire.image.image_from_cdr)
         self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS,
                                             raw=not compressed)
+        # the core (numba, scipy: ~1-2 s to import and load) after the endpoints exist, so DDS
+        # matches them meanwhile (a restarted tracker answers sooner); no callback runs before
+        # the executor spins, after this constructor
+        from .tracker import MarkerTracker
+        self.tracker = MarkerTracker(self.session)
+        self._reference_ns = reference_stamp_ns(self.session)
         cam = self.session.camera
         self.get_logger().info(
             f"{self.session.name}: tracking {len(self.session.markers)} markers in "
