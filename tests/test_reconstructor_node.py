@@ -227,8 +227,12 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
                                   markers_3d_stage_from_msg(m, n).xyz_m), reliable)
     rec = processes.start(console_script("reconstructor"), "--ros-args", "-p",
                           f"session:={session_path}")
+    # the tracker takes every frame (as the demo's does): a live one (queue_depth 1) on a busy
+    # machine skips frames, and a run that tracked fewer of them ended 6.7 mm RMS off (once in
+    # a full-suite run; quiet runs: 0.99 mm); here the reconstruction is under test
     tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
-                              f"session:={session_path}", "-p", "compressed:=true")
+                              f"session:={session_path}", "-p", "compressed:=true",
+                              "-p", "queue_depth:=100")
     # the tracker's markers_2d reaches both the test and the reconstructor before any frame
     assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0
                                and sub_2d.get_publisher_count() > 0

@@ -1,4 +1,6 @@
-"""``std_msgs/Header`` from integer nanoseconds, and back; the stamp of a serialised message."""
+"""``std_msgs/Header`` from integer nanoseconds, and back; the stamp of a serialised message;
+:class:`CdrReader`, the field-by-field reader of a serialised message that the wire modules
+parse raw subscriptions with."""
 import struct
 
 from builtin_interfaces.msg import Time
@@ -53,3 +55,52 @@ def cdr_with_stamp(data: bytes, stamp: int) -> bytes:
     return b"".join((data[:CDR_ENCAPSULATION_SIZE],
                      struct.pack("<" + _STAMP.format, *divmod(int(stamp), 1_000_000_000)),
                      data[CDR_ENCAPSULATION_SIZE + _STAMP.size:]))
+
+
+class CdrReader:
+    """Reads a serialised message (plain CDR, either byte order) field by field, each aligned to
+    its size relative to the body after the encapsulation header. ``what`` names the message in
+    errors, which are ``error`` (a one-line exception class of the calling wire module)."""
+
+    def __init__(self, data, what: str, error: type[Exception]):
+        view = memoryview(data).cast("B")
+        if len(view) < CDR_ENCAPSULATION_SIZE or view[0] != 0 or view[1] not in (0, 1):
+            raise error(f"not a plain-CDR serialised {what}")
+        self.view, self.what, self.error = view, what, error
+        self._order = "<" if view[1] == 1 else ">"
+        self._pos = 0                                   # in the body
+
+    def take(self, fmt: str, align: int = 4) -> tuple:
+        """The next values of the struct format ``fmt`` (no padding inside), aligned to
+        ``align`` bytes."""
+        self._pos += -self._pos % align
+        fmt = self._order + fmt
+        try:
+            values = struct.unpack_from(fmt, self.view, CDR_ENCAPSULATION_SIZE + self._pos)
+        except struct.error:
+            raise self.error(f"serialised {self.what} is truncated") from None
+        self._pos += struct.calcsize(fmt)
+        return values
+
+    def string(self) -> str:
+        """The next string (uint32 length including the NUL, the bytes, the NUL)."""
+        (n,) = self.take("I")
+        start = CDR_ENCAPSULATION_SIZE + self._pos
+        if n < 1 or start + n > len(self.view):
+            raise self.error(f"serialised {self.what}: a string runs past the end")
+        self._pos += n
+        return bytes(self.view[start:start + n - 1]).decode(errors="replace")
+
+    def header(self) -> Header:
+        """The next ``std_msgs/Header``."""
+        sec, nanosec = self.take("iI")
+        return header(sec * 1_000_000_000 + nanosec, self.string())
+
+    def data(self, n: int, following: int = 0) -> memoryview:
+        """The next ``n`` bytes of a sequence whose length was just read (a view, no copy);
+        ``following`` bytes must come after it."""
+        start = CDR_ENCAPSULATION_SIZE + self._pos
+        if start + n + following > len(self.view):
+            raise self.error(f"serialised {self.what}: data of {n} bytes runs past the end")
+        self._pos += n
+        return self.view[start:start + n]

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from sensor_msgs.msg import CompressedImage, Image
 
-from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, header as make_header
+from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, CdrReader
 
 _CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
 
@@ -84,42 +84,13 @@ class ImageView(NamedTuple):
 def image_from_cdr(data) -> ImageView:
     """Read a serialised Image (plain CDR, either byte order); raises
     :class:`ImageEncodingError` (one line) when the bytes are not one."""
-    view = memoryview(data).cast("B")
-    if len(view) < CDR_ENCAPSULATION_SIZE or view[0] != 0 or view[1] not in (0, 1):
-        raise ImageEncodingError("not a plain-CDR serialised Image")
-    e = "<" if view[1] == 1 else ">"
-    body, pos = CDR_ENCAPSULATION_SIZE, 0
-
-    def take(fmt: str):
-        nonlocal pos
-        pos += -pos % 4
-        values = struct.unpack_from(e + fmt, view, body + pos)
-        pos += struct.calcsize(e + fmt)
-        return values
-
-    def string() -> str:
-        nonlocal pos
-        (n,) = take("I")
-        if n < 1 or body + pos + n > len(view):
-            raise ImageEncodingError("serialised Image: a string runs past the end")
-        text = bytes(view[body + pos:body + pos + n - 1]).decode(errors="replace")
-        pos += n
-        return text
-    try:
-        sec, nanosec = take("iI")
-        frame_id = string()
-        height, width = take("II")
-        encoding = string()
-        (is_bigendian,) = struct.unpack_from("B", view, body + pos)
-        pos += 1
-        step, n_data = take("II")
-    except struct.error:
-        raise ImageEncodingError("serialised Image is truncated") from None
-    start = body + pos
-    if start + n_data > len(view):
-        raise ImageEncodingError(f"serialised Image: data of {n_data} bytes runs past the end")
-    return ImageView(make_header(sec * 1_000_000_000 + nanosec, frame_id), height, width,
-                     encoding, is_bigendian, step, view[start:start + n_data])
+    r = CdrReader(data, "Image", ImageEncodingError)
+    hdr = r.header()
+    height, width = r.take("II")
+    encoding = r.string()
+    (is_bigendian,) = r.take("B", 1)
+    step, n_data = r.take("II")
+    return ImageView(hdr, height, width, encoding, is_bigendian, step, r.data(n_data))
 
 
 def image_from_msg(msg: Image) -> np.ndarray:

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from .header import CDR_ENCAPSULATION_SIZE, CDR_LE, header
+from .header import CDR_LE, CdrReader, header
 
 # PointField datatype <-> numpy dtype (sensor_msgs/PointField constants).
 _TO_NUMPY = {
@@ -191,50 +191,21 @@ def points_to_cloud_cdr(points: np.ndarray, stamp_ns: int, frame_id: str,
 def cloud_from_cdr(data) -> CloudView:
     """Read a serialised PointCloud2 (little- or big-endian plain CDR); raises
     :class:`PointCloudLayoutError` (one line) when the bytes are not one."""
-    view = memoryview(data).cast("B")
-    if len(view) < CDR_ENCAPSULATION_SIZE or view[0] != 0 or view[1] not in (0, 1):
-        raise PointCloudLayoutError("not a plain-CDR serialised PointCloud2")
-    e = "<" if view[1] == 1 else ">"
-    body = CDR_ENCAPSULATION_SIZE
-    pos = 0
-
-    def take(fmt: str, size: int):
-        nonlocal pos
-        pos += -pos % size
-        values = struct.unpack_from(e + fmt, view, body + pos)
-        pos += struct.calcsize(e + fmt)
-        return values
-
-    def string() -> str:
-        nonlocal pos
-        (n,) = take("I", 4)
-        if n < 1 or body + pos + n > len(view):
-            raise PointCloudLayoutError("serialised PointCloud2: a string runs past the end")
-        text = bytes(view[body + pos:body + pos + n - 1]).decode(errors="replace")
-        pos += n
-        return text
-    try:
-        sec, nanosec = take("iI", 4)
-        frame_id = string()
-        height, width = take("II", 4)
-        (n_fields,) = take("I", 4)
-        if n_fields > len(view):
-            raise PointCloudLayoutError("serialised PointCloud2: field count past the end")
-        fields = []
-        for _ in range(n_fields):
-            name = string()
-            offset, datatype = take("IB", 4)
-            (count,) = take("I", 4)
-            fields.append(Field(name, offset, datatype, count))
-        (is_bigendian,) = take("B", 1)
-        point_step, row_step, n_data = take("III", 4)
-        start = body + pos
-        if start + n_data + 1 > len(view):
-            raise PointCloudLayoutError(f"serialised PointCloud2: data of {n_data} bytes runs "
-                                        f"past the end")
-        is_dense = bool(view[start + n_data])
-    except struct.error:
-        raise PointCloudLayoutError("serialised PointCloud2 is truncated") from None
-    return CloudView(header(sec * 1_000_000_000 + nanosec, frame_id), height, width, fields,
-                     bool(is_bigendian), point_step, row_step, view[start:start + n_data],
-                     is_dense)
+    r = CdrReader(data, "PointCloud2", PointCloudLayoutError)
+    hdr = r.header()
+    height, width = r.take("II")
+    (n_fields,) = r.take("I")
+    if n_fields > len(r.view):
+        raise PointCloudLayoutError("serialised PointCloud2: field count past the end")
+    fields = []
+    for _ in range(n_fields):
+        name = r.string()
+        offset, datatype = r.take("IB")
+        (count,) = r.take("I")
+        fields.append(Field(name, offset, datatype, count))
+    (is_bigendian,) = r.take("B", 1)
+    point_step, row_step, n_data = r.take("III")
+    points = r.data(n_data, following=1)
+    (is_dense,) = r.take("B", 1)
+    return CloudView(hdr, height, width, fields, bool(is_bigendian), point_step, row_step,
+                     points, bool(is_dense))
