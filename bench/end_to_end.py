@@ -1,0 +1,106 @@
+"""End-to-end 3D accuracy of `facecap process` on a bag with ground truth, and where it comes
+from (issue 6's "end to end" target; results in docs/geometry.md).
+
+Prints: the 3D RMS against the bag's truth by stamp over the marker-frames the truth sees in two
+views or more, the share of those reconstructed; the same after the best single scale about the
+camera (what an error of the ruler scale d explains) and after the mean offset; and the 2D bias
+(mean error) of each ruler marker in each view, which sets that scale.
+
+    .venv/bin/python bench/end_to_end.py                      # runs facecap process on the sample
+    .venv/bin/python bench/end_to_end.py --out DIR            # reads an existing process output
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def read_truth(bag: Path, n: int) -> tuple[dict, dict, dict]:
+    """Per stamp: truth 3D (N, 3) mm, seen in >= 2 views (N,), and the truth Markers2D."""
+    from facecap_common.bag import BagReader
+    from facecap_common.topics import GT_MARKERS_2D, GT_MARKERS_3D, NAMESPACE
+    from facecap_common.wire.markers import markers_2d_from_msg, markers_3d_from_msg
+
+    xyz, two_views, uv = {}, {}, {}
+    topics = [f"{NAMESPACE}/{GT_MARKERS_3D}", f"{NAMESPACE}/{GT_MARKERS_2D}"]
+    for topic, msg, _, _ in BagReader(bag).messages(topics=topics):
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if topic.endswith(GT_MARKERS_3D):
+            p = markers_3d_from_msg(msg)
+            x = np.full((n, 3), np.nan)
+            x[p["marker"].astype(int)] = 1000.0 * np.stack([p["x"], p["y"], p["z"]], 1)
+            xyz[stamp] = x
+        else:
+            m = markers_2d_from_msg(msg, n)
+            uv[stamp], two_views[stamp] = m, m.measured.sum(0) >= 2
+    return xyz, two_views, uv
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--bag", type=Path, default=REPO / "bags" / "sample.mcap")
+    ap.add_argument("--session", type=Path, default=REPO / "bags" / "sample.session.yaml")
+    ap.add_argument("--out", type=Path, default=None, help="an existing facecap process output")
+    args = ap.parse_args(argv)
+    from facecap_common.csvfiles import read_markers_2d, read_points_3d
+    from facecap_common.session import VIEWS, load_session
+
+    out = args.out
+    if out is None:
+        out = Path(tempfile.mkdtemp(prefix="facecap-e2e-"))
+        subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "process", str(args.bag),
+                        "--session", str(args.session), "--out", str(out), "--force",
+                        "--quiet"], check=True)
+    session = load_session(args.session)
+    names = [m.name for m in session.markers]
+    n = len(names)
+    xyz, two_views, uv = read_truth(args.bag, n)
+    stamps, points = read_points_3d(out / "markers_3d.csv", names)      # (F,), (F, N, 3) m
+    got = dict(zip(stamps.tolist(), 1000.0 * points))
+    g_all, x_all, visible = [], [], 0
+    for stamp, x in xyz.items():
+        seen = two_views[stamp] & np.isfinite(x[:, 0])
+        visible += int(seen.sum())
+        g = got.get(stamp)
+        if g is None:
+            continue
+        ok = seen & np.isfinite(g[:, 0])
+        g_all.append(g[ok])
+        x_all.append(x[ok])
+    g_all, x_all = np.concatenate(g_all), np.concatenate(x_all)
+    d = g_all - x_all
+    scale = float((g_all * x_all).sum() / (g_all * g_all).sum())
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))      # noqa: E731
+    print(f"\n{out}: {len(g_all)} of {visible} truth marker-frames seen in >= 2 views "
+          f"reconstructed ({len(g_all) / visible:.1%})\n")
+    print("| measure | mm |\n|---|---|")
+    print(f"| 3D RMS | {rms(d):.3f} |")
+    print(f"| median error | {np.median(np.linalg.norm(d, axis=1)):.3f} |")
+    print(f"| RMS after the best scale about the camera ({scale:.5f}) | "
+          f"{rms(scale * g_all - x_all):.3f} |")
+    print(f"| RMS after removing the mean offset {np.round(d.mean(0), 3).tolist()} | "
+          f"{rms(d - d.mean(0)):.3f} |")
+    print("\n| ruler marker | view | frames | mean 2D error x, y (px) | RMS (px) |")
+    print("|---|---|---|---|---|")
+    tracked = {m.stamp_ns: m for m in read_markers_2d(out / "markers_2d.csv", names)}
+    for i, name in enumerate(names):
+        if not any(name in ruler.markers for ruler in session.rulers):
+            continue
+        for v, view in enumerate(VIEWS):
+            e = [m.uv[v, i] - uv[s].uv[v, i] for s, m in tracked.items()
+                 if s in uv and m.measured[v, i] and uv[s].measured[v, i]]
+            if e:
+                e = np.array(e)
+                print(f"| {name} | {view} | {len(e)} | {e[:, 0].mean():+.3f}, "
+                      f"{e[:, 1].mean():+.3f} | {np.sqrt((e ** 2).sum(1).mean()):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
