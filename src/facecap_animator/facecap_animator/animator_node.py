@@ -59,10 +59,11 @@ class AnimatorParams:
     publish_marker: bool = param(True, "Publish face_mesh (Marker TRIANGLE_LIST) besides "
                                        "face_mesh/vertices.")
     publish_blendshapes: bool = param(True, "Publish the ARKit-52 weights on blendshapes.")
-    queue_depth: int = param(64, "Facial motion messages that may wait while the animator is "
-                                 "busy (the reconstructor hands over its plane-estimate frames "
-                                 "at once; the first message also attaches the markers); the "
-                                 "oldest is dropped beyond that.", minimum=1)
+    queue_depth: int = param(600, "Facial motion messages that may wait while the animator is "
+                                  "busy (the reconstructor hands over its plane-estimate frames "
+                                  "at once, up to its own queue_depth of 600; the first message "
+                                  "also attaches the markers); the oldest is dropped beyond "
+                                  "that.", minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
 
