@@ -107,3 +107,19 @@ def test_selection_of_the_smallest_matches_numpy():
             # the k smallest, ties broken by the lower index (a stable sort's first k)
             np.testing.assert_array_equal(np.sort(out[:m]),
                                           np.sort(np.argsort(values, kind="stable")[:k]))
+
+
+def test_compile_now_covers_every_frame_the_tracker_is_given(capture):
+    """`make venv` compiles the kernel once (compile_now); a frame decoded in place from a
+    message is read-only, which numba types apart: neither kind may compile again on a first
+    frame (a node would stall ~15 s)."""
+    session, images = capture
+    search_kernel.compile_now()
+    compiled = len(search_kernel.search.signatures)
+    for writeable in (True, False):
+        tracker = MarkerTracker(session)
+        for i, image in enumerate(images[:3]):
+            frame = image.copy()
+            frame.flags.writeable = writeable
+            tracker.update(frame, i)
+    assert len(search_kernel.search.signatures) == compiled

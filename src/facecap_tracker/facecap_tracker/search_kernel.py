@@ -400,16 +400,20 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
 
 def compile_now() -> None:
     """Compile (or load from numba's on-disk cache) :func:`search` for the argument types the
-    tracker passes, so that the first frame of a run does not pay the ~10-20 s compilation
+    tracker passes (a writable or a read-only frame), so that the first frame of a run does not pay the ~10-20 s compilation
     (`make venv` calls it once after installing)."""
     if numba is None:
         return
-    img = np.zeros((8, 8, 3), np.uint8)
     one = np.ones(1)
     colour = np.ones((1, 3), np.float32)
-    search(img, NO_FIELD, np.full((1, 2), 4.0), 2.0 * one, colour, colour, one,
-           np.zeros((1, 3, 3, 3), np.float32), colour, colour, np.empty((1, 0, 2)),
-           1, 0.5, 0.5, 32, 3.0, 15.0, 1.0, 2.5, 2)
+    frozen = np.zeros((8, 8, 3), np.uint8)
+    frozen.flags.writeable = False
+    # numba types a read-only array apart: frames decoded in place from a message
+    # (wire.image) are read-only, frames from a video or a bag decode writable
+    for img in (np.zeros((8, 8, 3), np.uint8), frozen):
+        search(img, NO_FIELD, np.full((1, 2), 4.0), 2.0 * one, colour, colour, one,
+               np.zeros((1, 3, 3, 3), np.float32), colour, colour, np.empty((1, 0, 2)),
+               1, 0.5, 0.5, 32, 3.0, 15.0, 1.0, 2.5, 2)
 
 
 if __name__ == "__main__":
