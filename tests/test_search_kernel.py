@@ -123,3 +123,15 @@ def test_compile_now_covers_every_frame_the_tracker_is_given(capture):
             frame.flags.writeable = writeable
             tracker.update(frame, i)
     assert len(search_kernel.search.signatures) == compiled
+
+
+@pytest.mark.parametrize("field", [search_kernel.NO_FIELD, 0, 1])
+def test_the_kernel_reads_patches_as_extract_does_at_the_borders(field):
+    from facecap_tracker.templates import extract
+
+    img = np.random.default_rng(7).integers(0, 256, (30, 40, 3), np.uint8)
+    out = np.empty((9, 9, 3), np.float32)
+    for cx, cy in ((0, 0), (39, 29), (1, 28), (20, 15), (38, 1)):
+        search_kernel._gather(img, cx, cy, 4, field, out)
+        ref = extract(img, np.array([[cx, cy]]), 4, None if field < 0 else field)[0]
+        np.testing.assert_array_equal(out, ref)
