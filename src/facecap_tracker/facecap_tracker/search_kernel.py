@@ -4,7 +4,7 @@
 pass over memory for all tracks of a window size at once (~60 NumPy calls a batch, ~100 us of
 CPU per track in all). The work of one track is small (a ~21 x 21 region, the colour prior on
 ~300 pixels, eq. 3 at ~41 candidates of 7 x 7 x 3, a 5 x 5 centroid), so the same procedure as
-one compiled function per frame (numba, cached on disk) costs ~10 us per track. The steps and
+one compiled function per frame (numba, cached on disk) costs ~18 us per track. The steps and
 their order are those of ``_search`` / ``_search_bucket`` (docs/tracking.md, "The procedure"):
 
 1. the region around the rounded search centre, read as :func:`.templates.extract` reads it
@@ -13,8 +13,8 @@ their order are those of ``_search`` / ``_search_bucket`` (docs/tracking.md, "Th
    the dot) and the motion prior over the window; candidates past the gate, or next to a dot
    another track holds, do not exist;
 3. eq. 3 (:meth:`.templates.Templates.cost_of`, the channel-weighted NCC with the noise floor)
-   at the ``search_candidates`` best candidates by the priors plus the 3 x 3 around the centre
-   (or at every candidate);
+   at the ``search_candidates`` best candidates by the priors (quickselect) plus the 3 x 3
+   around the centre (or at every candidate), the patch variances from integral images;
 4. the best total, its distinctiveness margin, its eq. 3 + colour cost and whether it lies on
    the gate's rim;
 5. the contrast centroid around it (:func:`.subpixel.intensity_centroid`).
