@@ -62,21 +62,13 @@ class StageClock:
         self.fixed: dict = defaultdict(float)          # (stage, part) -> s
         self.t0 = time.perf_counter()
 
-    @contextmanager
     def frame(self, stage: str, part: str):
-        t = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.per_frame[stage, part] += time.perf_counter() - t
+        """Time a block of per-frame work (a context manager)."""
+        return _adding_time(self.per_frame, (stage, part))
 
-    @contextmanager
     def once(self, stage: str, part: str):
-        t = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.fixed[stage, part] += time.perf_counter() - t
+        """Time a block of once-per-run work (a context manager)."""
+        return _adding_time(self.fixed, (stage, part))
 
     def report(self, frames: int, rate_hz: float, startup_s: float | None = None) -> dict:
         """``per_frame_ms`` {stage: {part: ms}} and its ``total``; ``fixed_s`` {stage.part: s}
@@ -104,6 +96,16 @@ class StageClock:
                 "wall_s": round(wall, 3),
                 "x_real_time": round(frames * period_ms / 1000 / wall, 3) if wall else None,
                 "steady_x_real_time": round(period_ms / frame_ms, 3) if frame_ms else None}
+
+
+@contextmanager
+def _adding_time(totals: dict, key):
+    """Add the wall time of the block to ``totals[key]``."""
+    t = time.perf_counter()
+    try:
+        yield
+    finally:
+        totals[key] += time.perf_counter() - t
 
 
 class Progress:
