@@ -160,9 +160,9 @@ class MarkerTracker:
     def update(self, image: np.ndarray, stamp_ns: int) -> Markers2D:
         """Track one frame (H, W, 3) uint8 BGR; returns the markers of this frame."""
         self._check_image(image)
-        raw, image = image, PackedImage(image)   # once per frame: every patch gather reads it
+        image = PackedImage(image)          # once per frame: every patch gather reads it
         if self.frame == 0:
-            self._initialise(image, raw)
+            self._initialise(image)
             out = self._result(0, stamp_ns, self._measured_now)
         else:
             self._apply_pending(image)
@@ -205,20 +205,21 @@ class MarkerTracker:
         mode = self.config.initialise
         return mode == "register" or (mode == "auto" and not self.at_reference)
 
-    def _initialise(self, image, raw) -> None:
+    def _initialise(self, image) -> None:
         if not self.registers:
             idx = np.flatnonzero(np.isfinite(self._initial[:, 0]))
             self._start(image, idx, self._initial[idx], self._fields[0])
         else:
-            self._register(image, raw)
+            self._register(image)
         self._measured_now = self._status == MarkerStatus.MEASURED
 
-    def _register(self, image, raw) -> None:
+    def _register(self, image) -> None:
         """Start every seeded track at its marker's place in this frame (beyond the paper,
         :func:`.initialise.register_layout`); a marker whose dot is not found there starts
         LOST (searched, re-acquired near its neighbours' motion)."""
         field = self._fields[0]
-        reg = register_layout(detect_dots(raw, self.session), self.session, image=raw)
+        reg = register_layout(detect_dots(image.bgr, self.session), self.session,
+                              image=image.bgr)
         uv = reg.uv.reshape(self._n, 2)
         idx = np.flatnonzero(np.isfinite(uv[:, 0]))
         self._start(image, idx, uv[idx], field)
