@@ -62,6 +62,13 @@ class TrackerNode(StageNode):
         self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
         self._status_sum = [0, 0, 0]            # measured, predicted, lost since the last status
+        # the core (numba, scipy: ~1-2 s to import and load) after the publisher exists, so
+        # DDS matches markers_2d's readers meanwhile (a restarted tracker answers sooner), but
+        # before the image subscription: a frame source that waits for its subscribers must
+        # not start while this node cannot take frames (the reader keeps only IMAGE_QOS.depth)
+        from .tracker import MarkerTracker
+        self.tracker = MarkerTracker(self.session)
+        self._reference_ns = reference_stamp_ns(self.session)
         kind, topic = ((CompressedImage, topics.IMAGE_COMPRESSED) if compressed
                        else (Image, topics.IMAGE_RAW))
         worker = self.start_worker(self._track, self.params.queue_depth)
@@ -69,12 +76,6 @@ class TrackerNode(StageNode):
         # one it tracks is read in place (wire.image.image_from_cdr)
         self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS,
                                             raw=not compressed)
-        # the core (numba, scipy: ~1-2 s to import and load) after the endpoints exist, so DDS
-        # matches them meanwhile (a restarted tracker answers sooner); no callback runs before
-        # the executor spins, after this constructor
-        from .tracker import MarkerTracker
-        self.tracker = MarkerTracker(self.session)
-        self._reference_ns = reference_stamp_ns(self.session)
         cam = self.session.camera
         self.get_logger().info(
             f"{self.session.name}: tracking {len(self.session.markers)} markers in "
