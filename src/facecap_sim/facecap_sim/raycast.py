@@ -154,7 +154,9 @@ class Rectangle:
                          self.colour)
 
     def reflected(self, mirror) -> "Rectangle":
-        return Rectangle(mirror.reflect(self.centre), mirror.H @ self.e1, mirror.H @ self.e2,
+        """The mirror image. A reflection reverses handedness (det H = -1), so H e1 x H e2 =
+        -H n: e2 is negated to keep the normal H n, the face that is lit (shading)."""
+        return Rectangle(mirror.reflect(self.centre), mirror.H @ self.e1, -(mirror.H @ self.e2),
                          self.half1, self.half2, self.colour)
 
 
