@@ -48,6 +48,9 @@ def main(argv=None) -> None:
     ap.add_argument("--bag", type=Path, default=REPO / "bags" / "sample.mcap")
     ap.add_argument("--session", type=Path, default=REPO / "bags" / "sample.session.yaml")
     ap.add_argument("--out", type=Path, default=None, help="an existing facecap process output")
+    ap.add_argument("--sim-preset", default="sample",
+                    help="the facecap_sim capture preset the bag was rendered from (its truth "
+                         "viewing angles break the coverage down; '' to skip)")
     args = ap.parse_args(argv)
     from facecap_common.csvfiles import read_markers_2d, read_points_3d
     from facecap_common.session import VIEWS, load_session
@@ -87,9 +90,11 @@ def main(argv=None) -> None:
           f"{rms(scale * g_all - x_all):.3f} |")
     print(f"| RMS after removing the mean offset {np.round(d.mean(0), 3).tolist()} | "
           f"{rms(d - d.mean(0)):.3f} |")
+    tracked = {m.stamp_ns: m for m in read_markers_2d(out / "markers_2d.csv", names)}
+    if args.sim_preset:
+        coverage_by_angle(args.sim_preset, xyz, two_views, got, tracked)
     print("\n| ruler marker | view | frames | mean 2D error x, y (px) | RMS (px) |")
     print("|---|---|---|---|---|")
-    tracked = {m.stamp_ns: m for m in read_markers_2d(out / "markers_2d.csv", names)}
     for i, name in enumerate(names):
         if not any(name in ruler.markers for ruler in session.rulers):
             continue
@@ -100,6 +105,43 @@ def main(argv=None) -> None:
                 e = np.array(e)
                 print(f"| {name} | {view} | {len(e)} | {e[:, 0].mean():+.3f}, "
                       f"{e[:, 1].mean():+.3f} | {np.sqrt((e ** 2).sum(1).mean()):.3f} |")
+
+
+#: viewing-angle bins (deg) of a marker-frame's second-best view (the one triangulation needs)
+ANGLE_BINS = (0.0, 45.0, 60.0, 75.0, 90.0)
+
+
+def coverage_by_angle(preset: str, xyz: dict, two_views: dict, got: dict, tracked: dict) -> None:
+    """The share reconstructed of the marker-frames the truth sees in >= 2 views, by the
+    viewing angle of their second-best view (disc normal to camera ray, from the rig's truth),
+    and why the others have no point: the tracker measured them in fewer than two views, or
+    the reconstruction dropped them."""
+    from facecap_sim.capture import Simulator
+    from facecap_sim.config import PRESETS
+
+    sim = Simulator(PRESETS[preset])
+    rows = {b: [0, 0, 0] for b in range(len(ANGLE_BINS) - 1)}   # seen, reconstructed, tracked
+    for frame, stamp in enumerate(sorted(xyz)):
+        truth = sim.truth(frame)
+        angle = np.where(truth.visible, truth.view_angle, np.inf)        # (3, N)
+        second = np.sort(angle, axis=0)[1]                                # (N,)
+        seen = two_views[stamp] & np.isfinite(xyz[stamp][:, 0])
+        g, m = got.get(stamp), tracked.get(stamp)
+        done = seen & (np.isfinite(g[:, 0]) if g is not None else False)
+        two_tracked = seen & ((m.measured & truth.visible).sum(0) >= 2 if m is not None
+                              else False)
+        b = np.clip(np.digitize(second, ANGLE_BINS) - 1, 0, len(ANGLE_BINS) - 2)
+        for k in rows:
+            sel = seen & (b == k)
+            rows[k][0] += int(sel.sum())
+            rows[k][1] += int((done & sel).sum())
+            rows[k][2] += int((two_tracked & sel).sum())
+    print("\n| second-best view angle | marker-frames | reconstructed | tracked in >= 2 views |")
+    print("|---|---|---|---|")
+    for k, (n, r, t) in rows.items():
+        if n:
+            print(f"| {ANGLE_BINS[k]:.0f}-{ANGLE_BINS[k + 1]:.0f} deg | {n} | {r / n:.1%} | "
+                  f"{t / n:.1%} |")
 
 
 if __name__ == "__main__":
