@@ -108,7 +108,7 @@ class Simulator:
         self.mouth_centre = head.neutral[lips].mean(axis=0)
         fps = cfg.motion.fps
         self.fps = fps
-        face = np.array([g != "ear" for g in head.groups])
+        face = ~head.rigid
         X0 = head.neutral[face] + self.rig.head_origin
         uv0 = self.rig.project(X0)
         self._face_px = uv0.mean(axis=0)
@@ -215,8 +215,7 @@ def session_dict(sim: Simulator, truth0: FrameTruth, camera_info_name: str | Non
                    if camera_info_name is not None else _camera_inline(rig)),
         "views": {v: {"polygon": [[float(x), float(y)] for x, y in polys[v]]} for v in VIEWS},
         "markers": markers,
-        "head": {"rigid_markers": [n for n, r in zip(rig.marker_names, rig.marker_regions)
-                                   if r == "ear"]},
+        "head": {"rigid_markers": [n for n, r in zip(rig.head.names, rig.head.rigid) if r]},
         "rulers": [{"markers": ["ruler_left", "ruler_centre"],
                     "length_mm": float(rig.cfg.ruler_spacing_mm)},
                    {"markers": ["ruler_centre", "ruler_right"],

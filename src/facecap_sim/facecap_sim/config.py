@@ -57,6 +57,11 @@ class RigConfig:
     # from any side (a side view sees a flat dot on a frontal bar edge-on)
     ruler_beads: bool = False
     marker_radius_mm: float = 1.5         # marker size: dots of ~3 mm diameter (paper section 6)
+    # True: 6 more rigid dots on a headband ~80 mm above the ear line (forehead and temples,
+    # facecap_sim.head.HEADBAND_*), listed with the ear markers in the session's
+    # head.rigid_markers: lever arms for the head pose (docs/sim-rigs.md). The head frame origin
+    # is then the centroid of all 10 rigid dots; the head sits where it does without them.
+    headband: bool = False
     marker_palette_bgr: tuple = DEFAULT_PALETTE_BGR   # dot colours, cycled over the markers
     skin_tolerance_mm: float = 6.0        # a marker within this of the skin along a ray shows
     min_facing_cos: float = 0.12          # a disc seen more obliquely than this is not visible

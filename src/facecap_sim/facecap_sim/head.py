@@ -2,10 +2,13 @@
 
 50 feature markers (10 lip contour, 12 lip surface, 10 mouth, 8 cheeks, 10 forehead) plus 4 ear
 markers that move rigidly with the head (paper 4.2). Each marker belongs to one of the paper's
-11 face regions (fig. 8) or to ``ear``.
+11 face regions (fig. 8) or to ``ear``. Optionally (``RigConfig.headband``) 6 more rigid dots
+on a headband high on the forehead and temples (group ``headband``, region ``ear``: the
+session's region of the rigid, non-face markers), as real facial-capture rigs stabilise on: the
+ear markers are +-77 mm across but only +-12 mm vertically, a short lever arm for the pitch.
 
-Coordinates are the *head frame* in millimetres: origin at the centroid of the four ear markers,
-axes parallel to the camera optical frame at the neutral frame 0 (x toward the image right, y down,
+Coordinates are the *head frame* in millimetres: origin at the centroid of the rigid markers (the
+four ear markers; with the headband, also its dots), axes parallel to the camera optical frame at the neutral frame 0 (x toward the image right, y down,
 z away from the camera), so the face looks toward -z.
 
 Left and right in marker names and regions (``ear_l_*``, ``left_cheek``) are the *subject's*
@@ -93,14 +96,38 @@ _EARS = (
 )
 
 
+#: Groups of the markers rigid with the skull (no facial motion; the session's rigid set).
+RIGID_GROUPS = ("ear", "headband")
+#: Headband dots (``RigConfig.headband``): on the cranium at this model-frame height, ~80 mm above
+#: the ear markers' line (y ~ -2) and ~13 mm above the top forehead row (y = -72), a band being
+#: worn just above the brows' muscles so that it stays rigid with the skull ...
+HEADBAND_Y_MM = -85.0
+#: ... at these azimuths (degrees from the frontal direction toward the subject's left, +x), image
+#: left to right: four on the forehead, two on the temples, each seen by the front view and the
+#: near mirror on both rig presets. Six, not four: four dots (+-20, +-60 deg) left the pose at
+#: 0.35-0.38 deg RMS, these six at 0.25 (bench/geometry.py --only pose); dots nearer the middle
+#: (+-14) leave profile90's mirrors, wider ones (+-65) the front view, and lose their 3D point.
+HEADBAND_AZIMUTH_DEG = (-62.0, -42.0, -22.0, 22.0, 42.0, 62.0)
+
+
+def _band_direction(y_mm: float, azimuth_deg: float, centre, semi) -> np.ndarray:
+    """Unit direction (3,) in an ellipsoid's local frame of its surface point at model height
+    ``y_mm`` and ``azimuth_deg`` from the frontal direction (-z) toward +x."""
+    s = (y_mm - centre[1]) / semi[1]
+    k = np.sqrt(max(1.0 - s * s, 0.0))
+    a = np.radians(azimuth_deg)
+    return np.array([k * np.sin(a), s, -k * np.cos(a)])
+
+
 @dataclass(frozen=True)
 class HeadModel:
     """The generic head in its head frame.
 
     ellipsoids: the skin surfaces; ``face``: indices of those carrying the feature markers;
     names (N,), regions (N,), groups (N,) per marker; neutral (N, 3) positions and normals (N, 3)
-    unit skin normals at the neutral face; colours (N, 3) BGR uint8; rigid (N,) bool = ear marker;
-    surface (N,) the ellipsoid index each feature marker lies on (-1 for ear markers).
+    unit skin normals at the neutral face; colours (N, 3) BGR uint8; rigid (N,) bool = ear (or
+    headband) marker, :data:`RIGID_GROUPS`; surface (N,) the ellipsoid index each feature marker
+    lies on (-1 for the rigid markers).
     """
 
     ellipsoids: tuple
@@ -113,7 +140,7 @@ class HeadModel:
     normals: np.ndarray
     colours: np.ndarray
     rigid: np.ndarray
-    surface: np.ndarray   # (N,) index of the ellipsoid each marker lies on, -1 for ear markers
+    surface: np.ndarray   # (N,) index of the ellipsoid each marker lies on, -1 for rigid ones
 
     @property
     def n(self) -> int:
@@ -121,7 +148,7 @@ class HeadModel:
 
     def skin_normals(self, points: np.ndarray) -> np.ndarray:
         """Skin normals (N, 3) for (possibly displaced) marker positions (N, 3): the normal of
-        the face ellipsoid each marker lies on (ear markers keep their neutral normal)."""
+        the face ellipsoid each marker lies on (rigid markers keep their neutral normal)."""
         out = self.normals.copy()
         for k in self.face:
             sel = self.surface == k
@@ -140,9 +167,10 @@ def _front_surface(x: float, y: float, ellipsoids) -> tuple[float, int, np.ndarr
     return float(origin[2] + t[0]), int(which[0]), normal[0]
 
 
-def generic_head(palette_bgr: tuple = DEFAULT_PALETTE_BGR) -> HeadModel:
+def generic_head(palette_bgr: tuple = DEFAULT_PALETTE_BGR, headband: bool = False) -> HeadModel:
     """Build the generic head and its 54 markers (paper section 3.1), in the head frame; marker
-    i has colour ``palette_bgr[i % len(palette_bgr)]`` (BGR 0..255)."""
+    i has colour ``palette_bgr[i % len(palette_bgr)]`` (BGR 0..255). ``headband``: also the
+    headband dots (after the ear markers; 60 markers)."""
     names_e = tuple(e[0] for e in _ELLIPSOIDS)
     model = [Ellipsoid(np.array(c, float), np.eye(3), np.array(s, float), col)
              for _, c, s, col in _ELLIPSOIDS]
@@ -161,20 +189,26 @@ def generic_head(palette_bgr: tuple = DEFAULT_PALETTE_BGR) -> HeadModel:
         pts.append((x, y, z))
         nrm.append(n)
         on.append(face[which])
-    for name, ear, direction in _EARS:
-        e = model[names_e.index(ear)]
+    rigid_dots = [(name, "ear", model[names_e.index(ear)], direction)
+                  for name, ear, direction in _EARS]
+    if headband:
+        cranium = model[names_e.index("cranium")]
+        rigid_dots += [(f"headband_{i:02d}", "headband", cranium,
+                        _band_direction(HEADBAND_Y_MM, a, cranium.centre, cranium.semi))
+                       for i, a in enumerate(HEADBAND_AZIMUTH_DEG)]
+    for name, group, e, direction in rigid_dots:
         v = np.asarray(direction, float)
         v /= np.linalg.norm(v)
         p = e.centre + e.axes @ (e.semi * v)
         names.append(name)
         regions.append("ear")
-        groups.append("ear")
+        groups.append(group)
         pts.append(tuple(p))
         nrm.append(ellipsoid_point_normal(p[None], e)[0])
         on.append(-1)
     pts = np.array(pts, float)
-    rigid = np.array([g == "ear" for g in groups])
-    origin = pts[rigid].mean(axis=0)        # head frame origin: ear-marker centroid
+    rigid = np.array([g in RIGID_GROUPS for g in groups])
+    origin = pts[rigid].mean(axis=0)        # head frame origin: rigid-marker centroid
     ellipsoids = tuple(e.moved(np.eye(3), -origin) for e in model)
     colours = np.array([palette_bgr[i % len(palette_bgr)] for i in range(len(names))], np.uint8)
     return HeadModel(ellipsoids, names_e, face, tuple(names), tuple(regions), tuple(groups),

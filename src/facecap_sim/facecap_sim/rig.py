@@ -46,7 +46,7 @@ class Rig:
     ruler_points: np.ndarray
     ruler_normal: np.ndarray
 
-    # ---- markers: the head's 54 plus the ruler's 3 -------------------------------------------
+    # ---- markers: the head's 54 (60 with the headband) plus the ruler's 3 ---------------------
     @property
     def marker_names(self) -> tuple:
         return self.head.names + RULER_NAMES
@@ -144,7 +144,8 @@ class Rig:
 
 
 def build_rig(cfg: RigConfig = RigConfig(), distortion: bool = False) -> Rig:
-    """The rig of ``cfg``: mirrors designed beside the cheeks of a head at ``head_origin_mm``."""
+    """The rig of ``cfg``: mirrors designed beside the cheeks of a head whose ear markers are
+    centred at ``head_origin_mm`` at frame 0."""
     D = np.array(cfg.distortion, float) if distortion else np.zeros(5)
     camera = CameraIntrinsics.from_focal(cfg.width, cfg.height, cfg.focal_px, cfg.focal_px,
                                          cfg.cx, cfg.cy, D=D, name="facecap_sim")
@@ -165,5 +166,9 @@ def build_rig(cfg: RigConfig = RigConfig(), distortion: bool = False) -> Rig:
     plate_centre = centre if cfg.ruler_beads else centre - 0.3 * normal
     plate = Rectangle(plate_centre, ex, ey, *cfg.ruler_plate_half_mm, RULER_BGR)
     points = centre[None] + np.array([-1.0, 0.0, 1.0])[:, None] * cfg.ruler_spacing_mm * ex
-    return Rig(cfg, camera, mirrors, generic_head(cfg.marker_palette_bgr), origin, plate,
-               points, normal)
+    head = generic_head(cfg.marker_palette_bgr, headband=cfg.headband)
+    head_origin = origin
+    if cfg.headband:     # the head frame origin is the centroid of all rigid dots: the ear
+        #                  markers' centroid stays at head_origin_mm
+        head_origin = origin - head.neutral[np.array(head.groups) == "ear"].mean(axis=0)
+    return Rig(cfg, camera, mirrors, head, head_origin, plate, points, normal)
