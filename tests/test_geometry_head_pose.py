@@ -119,3 +119,104 @@ def test_weighted_fit_discounts_a_bad_rigid_marker(scene):
         hm.update(frames[0])
         errs.append(_rot_deg(hm.update(bad)[0].R, motions[3][0]))
     assert errs[1] < 0.2 * errs[0]
+
+
+# ---- the reference shape refined over the frames (HeadMotion(refine=True)) ---------------------
+_RIGID_8 = np.array([[0.077, -0.010, 0.010], [0.077, 0.015, 0.010], [-0.077, -0.010, 0.010],
+                     [-0.077, 0.015, 0.010], [0.030, -0.085, -0.060], [-0.030, -0.085, -0.060],
+                     [0.060, -0.080, -0.030], [-0.060, -0.080, -0.030]])   # ears and a headband
+
+
+def _noisy_take(n, sigma_m, hide, seed):
+    """A take of ``n`` frames of the 8 rigid markers (slow yaw, pitch, roll and translation),
+    Gaussian noise ``sigma_m`` per axis, ``hide`` random rigid markers missing after frame 0;
+    the frames and the true (R, t) of the camera-frame motion of the markers."""
+    rng = np.random.default_rng(seed)
+    frames, motions = [], []
+    for f in range(n):
+        R = Rotation.from_euler("yxz", [8 * np.sin(f / 40), 5 * np.sin(f / 55),
+                                        2 * np.sin(f / 70)], degrees=True).as_matrix()
+        t = np.array([0.01 * np.sin(f / 60), 0.005 * np.sin(f / 45), 0.58 + 0.01 * np.sin(f / 80)])
+        X = _RIGID_8 @ R.T + t + rng.normal(0, sigma_m, _RIGID_8.shape)
+        if hide and f:
+            X[rng.choice(len(X), hide, replace=False)] = np.nan
+        frames.append(Markers3D(f, f, X, np.zeros(len(X)), np.full(len(X), 5, np.uint8)))
+        motions.append((R, t))
+    return frames, motions
+
+
+def _rotvecs_deg(hm, frames, motions):
+    """(F, 3) rotation errors (deg) of the poses against the true motions (the head frame's
+    axes are the camera's at frame 0, where the true R is the identity)."""
+    return np.array([np.degrees(Rotation.from_matrix(hm.update(m)[0].R.T @ R).as_rotvec())
+                     for m, (R, _) in zip(frames, motions)])
+
+
+def test_refined_reference_removes_the_neutral_frames_shape_noise():
+    """Rigid markers come and go (3 of 8 hidden at random): with the one noisy neutral frame as
+    reference the pose jumps with the visible subset; the refined reference approaches an oracle
+    with the exact shape (anchored in the same noisy neutral frame, so the same head frame)."""
+    frames, motions = _noisy_take(300, 3e-4, hide=3, seed=3)
+    single, refined = HeadMotion(np.arange(8), 8), HeadMotion(np.arange(8), 8, refine=True)
+    oracle = HeadMotion(np.arange(8), 8)
+    oracle.update(frames[0])
+    Ra, ta = arun(_RIGID_8, oracle.rigid_head)       # the exact shape in that head frame
+    oracle.rigid_head = _RIGID_8 @ Ra.T + ta
+    e_single, e_refined, e_oracle = (_rotvecs_deg(hm, frames, motions)
+                                     for hm in (single, refined, oracle))
+    late = slice(50, None)               # after the mean has gathered 50 frames
+    d_single = np.sqrt(np.mean(np.sum((e_single - e_oracle)[late] ** 2, 1)))
+    d_refined = np.sqrt(np.mean(np.sum((e_refined - e_oracle)[late] ** 2, 1)))
+    assert d_single > 0.08, d_single                     # the shape noise is really there ...
+    assert d_refined < 0.25 * d_single, (d_refined, d_single)   # ... and the mean removes it
+    # the shape itself: its non-rigid error (Procrustes residual against the truth), mm
+    def shape_error_mm(S):
+        R, t = arun(_RIGID_8, S)
+        return 1000 * np.sqrt(np.mean(np.sum((_RIGID_8 @ R.T + t - S) ** 2, 1)))
+    assert shape_error_mm(single.rigid_head) > 0.35
+    assert shape_error_mm(refined.rigid_head) < 0.1
+    # the head frame is the neutral frame's: origin = its rigid centroid, refined or not
+    assert np.allclose(refined.origin, single.origin)
+    assert np.abs(refined.rigid_head.mean(0)).max() < 1e-12
+
+
+def test_refined_reference_keeps_the_head_frame_over_a_long_take():
+    """3000 frames: the constant pose error (the neutral frame's own noise, which defines the
+    head frame) is the same at the end as at the start (no drift of the head frame), and
+    equals the error of fitting the exact shape to the neutral frame."""
+    frames, motions = _noisy_take(3000, 2e-4, hide=2, seed=5)
+    hm = HeadMotion(np.arange(8), 8, refine=True)
+    err = _rotvecs_deg(hm, frames, motions)
+    X0 = frames[0].xyz_m
+    Ra, _ = arun(_RIGID_8, X0)           # the neutral frame's pose from the exact shape ...
+    anchor_err = np.degrees(Rotation.from_matrix(Ra).as_rotvec())   # ... against R_0 = I
+    start, end = err[100:600].mean(0), err[-500:].mean(0)
+    # per-frame scatter ~0.15 deg: a 500-frame mean is good to ~0.01 deg per axis
+    assert np.abs(end - start).max() < 0.03, (start, end)
+    # head-frame coordinates are the neutral observation, ~ Ra x_exact: the estimated pose is
+    # R_f Ra^T, its error R^T R_f = Ra
+    assert np.abs(end - anchor_err).max() < 0.03, (end, anchor_err)
+
+
+def test_refined_reference_ignores_a_mistracked_rigid_marker():
+    frames, motions = _noisy_take(60, 2e-4, hide=0, seed=7)
+    hm = HeadMotion(np.arange(8), 8, refine=True)
+    for f, m in enumerate(frames):
+        if f == 30:                      # one frame with a dot 5 mm off
+            X = m.xyz_m.copy()
+            X[4] += [0.005, 0.0, 0.0]
+            m = Markers3D(m.frame, m.stamp_ns, X, m.residual_px, m.views_used)
+        hm.update(m)
+    R, t = arun(_RIGID_8, hm.rigid_head)
+    assert np.linalg.norm(_RIGID_8[4] @ R.T + t - hm.rigid_head[4]) < 1e-4
+
+
+def test_refined_reference_is_exact_on_exact_input(scene):
+    rigid, face, motions = scene
+    hm = HeadMotion(np.arange(4), 12, refine=True)
+    origin = rigid.mean(0)
+    for (R, t), m in zip(motions, _frames(6, rigid, face, motions)):
+        pose, motion = hm.update(m)
+        assert _rot_deg(pose.R, R) < 1e-9 and np.allclose(pose.t_m, R @ origin + t, atol=1e-12)
+        assert np.allclose(motion.displacement_m, 0.0, atol=1e-12)
+    assert np.allclose(hm.rigid_head, rigid - origin, atol=1e-12)

@@ -21,6 +21,9 @@ MIN_RIGID = 3
 MIN_RIGID_SPREAD_M = 0.002
 #: Residual floor (px) of the optional 1 / residual^2 weights: ground-truth input has residual 0.
 WEIGHT_FLOOR_PX = 0.1
+#: A rigid marker further than this (metres) from the fitted reference is not averaged into the
+#: refined reference shape (a mistracked dot; the 3D noise of a good one is ~0.5 mm).
+REFINE_MAX_RESIDUAL_M = 0.002
 
 
 def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None, *,
@@ -55,19 +58,31 @@ class HeadMotion:
     the last pose is held (``HeadPose.held``); before any pose it is NaN. A rigid marker hidden
     in the neutral frame joins the rigid set when first seen with a pose; a face marker hidden in
     the neutral frame gets the head-frame position of its first sighting as its neutral position.
+
+    ``refine``: the rigid set's head-frame shape (``rigid_head``, the reference Arun fits each
+    frame to) is the mean of every posed frame's ``R^-1 (v - t)`` instead of the one noisy
+    neutral frame (a generalised-Procrustes average, see :meth:`_refine`); the head frame stays
+    the neutral frame's. The neutral frame's own noise still sets the head frame (a constant
+    error of every pose, docs/geometry.md); what the refinement removes is the noise of the
+    shape, which changes the pose whenever the set of visible rigid markers changes (and of
+    the markers that join after the neutral frame, whose first sighting was their reference).
     """
 
     def __init__(self, rigid: np.ndarray, n_markers: int, neutral_frame: int = 0,
-                 weighted: bool = False):
+                 weighted: bool = False, refine: bool = False):
         self.rigid = np.asarray(rigid, int)
         self.n = n_markers
         self.neutral_frame = neutral_frame
         self.weighted = weighted
+        self.refine = refine
         self.rigid_head: np.ndarray | None = None      # (len(rigid), 3) head frame
         self.neutral: np.ndarray | None = None         # (N, 3) head frame
         self.origin: np.ndarray | None = None          # (3,) camera frame, neutral centroid
         self.last: tuple[np.ndarray, np.ndarray] | None = None
         self._complete = False                         # every neutral position known
+        self._anchor: np.ndarray | None = None         # (len(rigid), 3) the neutral frame's
+        self._sum: np.ndarray | None = None            # (len(rigid), 3) sum of R^-1 (v - t)
+        self._count: np.ndarray | None = None          # (len(rigid),) frames in the sum
 
     @property
     def referenced(self) -> bool:
@@ -87,6 +102,9 @@ class HeadMotion:
         self.origin = X[ok].mean(0)
         self.rigid_head = X - self.origin
         self.neutral = m.xyz_m - self.origin
+        self._anchor = self.rigid_head.copy()
+        self._sum = np.zeros_like(self.rigid_head)
+        self._count = np.zeros(len(self.rigid))
         return True
 
     def update(self, m: Markers3D):
@@ -104,6 +122,8 @@ class HeadMotion:
             held = spread < MIN_RIGID_SPREAD_M
             if not held:
                 self.last = (R, t)
+                if self.refine:
+                    self._refine(X, R, t)
         if self.last is None:
             R, t = np.full((3, 3), np.nan), np.full(3, np.nan)
         else:
@@ -118,6 +138,33 @@ class HeadMotion:
         pose = HeadPose(m.frame, m.stamp_ns, R, t, held=bool(held), n_rigid=int(ok.sum()))
         neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
         return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
+
+
+    def _refine(self, X: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
+        """Add this frame's rigid markers X (len(rigid), 3), camera frame, brought into the head
+        frame by its pose, to the running mean shape, and make the reference that mean
+        re-anchored on the neutral frame.
+
+        The mean alone is defined only up to a rigid motion (each frame's pose was fitted to the
+        previous reference), and re-using it unanchored lets that motion random-walk: the head
+        frame would drift. Re-anchoring fits the mean to the neutral frame's own rigid markers
+        (Arun, the markers seen in both) and takes the fitted mean: the head frame stays, by
+        definition, the neutral frame's (origin at the neutral rigid centroid, camera axes), to
+        within that frame's noise, and cannot drift because the anchor never changes."""
+        Y = (X - t) @ R                              # R^-1 (v - t), (len(rigid), 3)
+        seen = np.isfinite(Y).all(1)
+        known = np.isfinite(self.rigid_head).all(1)
+        seen[seen & known] = np.linalg.norm(Y[seen & known] - self.rigid_head[seen & known],
+                                            axis=1) <= REFINE_MAX_RESIDUAL_M
+        self._sum[seen] += Y[seen]
+        self._count[seen] += 1
+        known = self._count > 0
+        both = known & np.isfinite(self._anchor).all(1)
+        if both.sum() < MIN_RIGID:
+            return
+        mean = self._sum[known] / self._count[known][:, None]
+        Ra, ta = arun(mean[both[known]], self._anchor[both])
+        self.rigid_head[known] = mean @ Ra.T + ta
 
 
 def _det3(M: np.ndarray) -> float:
