@@ -12,6 +12,10 @@ For every rig preset of ``facecap_sim.config.RIG_PRESETS``:
     among them) at sigma = 1 px.
 (c) the head pose error (refined, sigma 0.5 px) and the per-frame time of the stage with the
     planes fixed (undistortion, triangulation, head pose).
+(c') the head-pose table: the pose error of the rigid set of the paper (the four ear markers),
+    with the reference shape refined over the frames (``HeadMotion(refine=True)``), and of a rig
+    with rigid headband dots (``RigConfig.headband``), on the same reconstructed 3D points of
+    each capture (``--only pose``: this table alone, in seconds);
 (d) the static dummy-head experiment of paper section 6: a motionless head rendered with the
     camera artefacts, dots measured in the images (facecap_tracker.dots), planes and points from
     those measurements; the error of each marker's mean position (the paper: 1.95 mm RMS,
@@ -20,6 +24,7 @@ For every rig preset of ``facecap_sim.config.RIG_PRESETS``:
 Prints markdown tables and draws the fig. 6 plot with OpenCV (no matplotlib):
 
     .venv/bin/python bench/geometry.py [--seeds 3] [--plot docs/geometry.png] [--quick]
+                                       [--only pose]
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ import numpy as np
 from facecap_common.session import parse_session
 from facecap_common.stages import Markers2D, MarkerStatus
 from facecap_geometry.baseline_rt import RtRig
+from facecap_geometry.head_pose import HeadMotion
 from facecap_geometry.planes import Ruler3D
 from facecap_geometry.projection import undistort_normalised
 from facecap_geometry.reconstructor import Reconstructor, reconstruct_frames
@@ -57,9 +63,15 @@ COLOURS = {"linear": (200, 120, 0), "refined": (40, 160, 40), "rt_ransac": (40, 
            "rt_magsac": (160, 40, 160)}
 
 
+#: (c') rows of the head-pose table: label, rig with the headband, reference refined
+POSE_ROWS = (("ears only (paper)", False, False), ("ears + refined reference", False, True),
+             ("headband", True, False), ("headband + refined reference", True, True))
+
+
 # ------------------------------------------------------------------------------- the rig
-def make_sim(rig_name: str, frames: int, static: bool = False, artefacts: bool = False):
-    cfg = SimConfig(frames=frames, rig=RIG_PRESETS[rig_name])
+def make_sim(rig_name: str, frames: int, static: bool = False, artefacts: bool = False,
+             headband: bool = False):
+    cfg = SimConfig(frames=frames, rig=replace(RIG_PRESETS[rig_name], headband=headband))
     if static:
         cfg = replace(cfg, motion=replace(cfg.motion, facial=False, rigid=False))
     art = cfg.artefacts if artefacts else cfg.artefacts.clean()
@@ -234,6 +246,79 @@ def pose_and_speed(session, truth, seeds):
             "markers": len(session.markers)}
 
 
+def pose_errors(poses, truth, rigid, xyz0) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Rotation (deg) and translation (mm) errors of the HeadPose list ``poses`` (frame order,
+    from frame 0, the neutral one) against the truth, and of the translation relative to the
+    neutral frame (t_f - t_0: the head's own motion, free of the camera-frame error of the
+    reconstruction, e.g. its ruler scale); and the count of held frames. The estimator's head
+    frame has its origin at the centroid of the rigid markers ``rigid`` reconstructed in the
+    neutral frame (``xyz0`` finite rows): its true pose is the sim's head frame moved there."""
+    from scipy.spatial.transform import Rotation
+
+    seen = rigid[np.isfinite(xyz0[rigid]).all(1)]
+    o = truth.X[0][seen].mean(0) - truth.t[0]        # head frame of the sim (R_0 = I)
+    ang, tr, rel, held = [], [], [], 0
+    for p in poses:
+        f = p.frame
+        if p.held:
+            held += 1
+            continue
+        t_true = truth.R[f] @ o + truth.t[f]
+        ang.append(np.degrees(Rotation.from_matrix(p.R.T @ truth.R[f]).magnitude()))
+        tr.append(1000.0 * np.linalg.norm(p.t_m - t_true))
+        rel.append(1000.0 * np.linalg.norm((p.t_m - poses[0].t_m)
+                                           - (t_true - truth.t[0] - o)))
+    return np.array(ang), np.array(tr), np.array(rel), held
+
+
+def head_pose_table(rig_name: str, seeds: int) -> dict:
+    """(c') {row label: rot RMS / max (deg), trans RMS / max (mm), relative-translation RMS,
+    held frames, frames}: per capture (with or without the headband) and noise draw, the 3D
+    points are reconstructed once (sigma POSE_SIGMA, refined planes) and each head-pose variant
+    runs on the same points."""
+    n = CAL_FRAMES + EVAL_FRAMES
+    points = {}
+    for headband in (False, True):
+        sim = make_sim(rig_name, n, headband=headband)
+        session = make_session(sim)
+        truth = Truth(sim, n)
+        runs = []
+        for seed in range(seeds):
+            rng = np.random.default_rng(50 + seed)
+            frames = truth.markers(range(n), POSE_SIGMA, rng)
+            res, _ = reconstruct_frames(session, frames, config=replace(
+                session.reconstruction, plane_frames=CAL_FRAMES))
+            runs.append([r.markers_3d for r in res])
+        points[headband] = (session, truth, runs)
+    out = {}
+    for label, headband, refine in POSE_ROWS:
+        session, truth, runs = points[headband]
+        rigid = session.rigid_indices()
+        acc = ([], [], [], 0, 0)
+        for m3 in runs:
+            hm = HeadMotion(rigid, len(session.markers), refine=refine)
+            poses = [hm.update(m)[0] for m in m3]
+            a, t, r, h = pose_errors(poses, truth, rigid, m3[0].xyz_m)
+            acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + h, acc[4] + len(poses))
+        a, t, r = (np.concatenate(x) for x in acc[:3])
+        out[label] = {"rot_rms_deg": float(np.sqrt(np.mean(a ** 2))), "rot_max_deg": float(a.max()),
+                      "t_rms_mm": float(np.sqrt(np.mean(t ** 2))), "t_max_mm": float(t.max()),
+                      "t_rel_rms_mm": float(np.sqrt(np.mean(r ** 2))), "held": acc[3],
+                      "frames": acc[4], "rigid": len(rigid)}
+    return out
+
+
+def _pose_table(rows: dict) -> str:
+    lines = ["| rigid set | rigid markers | rot RMS (deg) | rot max (deg) | trans RMS (mm) | "
+             "trans max (mm) | trans from neutral RMS (mm) | held frames |",
+             "|---|---|---|---|---|---|---|---|"]
+    for label, r in rows.items():
+        lines.append(f"| {label} | {r['rigid']} | {r['rot_rms_deg']:.3f} | {r['rot_max_deg']:.3f}"
+                     f" | {r['t_rms_mm']:.3f} | {r['t_max_mm']:.3f} | {r['t_rel_rms_mm']:.3f} | "
+                     f"{r['held']} of {r['frames']} |")
+    return "\n".join(lines)
+
+
 def exact_pose(session, truth):
     """Head pose error with exact correspondences (the method's own error, no noise)."""
     from scipy.spatial.transform import Rotation
@@ -376,9 +461,18 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", default="", help="write the fig. 6 PNG here")
     ap.add_argument("--rigs", default=",".join(RIG_PRESETS), help="rig presets")
     ap.add_argument("--quick", action="store_true", help="fewer cells (a smoke run)")
+    ap.add_argument("--only", choices=("pose",), help="only this part: pose = the head-pose "
+                    "table (c')")
     args = ap.parse_args(argv)
     if args.quick:
         SIGMAS, POINTS, PLANE_FRAMES = (0.0, 0.5), (10, 57), (10, 30)
+    if args.only == "pose":
+        for rig in args.rigs.split(","):
+            t0 = time.perf_counter()
+            rows = head_pose_table(rig, args.seeds)
+            print(f"\n## rig {rig}: head pose (sigma {POSE_SIGMA:g} px, {args.seeds} seeds, "
+                  f"{time.perf_counter() - t0:.0f} s)\n\n" + _pose_table(rows))
+        return 0
     results = {}
     for rig in args.rigs.split(","):
         t0 = time.perf_counter()
@@ -391,6 +485,7 @@ def main(argv=None) -> int:
                "frames": plane_frames_sweep(session, truth, args.seeds),
                "pose": pose_and_speed(session, truth, args.seeds),
                "exact_pose": exact_pose(session, truth),
+               "pose_table": head_pose_table(rig, args.seeds),
                "dummy": dummy_head(rig)}
         results[rig] = res
         print(f"\n## rig {rig} ({time.perf_counter() - t0:.0f} s)\n")
@@ -415,6 +510,7 @@ def main(argv=None) -> int:
               f"max {p['rot_max_deg']:.3f} deg; translation RMS {p['t_rms_mm']:.3f} mm, max "
               f"{p['t_max_mm']:.3f} mm; exact correspondences: max {res['exact_pose'][0]:.2e} "
               f"deg, {res['exact_pose'][1]:.2e} mm")
+        print("\n" + _pose_table(res["pose_table"]) + "\n")
         print(f"per-frame path (planes fixed, {p['markers']} markers): "
               f"{p['ms_per_frame']:.3f} ms/frame CPU ({p['wall_ms']:.3f} ms wall on a shared "
               f"machine)")
