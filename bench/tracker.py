@@ -72,11 +72,23 @@ TRACKER_VARIANTS = (
 LK_LEVELS = 2
 
 
+def sim_version() -> str:
+    """A short hash of the facecap_sim package's source files."""
+    import hashlib
+
+    import facecap_sim
+    h = hashlib.sha1()
+    for f in sorted(Path(facecap_sim.__file__).parent.glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:8]
+
+
 def render(rig_name: str, frames: int, cache: Path | None, seed: int = 0) -> dict:
     """Frames, truth and session of one capture with every artefact on (cached as .npz);
     ``seed`` another realisation of the capture (noise, motion)."""
     tag = f"{rig_name}_s{seed}" if seed else rig_name
-    path = cache / f"{tag}_{frames}.npz" if cache else None
+    # keyed by the renderer's source too: a changed rig must not reuse stale renders
+    path = cache / f"{tag}_{frames}_{sim_version()}.npz" if cache else None
     if path is not None and path.exists():
         z = np.load(path, allow_pickle=True)
         return {k: z[k] for k in z.files} | {"session": z["session"].item()}
