@@ -63,9 +63,24 @@ COLOURS = {"linear": (200, 120, 0), "refined": (40, 160, 40), "rt_ransac": (40, 
            "rt_magsac": (160, 40, 160)}
 
 
-#: (c') rows of the head-pose table: label, rig with the headband, reference refined
-POSE_ROWS = (("ears only (paper)", False, False), ("ears + refined reference", False, True),
-             ("headband", True, False), ("headband + refined reference", True, True))
+#: (c') rows of the head-pose table: label, rig with the headband, HeadMotion keywords
+RIGID_OUTLIER_M = 0.002      # HeadMotion(outlier_m=): a rigid dot this far off is left out
+POSE_ROWS = (("ears only (paper)", False, {}),
+             ("ears + refined reference", False, {"refine": True}),
+             ("headband", True, {}),
+             ("headband + refined reference", True, {"refine": True}),
+             ("headband + refined + outliers out (2 mm)", True,
+              {"refine": True, "outlier_m": RIGID_OUTLIER_M}))
+#: (c'') the same variants on the tracker's points: `facecap process` on a rendered capture
+TRACKED_PRESET = "sample"    # 75 frames, every artefact on (facecap_sim.config.PRESETS)
+TRACKED_ROWS = (("ears only (paper)", False, {}),
+                ("ears + refined + outliers out", False,
+                 {"refine": True, "outlier_m": RIGID_OUTLIER_M}),
+                ("headband", True, {}),
+                ("headband + refined reference", True, {"refine": True}),
+                ("headband + outliers out (2 mm)", True, {"outlier_m": RIGID_OUTLIER_M}),
+                ("headband + refined + outliers out", True,
+                 {"refine": True, "outlier_m": RIGID_OUTLIER_M}))
 
 
 # ------------------------------------------------------------------------------- the rig
@@ -290,15 +305,23 @@ def head_pose_table(rig_name: str, seeds: int) -> dict:
                 session.reconstruction, plane_frames=CAL_FRAMES))
             runs.append([r.markers_3d for r in res])
         points[headband] = (session, truth, runs)
+    return _pose_rows(POSE_ROWS, points)
+
+
+def _pose_rows(rows, points) -> dict:
+    """Each row's HeadMotion over the Markers3D runs of ``points[headband]`` = (session, truth,
+    runs), errors summed over the runs."""
     out = {}
-    for label, headband, refine in POSE_ROWS:
+    for label, headband, kw in rows:
         session, truth, runs = points[headband]
         rigid = session.rigid_indices()
         acc = ([], [], [], 0, 0)
         for m3 in runs:
-            hm = HeadMotion(rigid, len(session.markers), refine=refine)
-            poses = [hm.update(m)[0] for m in m3]
-            a, t, r, h = pose_errors(poses, truth, rigid, m3[0].xyz_m)
+            hm = HeadMotion(rigid, len(session.markers), **kw)
+            poses = [hm.update(m) for m in m3]
+            first = next(i for i, p in enumerate(poses) if p is not None)   # the neutral frame
+            poses = [p[0] for p in poses[first:]]
+            a, t, r, h = pose_errors(poses, truth, rigid, m3[first].xyz_m)
             acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + h, acc[4] + len(poses))
         a, t, r = (np.concatenate(x) for x in acc[:3])
         out[label] = {"rot_rms_deg": float(np.sqrt(np.mean(a ** 2))), "rot_max_deg": float(a.max()),
@@ -306,6 +329,43 @@ def head_pose_table(rig_name: str, seeds: int) -> dict:
                       "t_rel_rms_mm": float(np.sqrt(np.mean(r ** 2))), "held": acc[3],
                       "frames": acc[4], "rigid": len(rigid)}
     return out
+
+
+def tracked_pose_table(rig_name: str) -> dict:
+    """(c'') The head-pose variants on the tracker's 3D points: the TRACKED_PRESET capture of the
+    rig rendered with every artefact (with and without the headband), ``facecap process`` on it
+    (tracker and reconstructor as a user runs them), then each variant on its markers_3d.csv."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from facecap_common.csvfiles import read_points_3d
+    from facecap_common.session import load_session
+    from facecap_common.stages import Markers3D
+    from facecap_sim.capture import simulate
+    from facecap_sim.config import PRESETS
+
+    points = {}
+    with tempfile.TemporaryDirectory(prefix="facecap-pose-") as tmp:
+        for headband in (False, True):
+            cfg = replace(PRESETS[TRACKED_PRESET],
+                          rig=replace(RIG_PRESETS[rig_name], headband=headband))
+            d = Path(tmp) / f"band{int(headband)}"
+            simulate(cfg, d)
+            subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "process",
+                            str(d / "capture.mkv"), "--session", str(d / "session.yaml"),
+                            "--out", str(d / "out"), "--no-bag", "--no-rrd", "--quiet"],
+                           check=True, stdout=subprocess.DEVNULL)
+            session = load_session(d / "session.yaml")
+            truth = Truth(Simulator(cfg), cfg.frames)
+            _, X = read_points_3d(d / "out" / "markers_3d.csv", session.marker_names)
+            n = len(session.markers)
+            X = np.concatenate([X, np.full((cfg.frames - len(X), n, 3), np.nan)])
+            runs = [[Markers3D(f, truth.stamps[f], X[f], np.zeros(n), np.zeros(n, np.uint8))
+                     for f in range(cfg.frames)]]
+            points[headband] = (session, truth, runs)
+    return _pose_rows(TRACKED_ROWS, points)
 
 
 def _pose_table(rows: dict) -> str:
@@ -461,8 +521,10 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", default="", help="write the fig. 6 PNG here")
     ap.add_argument("--rigs", default=",".join(RIG_PRESETS), help="rig presets")
     ap.add_argument("--quick", action="store_true", help="fewer cells (a smoke run)")
-    ap.add_argument("--only", choices=("pose",), help="only this part: pose = the head-pose "
-                    "table (c')")
+    ap.add_argument("--only", choices=("pose", "pose-tracked"),
+                    help="only this part: pose = the head-pose table (c'), seconds; "
+                         "pose-tracked = (c'') on the tracker's points (renders and runs "
+                         "facecap process, ~1 min per rig)")
     args = ap.parse_args(argv)
     if args.quick:
         SIGMAS, POINTS, PLANE_FRAMES = (0.0, 0.5), (10, 57), (10, 30)
@@ -471,6 +533,14 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             rows = head_pose_table(rig, args.seeds)
             print(f"\n## rig {rig}: head pose (sigma {POSE_SIGMA:g} px, {args.seeds} seeds, "
+                  f"{time.perf_counter() - t0:.0f} s)\n\n" + _pose_table(rows))
+        return 0
+    if args.only == "pose-tracked":
+        for rig in args.rigs.split(","):
+            t0 = time.perf_counter()
+            rows = tracked_pose_table(rig)
+            print(f"\n## rig {rig}: head pose through the tracker (facecap process on the "
+                  f"'{TRACKED_PRESET}' capture, artefacts on, "
                   f"{time.perf_counter() - t0:.0f} s)\n\n" + _pose_table(rows))
         return 0
     results = {}

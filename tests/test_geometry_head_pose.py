@@ -220,3 +220,28 @@ def test_refined_reference_is_exact_on_exact_input(scene):
         assert _rot_deg(pose.R, R) < 1e-9 and np.allclose(pose.t_m, R @ origin + t, atol=1e-12)
         assert np.allclose(motion.displacement_m, 0.0, atol=1e-12)
     assert np.allclose(hm.rigid_head, rigid - origin, atol=1e-12)
+
+
+def test_outlier_rejection_leaves_out_a_mistracked_rigid_marker():
+    """One of 8 rigid dots 5 mm off (a tracker on the wrong dot): the plain fit turns by
+    ~1 deg, with ``outlier_m`` the dot is left out (n_rigid 7) and the pose is the clean one;
+    with only three markers nothing can be left out."""
+    frames, motions = _noisy_take(2, 0.0, hide=0, seed=1)
+    X = frames[1].xyz_m.copy()
+    X[4] += [0.0, 0.005, 0.0]
+    bad = Markers3D(1, 1, X, frames[1].residual_px, frames[1].views_used)
+    errs, n_rigid = [], []
+    for outlier_m in (0.0, 0.002):
+        hm = HeadMotion(np.arange(8), 8, outlier_m=outlier_m)
+        hm.update(frames[0])
+        pose, _ = hm.update(bad)
+        errs.append(_rot_deg(pose.R, motions[1][0]))
+        n_rigid.append(pose.n_rigid)
+    assert errs[0] > 0.5 and errs[1] < 1e-9, errs
+    assert n_rigid == [8, 7]
+    three = X.copy()
+    three[[0, 1, 2, 3, 5]] = np.nan                  # the bad dot and two good ones remain
+    hm = HeadMotion(np.arange(8), 8, outlier_m=0.002)
+    hm.update(frames[0])
+    pose, _ = hm.update(Markers3D(1, 1, three, frames[1].residual_px, frames[1].views_used))
+    assert pose.n_rigid == 3 and not pose.held

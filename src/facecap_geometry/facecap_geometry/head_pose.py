@@ -66,15 +66,22 @@ class HeadMotion:
     error of every pose, docs/geometry.md); what the refinement removes is the noise of the
     shape, which changes the pose whenever the set of visible rigid markers changes (and of
     the markers that join after the neutral frame, whose first sighting was their reference).
+
+    ``outlier_m`` (metres, 0 = off): a rigid marker further than this from the fitted reference
+    is left out and the pose refitted, the worst first, while more than three remain
+    (:meth:`_reject`; ``HeadPose.n_rigid`` counts the markers used). With the tracker's points
+    (a dot now and then on the wrong blob) 2 mm with ``refine`` took the headband rig's pose from
+    0.52 to 0.35 deg RMS (docs/geometry.md); on Gaussian noise it changes nothing.
     """
 
     def __init__(self, rigid: np.ndarray, n_markers: int, neutral_frame: int = 0,
-                 weighted: bool = False, refine: bool = False):
+                 weighted: bool = False, refine: bool = False, outlier_m: float = 0.0):
         self.rigid = np.asarray(rigid, int)
         self.n = n_markers
         self.neutral_frame = neutral_frame
         self.weighted = weighted
         self.refine = refine
+        self.outlier_m = outlier_m
         self.rigid_head: np.ndarray | None = None      # (len(rigid), 3) head frame
         self.neutral: np.ndarray | None = None         # (N, 3) head frame
         self.origin: np.ndarray | None = None          # (3,) camera frame, neutral centroid
@@ -119,6 +126,8 @@ class HeadMotion:
                 weights = 1.0 / np.maximum(np.nan_to_num(m.residual_px[self.rigid][ok]),
                                            WEIGHT_FLOOR_PX) ** 2
             R, t, spread = arun(self.rigid_head[ok], X[ok], weights, spread=True)
+            if self.outlier_m > 0:
+                R, t, spread, ok = self._reject(X, ok, R, t, spread, weights)
             held = spread < MIN_RIGID_SPREAD_M
             if not held:
                 self.last = (R, t)
@@ -139,6 +148,27 @@ class HeadMotion:
         neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
         return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
 
+
+    def _reject(self, X, ok, R, t, spread, weights):
+        """Drop the rigid marker furthest from the fitted reference while it is more than
+        ``outlier_m`` off and more than :data:`MIN_RIGID` remain, refitting each time (a
+        mistracked dot turns the whole pose); returns the last fit and the markers it used."""
+        ok = ok.copy()
+        w = None if weights is None else np.asarray(weights, float)
+        used = np.flatnonzero(ok)
+        while len(used) > MIN_RIGID:
+            r = np.linalg.norm(self.rigid_head[used] @ R.T + t - X[used], axis=1)
+            worst = int(np.argmax(r))
+            if r[worst] <= self.outlier_m:
+                break
+            keep = np.arange(len(used)) != worst
+            used = used[keep]
+            if w is not None:
+                w = w[keep]
+            R, t, spread = arun(self.rigid_head[used], X[used], w, spread=True)
+        ok[:] = False
+        ok[used] = True
+        return R, t, spread, ok
 
     def _refine(self, X: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
         """Add this frame's rigid markers X (len(rigid), 3), camera frame, brought into the head
