@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from facecap_common.session import parse_session
-from facecap_common.stages import Markers2D, MarkerStatus
+from facecap_common.stages import Markers2D
 from facecap_geometry.baseline_rt import RtRig
 from facecap_geometry.head_pose import HeadMotion
 from facecap_geometry.planes import Ruler3D

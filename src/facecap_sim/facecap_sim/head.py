@@ -5,11 +5,12 @@ markers that move rigidly with the head (paper 4.2). Each marker belongs to one 
 11 face regions (fig. 8) or to ``ear``. Optionally (``RigConfig.headband``) 6 more rigid dots
 on a headband high on the forehead and temples (group ``headband``, region ``ear``: the
 session's region of the rigid, non-face markers), as real facial-capture rigs stabilise on: the
-ear markers are +-77 mm across but only +-12 mm vertically, a short lever arm for the pitch.
+ear markers are +-81 mm across but only +-12 mm vertically, a short lever arm for the pitch.
 
 Coordinates are the *head frame* in millimetres: origin at the centroid of the rigid markers (the
-four ear markers; with the headband, also its dots), axes parallel to the camera optical frame at the neutral frame 0 (x toward the image right, y down,
-z away from the camera), so the face looks toward -z.
+four ear markers; with the headband, also its dots), axes parallel to the camera optical frame at
+the neutral frame 0 (x toward the image right, y down, z away from the camera), so the face looks
+toward -z.
 
 Left and right in marker names and regions (``ear_l_*``, ``left_cheek``) are the *subject's*
 (anatomical) left and right. Facing the camera, the subject's left is the image right (+x): the
