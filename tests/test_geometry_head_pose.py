@@ -224,8 +224,9 @@ def test_refined_reference_is_exact_on_exact_input(scene):
 
 def test_outlier_rejection_leaves_out_a_mistracked_rigid_marker():
     """One of 8 rigid dots 5 mm off (a tracker on the wrong dot): the plain fit turns by
-    ~1 deg, with ``outlier_m`` the dot is left out (n_rigid 7) and the pose is the clean one;
-    with only three markers nothing can be left out."""
+    ~1 deg, with ``outlier_m`` the dot is left out (n_rigid 7) and the pose is the clean one.
+    Three markers cannot lose one: they give the pose when their shape agrees with the
+    reference and hold it when it does not (a dot 10 mm off along their triangle)."""
     frames, motions = _noisy_take(2, 0.0, hide=0, seed=1)
     X = frames[1].xyz_m.copy()
     X[4] += [0.0, 0.005, 0.0]
@@ -239,9 +240,13 @@ def test_outlier_rejection_leaves_out_a_mistracked_rigid_marker():
         n_rigid.append(pose.n_rigid)
     assert errs[0] > 0.5 and errs[1] < 1e-9, errs
     assert n_rigid == [8, 7]
-    three = X.copy()
-    three[[0, 1, 2, 3, 5]] = np.nan                  # the bad dot and two good ones remain
-    hm = HeadMotion(np.arange(8), 8, outlier_m=0.002)
-    hm.update(frames[0])
-    pose, _ = hm.update(Markers3D(1, 1, three, frames[1].residual_px, frames[1].views_used))
-    assert pose.n_rigid == 3 and not pose.held
+    for offset_m, held in ((0.0, False), (0.010, True)):
+        three = frames[1].xyz_m.copy()
+        three[[0, 1, 2, 3, 5]] = np.nan              # dots 4, 6 and 7 remain
+        three[4] += [offset_m, 0.0, 0.0]            # along the triangle: its shape changes
+        hm = HeadMotion(np.arange(8), 8, outlier_m=0.002)
+        first, _ = hm.update(frames[0])
+        pose, _ = hm.update(Markers3D(1, 1, three, frames[1].residual_px,
+                                      frames[1].views_used))
+        assert pose.n_rigid == 3 and pose.held == held
+        assert _rot_deg(pose.R, first.R if held else motions[1][0]) < 1e-9

@@ -69,7 +69,8 @@ class HeadMotion:
 
     ``outlier_m`` (metres, 0 = off): a rigid marker further than this from the fitted reference
     is left out and the pose refitted, the worst first, while more than three remain
-    (:meth:`_reject`; ``HeadPose.n_rigid`` counts the markers used). With the tracker's points
+    (:meth:`_reject`; ``HeadPose.n_rigid`` counts the markers used); when the last three still
+    disagree with the reference by more, the pose is held. With the tracker's points
     (a dot now and then on the wrong blob) 2 mm with ``refine`` took the headband rig's pose from
     0.52 to 0.35 deg RMS (docs/geometry.md); on Gaussian noise it changes nothing.
     """
@@ -126,9 +127,10 @@ class HeadMotion:
                 weights = 1.0 / np.maximum(np.nan_to_num(m.residual_px[self.rigid][ok]),
                                            WEIGHT_FLOOR_PX) ** 2
             R, t, spread = arun(self.rigid_head[ok], X[ok], weights, spread=True)
+            consistent = True
             if self.outlier_m > 0:
-                R, t, spread, ok = self._reject(X, ok, R, t, spread, weights)
-            held = spread < MIN_RIGID_SPREAD_M
+                R, t, spread, ok, consistent = self._reject(X, ok, R, t, spread, weights)
+            held = spread < MIN_RIGID_SPREAD_M or not consistent
             if not held:
                 self.last = (R, t)
                 if self.refine:
@@ -152,14 +154,16 @@ class HeadMotion:
     def _reject(self, X, ok, R, t, spread, weights):
         """Drop the rigid marker furthest from the fitted reference while it is more than
         ``outlier_m`` off and more than :data:`MIN_RIGID` remain, refitting each time (a
-        mistracked dot turns the whole pose); returns the last fit and the markers it used."""
+        mistracked dot turns the whole pose); returns the last fit, the markers it used and
+        whether they agree with the reference to ``outlier_m`` (three points still have a shape
+        to check: a fit that cannot be made consistent is not a pose, it is held)."""
         ok = ok.copy()
         w = None if weights is None else np.asarray(weights, float)
         used = np.flatnonzero(ok)
-        while len(used) > MIN_RIGID:
+        while True:
             r = np.linalg.norm(self.rigid_head[used] @ R.T + t - X[used], axis=1)
             worst = int(np.argmax(r))
-            if r[worst] <= self.outlier_m:
+            if r[worst] <= self.outlier_m or len(used) <= MIN_RIGID:
                 break
             keep = np.arange(len(used)) != worst
             used = used[keep]
@@ -168,7 +172,7 @@ class HeadMotion:
             R, t, spread = arun(self.rigid_head[used], X[used], w, spread=True)
         ok[:] = False
         ok[used] = True
-        return R, t, spread, ok
+        return R, t, spread, ok, bool(r[worst] <= self.outlier_m)
 
     def _refine(self, X: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
         """Add this frame's rigid markers X (len(rigid), 3), camera frame, brought into the head
