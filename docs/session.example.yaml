@@ -102,6 +102,8 @@ reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   refine_intrinsics: false    # the bundle adjustment also refines fx, fy, cx, cy
   neutral_frame: 0            # frame whose face is neutral (origin of the head frame)
   rigid_weights: false        # weight rigid markers by 1 / residual^2 in the head pose
+  refine_reference: true      # average the rigid set's shape over the take (head pose)
+  rigid_outlier_mm: 2.0       # leave out a rigid marker this far from that shape (0: never)
 
 animation:                    # paper section 5 (defaults shown)
   rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0), r in millimetres (eq. 17)

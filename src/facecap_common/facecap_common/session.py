@@ -96,6 +96,10 @@ class ReconstructionConfig:
     refine_intrinsics: bool = False  #: the bundle adjustment also refines fx, fy, cx, cy
     neutral_frame: int = 0          #: frame whose face is the neutral one (head frame, section 4.2)
     rigid_weights: bool = False     #: weight each rigid marker by 1 / residual^2 in the head pose
+    refine_reference: bool = True   #: the rigid set's shape averaged over the take, anchored on
+    #:                                 the neutral frame (head_pose.HeadMotion refine)
+    rigid_outlier_mm: float = 2.0   #: a rigid marker this far from the fitted shape is left out
+    #:                                 of the pose (0: never)
 
     #: allowed values of the string fields
     CHOICES: ClassVar[dict] = {"method": ("linear", "refined")}

@@ -77,7 +77,8 @@ class Reconstructor:
                                session.marker_index(r.markers[1]), r.length_mm / 1000.0)
                        for r in session.rulers]
         self.head = HeadMotion(session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
-                               self.cfg.rigid_weights)
+                               self.cfg.rigid_weights, refine=self.cfg.refine_reference,
+                               outlier_m=self.cfg.rigid_outlier_mm / 1000.0)
         self._view_mask = np.array([v in session.views for v in VIEWS])[:, None]   # (V, 1)
         self.planes: tuple | None = None          # MirrorPlane per mirror view (None: absent)
         self.mirrors: tuple = ()                  # stages.Mirror of the planes in use
