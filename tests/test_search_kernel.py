@@ -109,6 +109,49 @@ def test_selection_of_the_smallest_matches_numpy():
                                           np.sort(np.argsort(values, kind="stable")[:k]))
 
 
+def test_the_binned_selection_picks_what_the_full_selection_picks():
+    """The kernel narrows the selection to one histogram bin; the indices and their order must
+    be those of the quickselect over all values (priors in [0, top], many ties, values at the
+    top and past it)."""
+    rng = np.random.default_rng(11)
+    top = 1.0
+    for n in (1, 2, 9, 41, 200, 289, 961):
+        for values in (rng.random(n) * top, rng.integers(0, 5, n) / 4.0 * top,
+                       np.minimum(rng.random(n) * 1.2, np.inf), np.full(n, top)):
+            values = values.astype(float)
+            values[rng.random(n) < 0.1] = np.inf if n > 2 else values[0]
+            for k in sorted({1, max(1, n // 7), min(32, n), n}):
+                a, b = np.zeros(n, np.int64), np.zeros(n, np.int64)
+                m = search_kernel._smallest(values, n, k, np.empty(n), a)
+                counts = np.empty(search_kernel.SELECT_BINS + 1, np.int64)
+                m2 = search_kernel._smallest_binned(values, n, k, top, counts, np.empty(n), b)
+                assert m2 == m
+                np.testing.assert_array_equal(b[:m], a[:m])
+
+
+@pytest.mark.parametrize("scale", [1, 2], ids=["frame", "field"])
+def test_the_ring_median_by_counting_is_the_median(scale):
+    """The centroid's background: the ring median counted over integer pixel values (halves on
+    a line-doubled field) equals np.median of the ring, as float32."""
+    rng = np.random.default_rng(3)
+    ring, half = 2, 2
+    sr = 2 * (half + ring) + 1
+    inner = np.zeros((sr, sr), bool)
+    inner[ring:-ring, ring:-ring] = True
+    counts = np.zeros(search_kernel.MEDIAN_BINS, np.int64)
+    for _ in range(200):
+        centre = rng.integers(0, 256)
+        patch = np.clip(rng.normal(centre, rng.choice([0.3, 3, 40]), (sr + 3, sr + 3, 3)),
+                        0, 255).round(0 if scale == 1 else 1)
+        patch = (np.round(patch * scale) / scale).astype(np.float32)
+        oy, ox = rng.integers(0, 4, 2)
+        window = patch[oy:oy + sr, ox:ox + sr]
+        for ch in range(3):
+            med = search_kernel._ring_median(patch, oy, ox, ch, sr, ring, scale, counts)
+            assert med == np.float32(np.median(window[..., ch][~inner]))
+        assert not counts.any()                     # left zero for the next call
+
+
 def test_compile_now_covers_every_frame_the_tracker_is_given(capture):
     """`make venv` compiles the kernel once (compile_now); a frame decoded in place from a
     message is read-only, which numba types apart: neither kind may compile again on a first

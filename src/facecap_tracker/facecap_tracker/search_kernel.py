@@ -2,28 +2,32 @@
 
 :meth:`.tracker.MarkerTracker._search` in NumPy is the reference: every step of a search is a
 pass over memory for all tracks of a window size at once (~60 NumPy calls a batch, ~100 us of
-CPU per track in all). The work of one track is small (a ~21 x 21 region, the colour prior on
-~300 pixels, eq. 3 at ~41 candidates of 7 x 7 x 3, a 5 x 5 centroid), so the same procedure as
-one compiled function per frame (numba, cached on disk) costs ~18 us per track. The steps and
-their order are those of ``_search`` / ``_search_bucket`` (docs/tracking.md, "The procedure"):
+CPU per track in all). The work of one track is small (a ~23 x 23 region, the colour prior on
+~250 pixels, eq. 3 at ~41 candidates of 7 x 7 x 3, a 5 x 5 centroid), so the same procedure as
+one compiled function per frame (numba, cached on disk) costs ~13 us per track
+(docs/tracking.md, "The compiled search", has the profile per part). The steps and their order
+are those of ``_search`` / ``_search_bucket`` (docs/tracking.md, "The procedure"):
 
 1. the region around the rounded search centre, read as :func:`.templates.extract` reads it
    (edge pixels repeated; an interlaced field line-doubled);
 2. the colour prior (:func:`.subpixel.colour_match`: the 3 x 3 mean chromaticity match with
-   the dot) and the motion prior over the window; candidates past the gate, or next to a dot
-   another track holds, do not exist;
+   the dot) and the motion prior over the gate's disc (only the pixels the disc's 3 x 3 means
+   read); candidates past the gate, or next to a dot another track holds, do not exist;
 3. eq. 3 (:meth:`.templates.Templates.cost_of`, the channel-weighted NCC with the noise floor)
-   at the ``search_candidates`` best candidates by the priors (quickselect) plus the 3 x 3
-   around the centre (or at every candidate), the patch variances from integral images;
+   at the ``search_candidates`` best candidates by the priors (a histogram narrows the
+   selection to one bin, quickselect there) plus the 3 x 3 around the centre (or at every
+   candidate), the patch variances from integral images of the candidates' bounding box;
 4. the best total, its distinctiveness margin, its eq. 3 + colour cost and whether it lies on
    the gate's rim;
-5. the contrast centroid around it (:func:`.subpixel.intensity_centroid`).
+5. the contrast centroid around it (:func:`.subpixel.intensity_centroid`), read from the region
+   when it lies inside, its ring median by counting (the pixels are integers, or halves).
 
 Differences to the NumPy path, none of which changes a decision except through rounding: sums
 are float64 (NumPy's are float32 on regions offset by their centre pixel), candidates whose
 priors are infinite are skipped (they cannot be chosen nor lower a margin), and each track's
 window is its own gate's size (NumPy rounds sizes up to a few buckets; the extra candidates lie
-past the gate). ``tests/test_search_kernel.py`` compares the two on rig frames.
+past the gate). ``tests/test_search_kernel.py`` compares the two on rig frames. The image must
+be uint8 (the tracker checks it): the ring median counts pixel values.
 """
 from __future__ import annotations
 
@@ -39,6 +43,12 @@ from .templates import NOISE_DN
 
 #: No interlaced field: read whole frames (``field`` None of :func:`.templates.extract`).
 NO_FIELD = -1
+#: Bins of the histogram that narrows the selection of the best candidates by the priors to
+#: the values of one bin (~200 priors of a disc: ~6 a bin, ~32 selected).
+SELECT_BINS = 32
+#: Bins of the ring median's count: pixels are integers in [0, 255], or halves of them on a
+#: line-doubled field (x 2: integers in [0, 510]).
+MEDIAN_BINS = 512
 
 
 def available() -> bool:
@@ -72,75 +82,100 @@ def _gather(img, cx, cy, half, field, out):
     """The (2 half + 1)^2 x 3 float32 patch of ``img`` around pixel (cx, cy) into ``out``."""
     h, w = img.shape[0], img.shape[1]
     s = 2 * half + 1
+    x0 = cx - half
+    inside = x0 >= 0 and x0 + s <= w          # no column repeated: a plain copy of each row
     for a in range(s):
         ya, yb = _row(cy - half + a, field, h)
-        for b in range(s):
-            x = min(max(cx - half + b, 0), w - 1)
-            for ch in range(3):
-                if field < 0:
-                    out[a, b, ch] = img[ya, x, ch]
-                else:
+        if field < 0:
+            if inside:
+                for b in range(s):
+                    for ch in range(3):
+                        out[a, b, ch] = img[ya, x0 + b, ch]
+            else:
+                for b in range(s):
+                    x = min(max(x0 + b, 0), w - 1)
+                    for ch in range(3):
+                        out[a, b, ch] = img[ya, x, ch]
+        else:
+            for b in range(s):
+                x = min(max(x0 + b, 0), w - 1)
+                for ch in range(3):
                     out[a, b, ch] = np.float32(0.5) * (np.float32(img[ya, x, ch])
                                                       + np.float32(img[yb, x, ch]))
 
 
 @_jit
 def _chroma_unit(dot, bg):
-    """chroma(bg) (3,), the unit direction toward chroma(dot) (3,) and its length (paper
-    beyond: :func:`.subpixel.chroma_shift`)."""
+    """chroma(bg) (3 scalars), the unit direction toward chroma(dot) (3) and its length (paper
+    beyond: :func:`.subpixel.chroma_shift`); scalars, not arrays: nothing allocated per track."""
     tb = max(bg[0] + bg[1] + bg[2], 1.0)
     td = max(dot[0] + dot[1] + dot[2], 1.0)
-    cb = np.empty(3)
-    u = np.empty(3)
+    cb0, cb1, cb2 = bg[0] / tb, bg[1] / tb, bg[2] / tb
+    u0, u1, u2 = dot[0] / td - cb0, dot[1] / td - cb1, dot[2] / td - cb2
     n2 = 0.0
-    for ch in range(3):
-        cb[ch] = bg[ch] / tb
-        u[ch] = dot[ch] / td - cb[ch]
-        n2 += u[ch] * u[ch]
+    n2 += u0 * u0
+    n2 += u1 * u1
+    n2 += u2 * u2
     dn = max(np.sqrt(n2), 1e-6)
-    for ch in range(3):
-        u[ch] /= dn
-    return cb, u, dn
+    return cb0, cb1, cb2, u0 / dn, u1 / dn, u2 / dn, dn
 
 
 @_jit
-def _centroid(img, bx, by, half, field, ring, w, vals):
-    """The contrast centroid (x, y) around pixel (bx, by) (:func:`.subpixel.intensity_centroid`);
-    NaN where no contrast."""
+def _ring_median(patch, oy, ox, ch, sr, r, scale, counts):
+    """The median of channel ``ch`` of ``patch`` over the ring ``r`` wide at the border of the
+    sr x sr window whose top-left is row ``oy``, column ``ox`` (an even count: the mean of the
+    two middle values, as np.median), by counting the values: exact, each pixel times ``scale``
+    being an integer below MEDIAN_BINS. ``counts`` (MEDIAN_BINS,) must be zero and is left so."""
+    first = MEDIAN_BINS
+    last = 0
+    nb = 0
+    for a in range(sr):
+        inner = r <= a < sr - r
+        for b in range(sr):
+            if inner and r <= b < sr - r:
+                continue
+            q = int(patch[oy + a, ox + b, ch] * scale)
+            counts[q] += 1
+            first = min(first, q)
+            last = max(last, q)
+            nb += 1
+    mid = nb // 2
+    below = -1                    # the values of (0-based) ranks mid - 1 and mid
+    upper = -1
+    seen = 0
+    for q in range(first, last + 1):
+        seen += counts[q]
+        if below < 0 and seen >= mid:
+            below = q
+        if seen >= mid + 1:
+            upper = q
+            break
+    for q in range(first, last + 1):
+        counts[q] = 0
+    med = np.float32(upper / scale)
+    if nb % 2 == 0:
+        med = np.float32((np.float32(below / scale) + med) / np.float32(2.0))
+    return med
+
+
+@_jit
+def _centroid(patch, oy, ox, bx, by, half, scale, w, counts):
+    """The contrast centroid (x, y) around pixel (bx, by) (:func:`.subpixel.intensity_centroid`)
+    from ``patch``, a gathered region holding the (2 (half + ring) + 1)^2 window around it with
+    its top-left at row ``oy``, column ``ox``; NaN where no contrast. ``w`` (2 half + 1)^2 and
+    ``counts`` (:func:`_ring_median`) are scratch."""
     r = BACKGROUND_RING_PX
-    hr = half + r
-    sr = 2 * hr + 1
+    sr = 2 * (half + r) + 1
     s = 2 * half + 1
-    _gather(img, bx, by, hr, field, ring)
-    nb = sr * sr - s * s
-    bg0 = bg1 = bg2 = np.float32(0.0)
-    for ch in range(3):
-        k = 0
-        for a in range(sr):
-            for b in range(sr):
-                if r <= a < sr - r and r <= b < sr - r:
-                    continue
-                vals[k] = ring[a, b, ch]
-                k += 1
-        mid = nb // 2
-        med = _kth_smallest(vals, nb, mid)
-        if nb % 2 == 0:               # and the largest below it: the even median's mean
-            lower = vals[0]
-            for q in range(1, mid):
-                lower = max(lower, vals[q])
-            med = np.float32((lower + med) / np.float32(2.0))
-        if ch == 0:
-            bg0 = med
-        elif ch == 1:
-            bg1 = med
-        else:
-            bg2 = med
+    bg0 = _ring_median(patch, oy, ox, 0, sr, r, scale, counts)
+    bg1 = _ring_median(patch, oy, ox, 1, sr, r, scale, counts)
+    bg2 = _ring_median(patch, oy, ox, 2, sr, r, scale, counts)
     top = 0.0
     for a in range(s):
         for b in range(s):
-            d0 = ring[a + r, b + r, 0] - bg0
-            d1 = ring[a + r, b + r, 1] - bg1
-            d2 = ring[a + r, b + r, 2] - bg2
+            d0 = patch[oy + a + r, ox + b + r, 0] - bg0
+            d1 = patch[oy + a + r, ox + b + r, 1] - bg1
+            d2 = patch[oy + a + r, ox + b + r, 2] - bg2
             w[a, b] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             top = max(top, w[a, b])
     tot = 0.0
@@ -186,12 +221,10 @@ def _kth_smallest(buf, n, k):
 
 
 @_jit
-def _smallest(values, n, k, buf, out):
-    """Indices of the ``k`` smallest of ``values[:n]`` (ties: the lower indices) into ``out``;
-    returns k. ``buf`` (>= n) is scratch."""
-    for q in range(n):
-        buf[q] = values[q]
-    kth = _kth_smallest(buf, n, k - 1)
+def _take_smallest(values, n, k, kth, out):
+    """Indices of the ``k`` smallest of ``values[:n]`` given the k-th smallest ``kth``: those
+    below it, then those equal in index order (ties: the lower indices), into ``out``;
+    returns their count."""
     m = 0
     for q in range(n):
         if values[q] < kth:
@@ -207,20 +240,68 @@ def _smallest(values, n, k, buf, out):
 
 
 @_jit
-def _integrals(region, size, sums, squares):
-    """Integral images (3, size + 1, size + 1) of the first ``size`` rows and columns of
-    ``region`` (R, R, 3) and of its squares, per channel."""
+def _smallest(values, n, k, buf, out):
+    """Indices of the ``k`` smallest of ``values[:n]`` (ties: the lower indices) into ``out``;
+    returns k. ``buf`` (>= n) is scratch."""
+    for q in range(n):
+        buf[q] = values[q]
+    return _take_smallest(values, n, k, _kth_smallest(buf, n, k - 1), out)
+
+
+@_jit
+def _bin(v, scale):
+    """The histogram bin of ``v`` (monotone in v: the bins of smaller values are not higher;
+    inf and values past the top fall in the last bin)."""
+    x = v * scale
+    if not x < SELECT_BINS:
+        return SELECT_BINS
+    return int(x) if x > 0 else 0
+
+
+@_jit
+def _smallest_binned(values, n, k, top, counts, buf, out):
+    """:func:`_smallest` (the same indices in the same order) for values in [0, ``top``]: a
+    histogram of SELECT_BINS bins finds the bin holding the k-th smallest, so that only that
+    bin's few values are selected from (quickselect over all of them costs ~4x). ``counts``
+    (SELECT_BINS + 1,) and ``buf`` (>= n) are scratch."""
+    if not (0.0 < top < np.inf):
+        return _smallest(values, n, k, buf, out)
+    scale = SELECT_BINS / top
+    for b in range(SELECT_BINS + 1):
+        counts[b] = 0
+    for q in range(n):
+        counts[_bin(values[q], scale)] += 1
+    below = 0
+    star = SELECT_BINS
+    for b in range(SELECT_BINS + 1):
+        if below + counts[b] >= k:
+            star = b
+            break
+        below += counts[b]
+    m = 0
+    for q in range(n):
+        if _bin(values[q], scale) == star:
+            buf[m] = values[q]
+            m += 1
+    return _take_smallest(values, n, k, _kth_smallest(buf, m, k - 1 - below), out)
+
+
+@_jit
+def _integrals(region, y0, x0, rows, cols, sums, squares):
+    """Integral images (3, rows + 1, cols + 1) of the rows x cols block of ``region`` (R, R, 3)
+    at row ``y0``, column ``x0`` and of its squares, per channel (float64: exact, the pixels
+    being integers or halves of integers)."""
     for ch in range(3):
-        for x in range(size + 1):
+        for x in range(cols + 1):
             sums[ch, 0, x] = 0.0
             squares[ch, 0, x] = 0.0
-        for y in range(size):
+        for y in range(rows):
             sums[ch, y + 1, 0] = 0.0
             squares[ch, y + 1, 0] = 0.0
             row = 0.0
             row2 = 0.0
-            for x in range(size):
-                v = np.float64(region[y, x, ch])
+            for x in range(cols):
+                v = np.float64(region[y0 + y, x0 + x, ch])
                 row += v
                 row2 += v * v
                 sums[ch, y + 1, x + 1] = sums[ch, y, x + 1] + row
@@ -265,23 +346,42 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     for t in range(k):
         if np.isfinite(gate[t]):
             rmax = max(rmax, int(np.ceil(gate[t])))
+    # scratch for the largest window, allocated once per call
     rr = 2 * (rmax + th) + 1
-    region = np.empty((rr, rr, 3), np.float32)
+    flat = np.empty(rr * rr * 3, np.float32)       # the region, also read flat by eq. 3
+    region = flat.reshape((rr, rr, 3))
     cmax = 2 * rmax + 1
-    match = np.empty((cmax + 2, cmax + 2))
+    match = np.zeros((cmax + 2, cmax + 2))
     prior = np.empty((cmax, cmax))
+    lo = np.empty(cmax, np.int64)
+    hi = np.empty(cmax, np.int64)
     pre = np.empty(cmax * cmax)
+    fval = np.empty(cmax * cmax)
+    fidx = np.empty(cmax * cmax, np.int64)
     scratch = np.empty(cmax * cmax)
+    picked = np.empty(cmax * cmax, np.int64)
+    counts = np.empty(SELECT_BINS + 1, np.int64)
     cand = np.empty(cmax * cmax, np.int64)
+    ci = np.empty(cmax * cmax, np.int64)
+    cj = np.empty(cmax * cmax, np.int64)
     total = np.empty(cmax * cmax)
     eq3 = np.empty(cmax * cmax)
     sums = np.empty((3, rr + 1, rr + 1))
     squares = np.empty((3, rr + 1, rr + 1))
-    cw = 2 * (centroid_half + BACKGROUND_RING_PX) + 1
+    zm = np.empty(npx * 3, np.float32)
+    hr = centroid_half + BACKGROUND_RING_PX
+    cw = 2 * hr + 1
     ring = np.empty((cw, cw, 3), np.float32)
     wbuf = np.empty((2 * centroid_half + 1, 2 * centroid_half + 1))
-    vbuf = np.empty(cw * cw, np.float32)
+    tally = np.zeros(MEDIAN_BINS, np.int64)
+    scale = 1 if field < 0 else 2                   # pixel x scale is an integer
+    # flat unsigned offsets for eq. 3's loop (no negative-index fix-up, no strides per pixel)
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    us = np.uint64(s)
+    row_skip = np.uint64((rr - s) * 3)
     sep2 = exclusion_px * exclusion_px
+    n_ex = exclude.shape[1]
+    top = colour_weight + distance_weight           # the priors lie in [0, top]
     for t in range(k):
         if not (np.isfinite(centres[t, 0]) and np.isfinite(centres[t, 1])
                 and np.isfinite(gate[t]) and gate[t] > 0):
@@ -289,29 +389,53 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
         g = gate[t]
         r = max(int(np.ceil(g)), 1)
         c = 2 * r + 1
+        size = 2 * (r + th) + 1
         cx = int(np.rint(centres[t, 0]))
         cy = int(np.rint(centres[t, 1]))
         _gather(img, cx, cy, r + th, field, region)
-        # the colour prior: 3x3 mean of the chromaticity match with the dot
-        cb, u, dn = _chroma_unit(dot[t], bg[t])
+        g2 = g * g
+        # the gate's disc: window row i holds the columns lo[i]..hi[i]
+        for i in range(c):
+            dy = cy + i - r - centres[t, 1]
+            lo[i] = c
+            hi[i] = -1
+            for j in range(c):
+                dx = cx + j - r - centres[t, 0]
+                if dx * dx + dy * dy <= g2:
+                    if lo[i] == c:
+                        lo[i] = j
+                    hi[i] = j
+        # the colour match (chromaticity toward the dot's) at the pixels whose 3 x 3 means the
+        # disc reads: match row a serves window rows a - 2 .. a
+        cb0, cb1, cb2, u0, u1, u2, dn = _chroma_unit(dot[t], bg[t])
         for a in range(c + 2):
-            for b in range(c + 2):
+            b0 = c + 2
+            b1 = -1
+            for i in range(max(a - 2, 0), min(a, c - 1) + 1):
+                if hi[i] >= lo[i]:
+                    b0 = min(b0, lo[i])
+                    b1 = max(b1, hi[i] + 2)
+            for b in range(b0, b1 + 1):
                 p0 = region[th - 1 + a, th - 1 + b, 0]
                 p1 = region[th - 1 + a, th - 1 + b, 1]
                 p2 = region[th - 1 + a, th - 1 + b, 2]
                 inv = 1.0 / max(p0 + p1 + p2, 1.0)
-                q0, q1, q2 = p0 * inv - cb[0], p1 * inv - cb[1], p2 * inv - cb[2]
-                along = q0 * u[0] + q1 * u[1] + q2 * u[2]
+                q0, q1, q2 = p0 * inv - cb0, p1 * inv - cb1, p2 * inv - cb2
+                along = q0 * u0 + q1 * u1 + q2 * u2
                 if along > 0:
                     perp2 = max(q0 * q0 + q1 * q1 + q2 * q2 - along * along, 0.0)
                     keep = np.exp(-perp2 / max(CHROMA_OFF_AXIS * along, 1e-9) ** 2)
                     match[a, b] = min(along * keep / dn, 1.0)
                 else:
                     match[a, b] = 0.0
-        g2 = g * g
+        # the priors in the disc (colour: 3x3 mean of the match; motion: distance to the
+        # centre); the finite ones listed in index order
         n_fin = 0
         for i in range(c):
             for j in range(c):
+                pre[i * c + j] = np.inf
+            dy = cy + i - r - centres[t, 1]
+            for j in range(lo[i], hi[i] + 1):
                 m3 = 0.0
                 for a in range(3):
                     for b in range(3):
@@ -319,24 +443,24 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                 f = min(max(m3 / 9.0 / dotness[t], 0.0), 1.0)
                 prior[i, j] = colour_weight * (1.0 - f)
                 dx = cx + j - r - centres[t, 0]
-                dy = cy + i - r - centres[t, 1]
-                d2 = dx * dx + dy * dy
-                v = np.inf
-                if d2 <= g2:
-                    v = prior[i, j] + distance_weight * d2 / g2
-                    for e in range(exclude.shape[1]):
-                        ex = exclude[t, e, 0] - cx
-                        ey = exclude[t, e, 1] - cy
-                        if (i - r - ey) ** 2 + (j - r - ex) ** 2 < sep2:
-                            v = np.inf
-                            break
-                pre[i * c + j] = v
+                v = prior[i, j] + distance_weight * (dx * dx + dy * dy) / g2
+                for e in range(n_ex):
+                    ex = exclude[t, e, 0] - cx
+                    ey = exclude[t, e, 1] - cy
+                    if (i - r - ey) ** 2 + (j - r - ex) ** 2 < sep2:
+                        v = np.inf
+                        break
                 if v < np.inf:
+                    pre[i * c + j] = v
+                    fval[n_fin] = v
+                    fidx[n_fin] = i * c + j
                     n_fin += 1
         # eq. 3 only at the n_best candidates by the priors plus the 3x3 around the centre
         m = 0
         if 0 < n_best < c * c - 9 and n_fin > n_best:
-            m = _smallest(pre, c * c, n_best, scratch, cand)
+            m = _smallest_binned(fval, n_fin, n_best, top, counts, scratch, picked)
+            for z in range(m):
+                cand[z] = fidx[picked[z]]
             for a in range(-1, 2):
                 for b in range(-1, 2):
                     q = (r + a) * c + r + b
@@ -350,29 +474,49 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                             cand[m] = q
                             m += 1
         else:
-            for q in range(c * c):
-                if pre[q] < np.inf:
-                    cand[m] = q
-                    m += 1
+            for z in range(n_fin):
+                cand[z] = fidx[z]
+            m = n_fin
         if m == 0:
             continue
+        i0 = j0 = c
+        i1 = j1 = 0
+        for z in range(m):
+            ci[z] = cand[z] // c
+            cj[z] = cand[z] - ci[z] * c
+            i0 = min(i0, ci[z])
+            i1 = max(i1, ci[z])
+            j0 = min(j0, cj[z])
+            j1 = max(j1, cj[z])
         # eq. 3: channel-weighted NCC of the zero-mean template with each candidate patch;
-        # the patch sums and energies from integral images of the region (exact: the pixels
-        # are integers, or halves of integers on a line-doubled field)
-        _integrals(region, 2 * (r + th) + 1, sums, squares)
+        # the patch sums and energies from integral images of the candidates' bounding box
+        # (exact: the pixels are integers, or halves of integers on a line-doubled field)
+        _integrals(region, i0, j0, i1 - i0 + s, j1 - j0 + s, sums, squares)
+        for a in range(s):
+            for b in range(s):
+                for ch in range(3):
+                    zm[(a * s + b) * 3 + ch] = zero_mean[t, a, b, ch]
         ib = -1
         s1 = np.inf
         for z in range(m):
-            i, j = cand[z] // c, cand[z] % c
+            i, j = ci[z], cj[z]
             a0 = a1 = a2 = 0.0
-            for a in range(s):
-                for b in range(s):
-                    a0 += region[i + a, j + b, 0] * zero_mean[t, a, b, 0]
-                    a1 += region[i + a, j + b, 1] * zero_mean[t, a, b, 1]
-                    a2 += region[i + a, j + b, 2] * zero_mean[t, a, b, 2]
-            r0 = a0 / (norm[t, 0] * np.sqrt(_window_variance(sums, squares, 0, i, j, s) + noise))
-            r1 = a1 / (norm[t, 1] * np.sqrt(_window_variance(sums, squares, 1, i, j, s) + noise))
-            r2 = a2 / (norm[t, 2] * np.sqrt(_window_variance(sums, squares, 2, i, j, s) + noise))
+            pix = np.uint64((i * rr + j) * 3)
+            tpl = np.uint64(0)
+            for a in range(us):
+                for b in range(us):
+                    a0 += flat[pix] * zm[tpl]
+                    a1 += flat[pix + one] * zm[tpl + one]
+                    a2 += flat[pix + two] * zm[tpl + two]
+                    pix += three
+                    tpl += three
+                pix += row_skip
+            v0 = _window_variance(sums, squares, 0, i - i0, j - j0, s)
+            v1 = _window_variance(sums, squares, 1, i - i0, j - j0, s)
+            v2 = _window_variance(sums, squares, 2, i - i0, j - j0, s)
+            r0 = a0 / (norm[t, 0] * np.sqrt(v0 + noise))
+            r1 = a1 / (norm[t, 1] * np.sqrt(v1 + noise))
+            r2 = a2 / (norm[t, 2] * np.sqrt(v2 + noise))
             eq3[z] = 1.0 - (weight[t, 0] * r0 + weight[t, 1] * r1 + weight[t, 2] * r2)
             total[z] = pre[cand[z]] + eq3[z]
             if total[z] < s1:
@@ -380,11 +524,10 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                 ib = z
         if ib < 0:
             continue
-        bi, bj = cand[ib] // c, cand[ib] % c
+        bi, bj = ci[ib], cj[ib]
         s2 = np.inf
         for z in range(m):
-            i, j = cand[z] // c, cand[z] % c
-            if (i - bi) ** 2 + (j - bj) ** 2 > unique_radius_px * unique_radius_px:
+            if (ci[z] - bi) ** 2 + (cj[z] - bj) ** 2 > unique_radius_px * unique_radius_px:
                 s2 = min(s2, total[z])
         margin[t] = s2 - s1
         cost[t] = eq3[ib] + prior[bi, bj]
@@ -393,8 +536,17 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
         dx = cx + bj - r - centres[t, 0]
         dy = cy + bi - r - centres[t, 1]
         rim[t] = (np.sqrt(dx * dx + dy * dy) > g - rim_margin_px) and (g < search_window_px)
-        sub[t, 0], sub[t, 1] = _centroid(img, best[t, 0], best[t, 1], centroid_half, field,
-                                         ring, wbuf, vbuf)
+        # the centroid: its window read from the region when inside (the same reading), else
+        # gathered
+        oy = th + bi - hr
+        ox = th + bj - hr
+        if oy >= 0 and ox >= 0 and oy + cw <= size and ox + cw <= size:
+            sub[t, 0], sub[t, 1] = _centroid(region, oy, ox, best[t, 0], best[t, 1],
+                                             centroid_half, scale, wbuf, tally)
+        else:
+            _gather(img, best[t, 0], best[t, 1], hr, field, ring)
+            sub[t, 0], sub[t, 1] = _centroid(ring, 0, 0, best[t, 0], best[t, 1],
+                                             centroid_half, scale, wbuf, tally)
     return best, sub, cost, margin, rim
 
 
