@@ -42,6 +42,12 @@ def _launch(processes, tmp_path, *args) -> tuple[subprocess.Popen, OutputLines, 
     return p, out, pids
 
 
+def _spare_pids(out: OutputLines) -> list[int]:
+    """Every warm spare the launcher started (its "<node> spare started (pid N)" lines)."""
+    return [int(m.group(1)) for line in out.lines
+            if (m := re.search(r"\w+ spare started \(pid (\d+)\)", line or ""))]
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -92,7 +98,9 @@ def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, pro
     assert all((run / f"{n}.log").read_text() for n in pids)
 
 
-def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes, ros_node):
+@pytest.mark.parametrize("spare", [True, False], ids=["warm-spare", "cold-restart"])
+def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes, ros_node,
+                                                              spare):
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
 
@@ -107,17 +115,27 @@ def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes
         f"{s.message} {[(v.key, v.value) for v in s.values]}" for s in m.status
         if "tracker" in s.name), 50)
     started = time.monotonic()
-    p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
+    p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2",
+                           *(() if spare else ("--spares", "none")))
     print(f"\nlaunch -> every node up {time.monotonic() - started:.2f} s")
     assert ros_node.spin_until(lambda: len(arrivals["markers_3d"]) >= 3, 30), out.text()
+    if spare:   # the tracker's spare has loaded everything and waits outside the ROS graph
+        assert ros_node.spin_until(lambda: any(
+            "[tracker spare] tracker: standby: ready" in (line or "") for line in out.lines),
+            60), out.text()
+        names = ros_node.get_node_names()
+        assert names.count("tracker") == 1, names
     mark = len(out.lines)
     killed = time.monotonic()
     os.kill(pids["tracker"], signal.SIGKILL)
     # spinning meanwhile delivers what the killed tracker had sent: later messages are new
     assert ros_node.spin_until(lambda: any("tracker restarted" in (line or "")
                                            for line in out.lines[mark:]), 10), out.text()
-    out.wait_for(r"tracker killed by SIGKILL; restarting in 0\.2 s", 1, start=mark)
-    new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)\)", 1, start=mark).group(1))
+    out.wait_for(r"tracker killed by SIGKILL; its warm spare takes over" if spare else
+                 r"tracker killed by SIGKILL; restarting in 0\.2 s", 1, start=mark)
+    new_pid = int(out.wait_for(r"tracker restarted \(pid (\d+)" + (", warm spare\\)" if spare
+                                                                    else r"\)"),
+                               1, start=mark).group(1))
     assert new_pid != pids["tracker"]
     restarted = time.monotonic()
     assert ros_node.spin_until(lambda: all(sum(t > restarted for t in times) >= 3
@@ -125,22 +143,31 @@ def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes
         out.text() + "\ntracker diagnostics:\n" + "\n".join(tracker_status[-4:])
     first = {name: min(t for t in times if t > restarted) - killed
              for name, times in arrivals.items()}
-    print(f"\nkill -> restart line {restarted - killed:.2f} s, -> first markers_2d "
-          f"{first['markers_2d']:.2f} s, markers_3d {first['markers_3d']:.2f} s (back-off 0.2 s)")
+    print(f"\n{'warm spare' if spare else 'cold restart'}: kill -> restart line "
+          f"{restarted - killed:.2f} s, -> first markers_2d {first['markers_2d']:.2f} s, "
+          f"markers_3d {first['markers_3d']:.2f} s (back-off 0.2 s)")
+    if spare:   # and a new spare is started after the back-off
+        assert ros_node.spin_until(lambda: sum(
+            "[tracker spare] tracker: standby: ready" in (line or "")
+            for line in out.lines) >= 2, 60), out.text()
     assert not any("frame_source finished" in (line or "") for line in out.lines)  # it loops
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=40) == 0, out.text()
-    assert not any(_alive(pid) for pid in [*pids.values(), new_pid])
+    assert not any(_alive(pid) for pid in [*pids.values(), new_pid, *_spare_pids(out)])
 
 
 def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path, processes):
     from facecap_bringup.launch import wait_until
 
     p, out, pids = _launch(processes, tmp_path, "--loop")
+    out.wait_for(r"animator spare started", 30)       # the spares too (the animator's last)
+    spares = _spare_pids(out)
+    assert len(spares) == 3, out.text()
     p.send_signal(signal.SIGKILL)            # no handler runs: the kernel's death signal does it
     p.wait(timeout=10)
-    assert wait_until(lambda: not any(_alive(pid) for pid in pids.values()), 20), \
-        [pid for pid in pids.values() if _alive(pid)]
+    left = [*pids.values(), *spares]
+    assert wait_until(lambda: not any(_alive(pid) for pid in left), 20), \
+        [pid for pid in left if _alive(pid)]
 
 
 # ------------------------------------------------------------------------------ bad input

@@ -142,6 +142,12 @@ class AnimatorNode(StageNode):
                 {"missing_markers": f"{missing:.1f}"}, False)
 
 
+def warm_up() -> None:
+    """What a warm spare does before it waits (:mod:`facecap_common.node`): build the generic
+    face model (cached for the process)."""
+    generic_model()
+
+
 def main(args=None):
     sys.exit(run_node(AnimatorNode, args, name=NODE_NAME))
 

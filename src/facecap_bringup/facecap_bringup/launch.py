@@ -26,6 +26,7 @@ from pathlib import Path
 import yaml
 
 from facecap_common.errors import FacecapError
+from facecap_common.node import STANDBY_ENV
 
 # Self-contained runs pick a domain in 101..200 (clear of the default 0 and of the tests' 1..230
 # spread only by chance); Fast DDS on localhost accepts ids up to 232.
@@ -82,10 +83,12 @@ class Graph:
         self._logs: dict[str, object] = {}
 
     def start(self, spec: NodeSpec, *, params_file: Path | None = None,
-              pipe: bool = False) -> subprocess.Popen:
+              pipe: bool = False, spare: bool = False) -> subprocess.Popen:
         """Start (or restart) a node. ``params_file``: a ``--params-file`` shared by the graph
         (default: one written for ``spec.parameters``). ``pipe``: the node's stdout+stderr go to
-        ``Popen.stdout`` (text lines) for the caller to read, not to the node's log file."""
+        ``Popen.stdout`` (text lines) for the caller to read, not to the node's log file.
+        ``spare``: a warm spare of the node (:mod:`facecap_common.node`: it waits for SIGUSR1
+        to become the node), not entered in :attr:`procs` (needs ``pipe``)."""
         params = Path(params_file) if params_file is not None else \
             self.run_dir / f"{spec.name}.params.yaml"
         if params_file is None:
@@ -93,6 +96,9 @@ class Graph:
                                              sort_keys=False))
         cmd = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
                "-r", f"__ns:={spec.namespace}", "--params-file", str(params)]
+        env = dict(self.env, **{STANDBY_ENV: "1"}) if spare else self.env
+        if spare and not pipe:
+            raise ValueError("a spare's output is piped")
         if pipe:
             out, text = subprocess.PIPE, {"text": True, "errors": "replace", "bufsize": 1}
         else:
@@ -100,10 +106,11 @@ class Graph:
                 self._logs[spec.name].close()
             out, text = open(self.run_dir / f"{spec.name}.log", "w"), {}
             self._logs[spec.name] = out
-        p = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT,
+        p = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT,
                              start_new_session=True, preexec_fn=die_with_parent(os.getpid()),
                              **text)
-        self.procs[spec.name] = p
+        if not spare:
+            self.procs[spec.name] = p
         return p
 
     def wait(self, name: str, timeout: float) -> int:

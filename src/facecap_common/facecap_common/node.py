@@ -22,6 +22,14 @@ Parameters declared with :func:`declare_parameters` are validated like the sessi
 type, finite numbers, and the range or choices given to :func:`param` (``minimum``, ``maximum``,
 ``choices``); a bad value is refused with ONE line naming the parameter and the valid range.
 
+**Warm spare.** With ``FACECAP_STANDBY=1`` in its environment a node process is a warm spare:
+it imports everything, initialises rclpy (its DDS participant is discovered meanwhile, but it
+has no node: nothing of it is in the ROS graph), runs its module's ``warm_up()`` if it has one
+(the tracker loads its compiled search and the registration's scipy), prints ``<name>: standby:
+ready`` and waits for SIGUSR1 (become the node: construct it and spin, as a cold start would,
+but without the imports and the DDS discovery) or SIGINT / SIGTERM (exit 0).
+``facecap launch`` keeps one per restartable stage and activates it when the stage dies.
+
 A node that can finish on its own (frame_source at the end of a file) exposes ``self.done``, an
 ``rclpy.task.Future``: its worker sets a result (the exit code) or an exception, and
 :func:`run_node` stops spinning. An exception that is a ``FacecapError`` is printed as one line
@@ -34,6 +42,7 @@ import dataclasses
 import difflib
 import functools
 import math
+import os
 import sys
 import time
 from typing import Any, Callable, Iterable
@@ -55,6 +64,11 @@ EXECUTOR_SHUTDOWN_TIMEOUT_S = 1.0
 # rebuilds its wait set in Python twice per message, takes ~2 ms (docs/performance.md, "Node
 # overhead"). FACECAP_EXECUTOR=single selects the SingleThreadedExecutor.
 EXECUTOR_ENV = "FACECAP_EXECUTOR"
+# A node process started with this variable set waits as a warm spare (module docstring).
+STANDBY_ENV = "FACECAP_STANDBY"
+#: The line a warm spare prints once it is ready, and the one when it is activated.
+STANDBY_READY = "standby: ready"
+STANDBY_ACTIVATED = "standby: activated"
 # Publisher.wait_for_all_acked holds the GIL while it blocks (rclpy 7.1): wait_for_acks waits in
 # slices this long so that the executor thread (timers, services, signal handling) keeps running.
 ACK_POLL_S = 0.05
@@ -92,12 +106,17 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
     except FacecapError as e:
         print_error(name, e)
         return EXIT_USAGE_ERROR
+    standby = os.environ.get(STANDBY_ENV, "").strip() not in ("", "0")
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     try:
-        rclpy.init(args=args)
+        # a warm spare joins DDS now (its participant is discovered while it waits), with
+        # rclpy's signal handlers only once it is the node
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if standby
+                   else None)
     except Exception as e:  # e.g. malformed --ros-args: rcl reports it as one RCLError
         if type(e).__name__ == "UnknownROSArgsError":
             print_error(name, f"unknown ROS arguments {str(e).strip('[]')} (parameters are "
@@ -105,6 +124,11 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
         else:
             print_error(name, f"cannot initialise ROS: {e}")
         return EXIT_USAGE_ERROR
+    if standby:
+        if not _standby(name, node_factory):
+            rclpy.try_shutdown()
+            return EXIT_OK
+        rclpy.signals.install_signal_handlers(SignalHandlerOptions.ALL)
 
     node = None
     executor = None
@@ -159,6 +183,42 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
                 # fetch it so that rclpy does not print "exception was never retrieved".
                 done.exception()
         rclpy.try_shutdown()
+
+
+def _standby(name: str, node_factory) -> bool:
+    """Wait as a warm spare (module docstring); True when activated (SIGUSR1), False when told
+    to exit (SIGINT, SIGTERM: also what a dying launcher sends)."""
+    import signal
+
+    got: list[int] = []
+    waited = (signal.SIGUSR1, signal.SIGTERM)      # and SIGINT: Python's KeyboardInterrupt
+    # handlers (process-wide, whichever thread the kernel picks) before "ready" is printed: a
+    # SIGUSR1 sent on that line must not meet its default action, which kills the process
+    old = {s: signal.signal(s, lambda signum, _frame: got.append(signum)) for s in waited}
+    try:
+        factory = node_factory.func if isinstance(node_factory, functools.partial) \
+            else node_factory
+        warm_up = getattr(sys.modules.get(getattr(factory, "__module__", ""), None),
+                          "warm_up", None)
+        if callable(warm_up):
+            warm_up()
+        # rclpy's first log call finds its caller's module by scanning every loaded module's
+        # file (inspect.getmodule, ~0.13 s with numba and scipy loaded): fill that cache now
+        import inspect
+        inspect.getframeinfo(sys._getframe())
+        print(f"{name}: {STANDBY_READY}", flush=True)
+        while not got:
+            signal.pause()
+    except KeyboardInterrupt:
+        return False
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        signal.signal(signal.SIGUSR1, signal.SIG_IGN)     # a second activation changes nothing
+    if got[0] != signal.SIGUSR1:
+        return False
+    print(f"{name}: {STANDBY_ACTIVATED}", flush=True)
+    return True
 
 
 def make_executor(context=None):

@@ -141,6 +141,17 @@ def reference_stamp_ns(session) -> int | None:
     return None if frame is None else frame.stamp_ns
 
 
+def warm_up() -> None:
+    """What a warm spare does before it waits (:mod:`facecap_common.node`): import the core
+    (numba, scipy) and load its compiled search from numba's cache."""
+    from facecap_common.bag import BagReader  # noqa: F401  (a bag source's reader)
+
+    from . import search_kernel
+    from .tracker import MarkerTracker  # noqa: F401
+
+    search_kernel.compile_now()
+
+
 def main(args=None):
     sys.exit(run_node(TrackerNode, args, name=NODE_NAME))
 

@@ -10,6 +10,12 @@ starts from an edited one). Each node's output is forwarded prefixed with ``[nam
 (:mod:`facecap_bringup.supervisor`); a node that exits 0 by itself (frame_source at the end of a
 file) has finished. Ctrl-C / SIGTERM: SIGINT to every node, SIGKILL after a timeout, the recorder
 and the viewer last so the bag and the .rrd are closed complete; exit 0.
+
+Warm spares (``--spares``, default the tracker, reconstructor and animator): once the graph is
+up, each of those stages gets a second process that has imported and loaded everything and
+waits outside the ROS graph (:mod:`facecap_common.node`, ``FACECAP_STANDBY``). When the stage
+dies, its spare is told (SIGUSR1) to become the node at once, instead of a cold start after the
+back-off; a new spare is started after the back-off. A stage with no spare ready restarts cold.
 """
 from __future__ import annotations
 
@@ -25,7 +31,7 @@ from datetime import datetime
 from pathlib import Path
 
 from facecap_common.errors import FacecapError
-from facecap_common.node import EXIT_RUNTIME_ERROR, EXIT_USAGE_ERROR
+from facecap_common.node import EXIT_RUNTIME_ERROR, EXIT_USAGE_ERROR, STANDBY_READY
 from facecap_common.outputs import check_output
 
 from .. import graph_spec
@@ -48,6 +54,14 @@ CLOSE_LAST = ("recorder", "viewer")
 #: How long the launcher waits for a dead node's last output lines before quoting them (s).
 READER_DRAIN_TIMEOUT_S = 2.0
 PARAMS_NAME = "facecap.params.yaml"
+#: The stages that get a warm spare unless ``--spares`` says otherwise: the processing chain,
+#: whose cold start (imports, numba, scipy, the face model) is what a restart waits for.
+DEFAULT_SPARES = ("tracker", "reconstructor", "animator")
+#: A new spare is started this long (at least the back-off) after its predecessor took over:
+#: its imports would take the cores the activated node needs to catch up (s).
+SPARE_START_DELAY_S = 5.0
+#: The spares of a starting graph are started this far apart (s).
+SPARE_STAGGER_S = 2.0
 
 
 def add_parser(sub) -> None:
@@ -88,6 +102,10 @@ def add_parser(sub) -> None:
                         f"{DEFAULT_MAX_FAILURES})")
     p.add_argument("--startup-timeout", type=float, default=DEFAULT_STARTUP_TIMEOUT_S,
                    metavar="S", help="seconds every node may take to come up")
+    p.add_argument("--spares", default=",".join(DEFAULT_SPARES), metavar="NODES",
+                   help="stages kept with a warm spare process that takes over at once when "
+                        "the stage dies ('none': cold restarts only; default "
+                        f"{','.join(DEFAULT_SPARES)})")
     p.set_defaults(func=run)
 
 
@@ -154,7 +172,28 @@ def run(args) -> int:
     params.write_text(graph_spec.dump_params(nodes))
     policy = RestartPolicy(restart=not args.no_restart, backoff_s=args.restart_backoff,
                            stable_s=DEFAULT_STABLE_S, max_failures=args.max_restarts)
-    return Launcher(nodes, run_dir, params, policy, args.startup_timeout).run()
+    spares = spare_names(args.spares, nodes) if not args.no_restart else set()
+    return Launcher(nodes, run_dir, params, policy, args.startup_timeout, spares).run()
+
+
+def spare_names(text: str, nodes: list[NodeEntry]) -> set[str]:
+    """The ``--spares`` list checked against the graph: restartable stages that are not the
+    frame source (a file source that restarts plays from the start). A stage the graph does
+    not run (the animator of a graph without one) is skipped; anything else is one line."""
+    names = {n.strip() for n in text.split(",") if n.strip()}
+    if names in ({"none"}, set()):
+        return set()
+    by_name = {n.name: n for n in nodes}
+    known = set(graph_spec.EXECUTABLES)
+    for name in sorted(names):
+        if name not in known:
+            raise FacecapError(f"--spares {text}: {name!r} is not a facecap node (one of "
+                               f"{', '.join(sorted(known))})")
+        entry = by_name.get(name)
+        if entry is not None and (entry.source or not entry.restart):
+            raise FacecapError(f"--spares {text}: {name} cannot have a spare (a frame "
+                               f"source, or a node that is never restarted)")
+    return {n for n in names if n in by_name}
 
 
 # ------------------------------------------------------------------------------ the launcher
@@ -173,7 +212,7 @@ class Launcher:
     threads (a node's output ended: it exited) write to."""
 
     def __init__(self, nodes: list[NodeEntry], run_dir: Path, params: Path,
-                 policy: RestartPolicy, startup_timeout: float):
+                 policy: RestartPolicy, startup_timeout: float, spares: set[str] = frozenset()):
         self.nodes = {n.name: n for n in nodes}
         self.run_dir, self.params, self.policy = run_dir, params, policy
         self.startup_timeout = startup_timeout
@@ -190,6 +229,12 @@ class Launcher:
         self._ros = None
         self.readers: dict[str, threading.Thread] = {}
         self.up: set[str] = set()                # seen in the ROS graph once
+        self.spare_names = set(spares)
+        self.spares: dict[str, subprocess.Popen] = {}   # the waiting spare of each stage
+        self.spare_ready: set[str] = set()               # ... that said it is ready
+        self.spare_due: dict[str, float] = {}            # a new spare is started then
+        self.labels: dict[int, str] = {}                 # pid -> the prefix of its lines
+        self._stopped_spares: list[subprocess.Popen] = []  # reaped at shutdown
 
     # -- output ----------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -197,14 +242,19 @@ class Launcher:
             print(f"{PREFIX}: {text}", flush=True)
 
     def _forward(self, name: str, p: subprocess.Popen) -> None:
-        """Reader thread: the node's lines to the terminal and its log; then report the exit."""
+        """Reader thread: the node's lines to the terminal and its log; then report the exit.
+        A spare's lines are prefixed ``[name spare]`` until it is activated."""
+        ready = f"{name}: {STANDBY_READY}"
         with open(self.run_dir / f"{name}.log", "a") as log:
             for line in p.stdout:
                 line = line.rstrip("\n")
-                log.write(line + "\n")
+                label = self.labels.get(p.pid, name)
+                log.write(line + "\n" if label == name else f"[spare] {line}\n")
                 log.flush()
                 with self.print_lock:
-                    print(f"[{name}] {line}", flush=True)
+                    print(f"[{label}] {line}", flush=True)
+                if line == ready and self.spares.get(name) is p:
+                    self.spare_ready.add(name)
         p.wait()
         self.exits.append((name, p))
         self._wake()
@@ -227,6 +277,29 @@ class Launcher:
         reader = self.readers[name] = threading.Thread(
             target=self._forward, args=(name, p), name=f"log-{name}", daemon=True)
         reader.start()
+        return p
+
+    def _start_spare(self, name: str) -> None:
+        n = self.nodes[name]
+        p = self.graph.start(NodeSpec(n.name, n.module, n.parameters), params_file=self.params,
+                             pipe=True, spare=True)
+        self.labels[p.pid] = f"{name} spare"
+        self.spares[name] = p
+        self.say(f"{name} spare started (pid {p.pid})")
+        threading.Thread(target=self._forward, args=(name, p), name=f"log-{name}-spare",
+                         daemon=True).start()
+
+    def _activate_spare(self, name: str) -> subprocess.Popen | None:
+        """The stage's ready spare, told to become the node (None: none is ready)."""
+        p = self.spares.get(name)
+        if p is None or name not in self.spare_ready or p.poll() is not None:
+            return None
+        del self.spares[name]
+        self.spare_ready.discard(name)
+        os.kill(p.pid, signal.SIGUSR1)
+        self.labels[p.pid] = name
+        self.graph.procs[name] = p
+        self.started_at[name] = time.monotonic()
         return p
 
     def _visible(self) -> set[str]:
@@ -310,6 +383,12 @@ class Launcher:
         self.say("every node is up: " + ", ".join(
             f"{n} (pid {self.graph.procs[n].pid})" for n in self.nodes))
         self._print_outputs()
+        # one after another, the tracker's first: three processes importing numba, scipy and
+        # the face model at once would take the cores from the graph that just started
+        order = [n for n in DEFAULT_SPARES if n in self.spare_names] + \
+            sorted(self.spare_names - set(DEFAULT_SPARES))
+        for i, name in enumerate(order):
+            self.spare_due[name] = time.monotonic() + i * SPARE_STAGGER_S
         while self.stop_signal is None:
             now = time.monotonic()
             due = [n for n, t in self.restart_due.items() if t <= now]
@@ -317,6 +396,10 @@ class Launcher:
                 del self.restart_due[name]
                 p = self._start(name)
                 self.say(f"{name} restarted (pid {p.pid})")
+            for name in [n for n, t in self.spare_due.items() if t <= now]:
+                del self.spare_due[name]
+                if name not in self.finished:
+                    self._start_spare(name)
             while self.exits:
                 self._on_exit(*self.exits.popleft())
             if self.stop_signal is not None:
@@ -324,24 +407,50 @@ class Launcher:
             if len(self.finished) == len(self.nodes):
                 self.say("every node has finished")
                 return 0
-            timeout = (max(0.0, min(self.restart_due.values()) - time.monotonic())
-                       if self.restart_due else None)
+            due_times = list(self.restart_due.values()) + list(self.spare_due.values())
+            timeout = max(0.0, min(due_times) - time.monotonic()) if due_times else None
             self._wait(timeout)
         self.say(f"{signal.Signals(self.stop_signal).name}: stopping every node")
         return 0
 
     def _on_exit(self, name: str, p: subprocess.Popen) -> None:
-        if self.graph.procs.get(name) is not p or self.stop_signal is not None:
+        if self.stop_signal is not None:
+            return
+        if self.spares.get(name) is p:            # a spare died while waiting: replace it
+            del self.spares[name]
+            self.spare_ready.discard(name)
+            self.say(f"{name} spare {exit_description(p.returncode)}; a new one in "
+                     f"{DEFAULT_STABLE_S:g} s")
+            self.spare_due[name] = time.monotonic() + DEFAULT_STABLE_S
+            return
+        if self.graph.procs.get(name) is not p:
             return
         uptime = time.monotonic() - self.started_at[name]
         d = self.policy.on_exit(name, p.returncode, uptime, self.nodes[name].restart)
+        spare = self._activate_spare(name) if d.action is Action.RESTART else None
+        if spare is not None:
+            self.say(f"{name} {exit_description(p.returncode)}; its warm spare takes over "
+                     f"(death {d.failures} in a row)")
+            self.say(f"{name} restarted (pid {spare.pid}, warm spare)")
+            self.spare_due[name] = time.monotonic() + max(d.delay_s, SPARE_START_DELAY_S)
+            return
         self.say(d.describe(name, p.returncode))
         if d.action is Action.RESTART:
             self.restart_due[name] = time.monotonic() + d.delay_s
         else:
             self.finished.add(name)
+            self._stop_spare(name)
             if d.action is Action.GIVE_UP:
                 self.say(f"{name}: last line: {self.graph.last_line(name)}")
+
+    def _stop_spare(self, name: str) -> None:
+        p = self.spares.pop(name, None)
+        self.spare_ready.discard(name)
+        self.spare_due.pop(name, None)
+        if p is not None:
+            self._stopped_spares.append(p)
+            if p.poll() is None:
+                signal_group(p, signal.SIGTERM)     # a waiting spare exits 0 at once
 
     def _print_outputs(self) -> None:
         n = self.nodes
@@ -370,6 +479,8 @@ class Launcher:
         A node never seen in the ROS graph (still importing: it has nothing to close) is
         killed at once, which spares the terminal its KeyboardInterrupt traceback."""
         self.restart_due.clear()
+        for name in list(self.spares):
+            self._stop_spare(name)
         procs = self.graph.procs
         others = [n for n in procs if n not in CLOSE_LAST]
         for group, timeout in ((others, SHUTDOWN_TIMEOUT_S),
@@ -389,4 +500,10 @@ class Launcher:
                     signal_group(p, signal.SIGKILL)
                     p.wait()
                 signal_group(p, signal.SIGKILL)   # anything the node left in its group
+        for p in self._stopped_spares:
+            try:
+                p.wait(timeout=SHUTDOWN_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                signal_group(p, signal.SIGKILL)
+                p.wait()
         self.say("stopped")
