@@ -79,11 +79,19 @@ def _row(y, field, h):
 
 @_jit
 def _gather(img, cx, cy, half, field, out):
-    """The (2 half + 1)^2 x 3 float32 patch of ``img`` around pixel (cx, cy) into ``out``."""
+    """The (2 half + 1)^2 x 3 float32 patch of ``img`` around pixel (cx, cy) into ``out``;
+    returns a sum of some of its pixels (see below)."""
     h, w = img.shape[0], img.shape[1]
     s = 2 * half + 1
     x0 = cx - half
     inside = x0 >= 0 and x0 + s <= w          # no column repeated: a plain copy of each row
+    # touch each row's first and last byte first: the frame is new to the cache, and these
+    # loads wait for memory together instead of one row after the other (returned, so that
+    # they are not optimised away)
+    touched = 0
+    for a in range(s):
+        ya, yb = _row(cy - half + a, field, h)
+        touched += img[ya, min(max(x0, 0), w - 1), 0] + img[yb, min(max(x0 + s - 1, 0), w - 1), 2]
     for a in range(s):
         ya, yb = _row(cy - half + a, field, h)
         if field < 0:
@@ -102,6 +110,7 @@ def _gather(img, cx, cy, half, field, out):
                 for ch in range(3):
                     out[a, b, ch] = np.float32(0.5) * (np.float32(img[ya, x, ch])
                                                       + np.float32(img[yb, x, ch]))
+    return touched
 
 
 @_jit
@@ -374,6 +383,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     ring = np.empty((cw, cw, 3), np.float32)
     wbuf = np.empty((2 * centroid_half + 1, 2 * centroid_half + 1))
     tally = np.zeros(MEDIAN_BINS, np.int64)
+    sink = np.zeros(1, np.int64)                    # _gather's touches
     scale = 1 if field < 0 else 2                   # pixel x scale is an integer
     # flat unsigned offsets for eq. 3's loop (no negative-index fix-up, no strides per pixel)
     one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
@@ -392,7 +402,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
         size = 2 * (r + th) + 1
         cx = int(np.rint(centres[t, 0]))
         cy = int(np.rint(centres[t, 1]))
-        _gather(img, cx, cy, r + th, field, region)
+        sink[0] += _gather(img, cx, cy, r + th, field, region)
         g2 = g * g
         # the gate's disc: window row i holds the columns lo[i]..hi[i]
         for i in range(c):
@@ -552,8 +562,8 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
 
 def compile_now() -> None:
     """Compile (or load from numba's on-disk cache) :func:`search` for the argument types the
-    tracker passes (a writable or a read-only frame), so that the first frame of a run does not pay the ~10-20 s compilation
-    (`make venv` calls it once after installing)."""
+    tracker passes (a writable or a read-only frame), so that the first frame of a run does not
+    pay the ~10-20 s compilation (`make venv` calls it once after installing)."""
     if numba is None:
         return
     one = np.ones(1)
