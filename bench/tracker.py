@@ -70,6 +70,9 @@ TRACKER_VARIANTS = (
     ("tracker/frames, no correction", {"interlace": 0}),
 )
 LK_LEVELS = 2
+#: Runs of each speed-table row; the fastest is printed (CPU time still grows when the 2 shared
+#: cores are busy: caches and the other hyperthread)
+SPEED_RUNS = 3
 
 
 def sim_version() -> str:
@@ -245,7 +248,8 @@ def print_table(rows: list[tuple[str, dict]]) -> None:
 
 def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> None:
     """Core time per frame for synthetic sessions of n markers x 3 views on real rig frames:
-    markers are placed on a grid over the image (the rig's own dots, replicated)."""
+    markers are placed on a grid over the image (the rig's own dots, replicated); the fastest of
+    SPEED_RUNS runs, for LK too."""
     print("\n| tracks | search | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK | "
           "tracker cpu ms/frame | frames/s (cpu) | LK cpu ms/frame | cpu ratio |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -266,21 +270,25 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
         init = s.initial_positions()
         pts = init[np.isfinite(init[..., 0])].astype(np.float32).reshape(-1, 1, 2)
         grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images[:frames]]
-        t0, c0 = time.perf_counter(), time.thread_time()
-        p = pts
-        for i in range(1, len(grey)):
-            p, _, _ = cv2.calcOpticalFlowPyrLK(grey[i - 1], grey[i], p, None, winSize=LK_WINDOW,
-                                               maxLevel=LK_LEVELS)
-        dlk = (time.perf_counter() - t0) / (len(grey) - 1)
-        clk = (time.thread_time() - c0) / (len(grey) - 1)
-        for kernel in ("compiled", "numpy"):
-            tracker = MarkerTracker(s, replace(s.tracker, interlace=1, kernel=kernel))
-            tracker.update(images[0], 0)
+        dlk = clk = np.inf
+        for _ in range(SPEED_RUNS):
             t0, c0 = time.perf_counter(), time.thread_time()
-            for i in range(1, frames):
-                tracker.update(images[i % len(images)], i)
-            dt = (time.perf_counter() - t0) / (frames - 1)
-            ct = (time.thread_time() - c0) / (frames - 1)
+            p = pts
+            for i in range(1, len(grey)):
+                p, _, _ = cv2.calcOpticalFlowPyrLK(grey[i - 1], grey[i], p, None,
+                                                   winSize=LK_WINDOW, maxLevel=LK_LEVELS)
+            dlk = min(dlk, (time.perf_counter() - t0) / (len(grey) - 1))
+            clk = min(clk, (time.thread_time() - c0) / (len(grey) - 1))
+        for kernel in ("compiled", "numpy"):
+            dt = ct = np.inf
+            for _ in range(SPEED_RUNS):      # the fastest run: others share the cores
+                tracker = MarkerTracker(s, replace(s.tracker, interlace=1, kernel=kernel))
+                tracker.update(images[0], 0)
+                t0, c0 = time.perf_counter(), time.thread_time()
+                for i in range(1, frames):
+                    tracker.update(images[i % len(images)], i)
+                dt = min(dt, (time.perf_counter() - t0) / (frames - 1))
+                ct = min(ct, (time.thread_time() - c0) / (frames - 1))
             print(f"| {len(pts)} ({n} x views) | {kernel} | {dt * 1e3:.2f} | {1 / dt:.0f} | "
                   f"{dlk * 1e3:.2f} | {dt / dlk:.1f} | {ct * 1e3:.2f} | {1 / ct:.0f} | "
                   f"{clk * 1e3:.2f} | {ct / clk:.1f} |")
