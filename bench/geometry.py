@@ -417,9 +417,9 @@ def measure_dots(image: np.ndarray, uv: np.ndarray, visible: np.ndarray) -> np.n
     return out
 
 
-def dummy_head(rig_name: str):
+def dummy_head(rig_name: str, headband: bool = False):
     """Paper section 6 on the rig: static head, dots measured in the rendered images."""
-    sim = make_sim(rig_name, STATIC_FRAMES, static=True, artefacts=True)
+    sim = make_sim(rig_name, STATIC_FRAMES, static=True, artefacts=True, headband=headband)
     session = make_session(sim, plane_frames=STATIC_FRAMES)
     truth = Truth(sim, 1)
     frames, errs_px = [], []
@@ -521,6 +521,9 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", default="", help="write the fig. 6 PNG here")
     ap.add_argument("--rigs", default=",".join(RIG_PRESETS), help="rig presets")
     ap.add_argument("--quick", action="store_true", help="fewer cells (a smoke run)")
+    ap.add_argument("--headband", action="store_true",
+                    help="the rigs with the headband (RigConfig.headband): six more rigid "
+                         "markers high on the forehead and temples")
     ap.add_argument("--only", choices=("pose", "pose-tracked"),
                     help="only this part: pose = the head-pose table (c'), seconds; "
                          "pose-tracked = (c'') on the tracker's points (renders and runs "
@@ -547,7 +550,7 @@ def main(argv=None) -> int:
     for rig in args.rigs.split(","):
         t0 = time.perf_counter()
         n_truth = max(PLANE_FRAMES) + EVAL_FRAMES
-        sim = make_sim(rig, n_truth)
+        sim = make_sim(rig, n_truth, headband=args.headband)
         session = make_session(sim)
         truth = Truth(sim, n_truth)
         res = {"a": fig6a(sim, session, truth, args.seeds),
@@ -556,9 +559,10 @@ def main(argv=None) -> int:
                "pose": pose_and_speed(session, truth, args.seeds),
                "exact_pose": exact_pose(session, truth),
                "pose_table": head_pose_table(rig, args.seeds),
-               "dummy": dummy_head(rig)}
+               "dummy": dummy_head(rig, args.headband)}
         results[rig] = res
-        print(f"\n## rig {rig} ({time.perf_counter() - t0:.0f} s)\n")
+        band = ", with the headband" if args.headband else ""
+        print(f"\n## rig {rig}{band} ({time.perf_counter() - t0:.0f} s)\n")
         print(_table("sigma (px)", "a", res["a"]) + "\n")
         print(_table(f"points (sigma {POINTS_SIGMA:g})", "b", res["b"]) + "\n")
         print(f"| plane frames (sigma {POSE_SIGMA:g}) | linear | refined | refined: max error "
