@@ -246,6 +246,22 @@ def print_table(rows: list[tuple[str, dict]]) -> None:
         print(f"| {name} | " + " | ".join(cells) + " |")
 
 
+def replicated_session(session, n: int):
+    """The session with n markers per view, drawn from its placed markers (repeated, the copies
+    jittered by 0.3 px): the speed table's load."""
+    base = session.initial_positions()
+    ok = np.isfinite(base[..., 0])
+    rng = np.random.default_rng(n)
+    markers = []
+    for i in range(n):
+        src = i % len(session.markers)
+        markers.append(replace(session.markers[src], name=f"m{i}", initial={
+            VIEWS[v]: tuple(base[v, src] + (rng.normal(0, 0.3, 2) if i >= len(session.markers)
+                                             else 0))
+            for v in range(len(VIEWS)) if ok[v, src]}))
+    return replace(session, markers=tuple(markers), rigid_markers=session.rigid_markers)
+
+
 def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> None:
     """Core time per frame for synthetic sessions of n markers x 3 views on real rig frames:
     markers are placed on a grid over the image (the rig's own dots, replicated); the fastest of
@@ -253,20 +269,8 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
     print("\n| tracks | search | tracker ms/frame | frames/s | LK ms/frame | ratio tracker/LK | "
           "tracker cpu ms/frame | frames/s (cpu) | LK cpu ms/frame | cpu ratio |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    h, w = images[0].shape[:2]
-    base = session.initial_positions()
-    ok = np.isfinite(base[..., 0])
     for n in n_markers_list:
-        # n markers per view, drawn from the session's placed markers (repeated, jittered)
-        rng = np.random.default_rng(n)
-        markers, inits = [], []
-        for i in range(n):
-            src = i % len(session.markers)
-            markers.append(replace(session.markers[src], name=f"m{i}", initial={
-                VIEWS[v]: tuple(base[v, src] + (rng.normal(0, 0.3, 2) if i >= len(session.markers)
-                                                 else 0))
-                for v in range(len(VIEWS)) if ok[v, src]}))
-        s = replace(session, markers=tuple(markers), rigid_markers=session.rigid_markers)
+        s = replicated_session(session, n)
         init = s.initial_positions()
         pts = init[np.isfinite(init[..., 0])].astype(np.float32).reshape(-1, 1, 2)
         grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images[:frames]]

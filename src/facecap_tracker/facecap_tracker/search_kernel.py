@@ -27,7 +27,8 @@ are float64 (NumPy's are float32 on regions offset by their centre pixel), candi
 priors are infinite are skipped (they cannot be chosen nor lower a margin), and each track's
 window is its own gate's size (NumPy rounds sizes up to a few buckets; the extra candidates lie
 past the gate). ``tests/test_search_kernel.py`` compares the two on rig frames. The image must
-be uint8 (the tracker checks it): the ring median counts pixel values.
+be uint8 (the tracker checks it): the ring median counts pixel values. The ``# [part]`` comments
+mark the parts ``bench/search_kernel.py --parts`` times.
 """
 from __future__ import annotations
 
@@ -402,7 +403,9 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
         size = 2 * (r + th) + 1
         cx = int(np.rint(centres[t, 0]))
         cy = int(np.rint(centres[t, 1]))
+        # [part] gather
         sink[0] += _gather(img, cx, cy, r + th, field, region)
+        # [part] disc
         g2 = g * g
         # the gate's disc: window row i holds the columns lo[i]..hi[i]
         for i in range(c):
@@ -415,6 +418,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                     if lo[i] == c:
                         lo[i] = j
                     hi[i] = j
+        # [part] colour
         # the colour match (chromaticity toward the dot's) at the pixels whose 3 x 3 means the
         # disc reads: match row a serves window rows a - 2 .. a
         cb0, cb1, cb2, u0, u1, u2, dn = _chroma_unit(dot[t], bg[t])
@@ -438,6 +442,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                     match[a, b] = min(along * keep / dn, 1.0)
                 else:
                     match[a, b] = 0.0
+        # [part] priors
         # the priors in the disc (colour: 3x3 mean of the match; motion: distance to the
         # centre); the finite ones listed in index order
         n_fin = 0
@@ -465,6 +470,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                     fval[n_fin] = v
                     fidx[n_fin] = i * c + j
                     n_fin += 1
+        # [part] select
         # eq. 3 only at the n_best candidates by the priors plus the 3x3 around the centre
         m = 0
         if 0 < n_best < c * c - 9 and n_fin > n_best:
@@ -498,10 +504,12 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
             i1 = max(i1, ci[z])
             j0 = min(j0, cj[z])
             j1 = max(j1, cj[z])
+        # [part] integrals
         # eq. 3: channel-weighted NCC of the zero-mean template with each candidate patch;
         # the patch sums and energies from integral images of the candidates' bounding box
         # (exact: the pixels are integers, or halves of integers on a line-doubled field)
         _integrals(region, i0, j0, i1 - i0 + s, j1 - j0 + s, sums, squares)
+        # [part] eq3
         for a in range(s):
             for b in range(s):
                 for ch in range(3):
@@ -534,6 +542,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                 ib = z
         if ib < 0:
             continue
+        # [part] margin
         bi, bj = ci[ib], cj[ib]
         s2 = np.inf
         for z in range(m):
@@ -546,6 +555,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
         dx = cx + bj - r - centres[t, 0]
         dy = cy + bi - r - centres[t, 1]
         rim[t] = (np.sqrt(dx * dx + dy * dy) > g - rim_margin_px) and (g < search_window_px)
+        # [part] centroid
         # the centroid: its window read from the region when inside (the same reading), else
         # gathered
         oy = th + bi - hr
@@ -557,6 +567,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
             _gather(img, best[t, 0], best[t, 1], hr, field, ring)
             sub[t, 0], sub[t, 1] = _centroid(ring, 0, 0, best[t, 0], best[t, 1],
                                              centroid_half, scale, wbuf, tally)
+        # [part] end
     return best, sub, cost, margin, rim
 
 
