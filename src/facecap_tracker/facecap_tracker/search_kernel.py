@@ -364,6 +364,9 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     match = np.zeros((cmax + 2, cmax + 2))
     prior = np.empty((cmax, cmax))
     lo = np.empty(cmax, np.int64)
+    lean = np.empty(cmax + 2)                       # a row's chromaticity toward the dot ...
+    expo = np.empty(cmax + 2)                       # ... its exponent off the axis ...
+    leaning = np.empty(cmax + 2, np.int64)          # ... and the columns leaning toward it
     hi = np.empty(cmax, np.int64)
     pre = np.empty(cmax * cmax)
     fval = np.empty(cmax * cmax)
@@ -386,6 +389,11 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     tally = np.zeros(MEDIAN_BINS, np.int64)
     sink = np.zeros(1, np.int64)                    # _gather's touches
     scale = 1 if field < 0 else 2                   # pixel x scale is an integer
+    # 1 / max(r + g + b, 1) for every pixel sum (x scale: an integer up to 3 x 255 x scale), the
+    # colour prior's first division as a look-up
+    reciprocal = np.empty(3 * 255 * scale + 1)
+    for q in range(reciprocal.shape[0]):
+        reciprocal[q] = 1.0 / max(np.float32(q / scale), 1.0)
     # flat unsigned offsets for eq. 3's loop (no negative-index fix-up, no strides per pixel)
     one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
     us = np.uint64(s)
@@ -429,19 +437,24 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
                 if hi[i] >= lo[i]:
                     b0 = min(b0, lo[i])
                     b1 = max(b1, hi[i] + 2)
+            # the arithmetic for the whole row first (no branch, no call), then the
+            # exponential at the pixels that lean toward the dot's chromaticity
+            ra = region[th - 1 + a]
+            n_lean = 0
             for b in range(b0, b1 + 1):
-                p0 = region[th - 1 + a, th - 1 + b, 0]
-                p1 = region[th - 1 + a, th - 1 + b, 1]
-                p2 = region[th - 1 + a, th - 1 + b, 2]
-                inv = 1.0 / max(p0 + p1 + p2, 1.0)
+                p0, p1, p2 = ra[th - 1 + b, 0], ra[th - 1 + b, 1], ra[th - 1 + b, 2]
+                inv = reciprocal[int((p0 + p1 + p2) * scale)]
                 q0, q1, q2 = p0 * inv - cb0, p1 * inv - cb1, p2 * inv - cb2
                 along = q0 * u0 + q1 * u1 + q2 * u2
-                if along > 0:
-                    perp2 = max(q0 * q0 + q1 * q1 + q2 * q2 - along * along, 0.0)
-                    keep = np.exp(-perp2 / max(CHROMA_OFF_AXIS * along, 1e-9) ** 2)
-                    match[a, b] = min(along * keep / dn, 1.0)
-                else:
-                    match[a, b] = 0.0
+                perp2 = max(q0 * q0 + q1 * q1 + q2 * q2 - along * along, 0.0)
+                lean[b] = along
+                expo[b] = -perp2 / max(CHROMA_OFF_AXIS * along, 1e-9) ** 2
+                match[a, b] = 0.0
+                leaning[n_lean] = b
+                n_lean += along > 0
+            for z in range(n_lean):
+                b = leaning[z]
+                match[a, b] = min(lean[b] * np.exp(expo[b]) / dn, 1.0)
         # [part] priors
         # the priors in the disc (colour: 3x3 mean of the match; motion: distance to the
         # centre); the finite ones listed in index order
