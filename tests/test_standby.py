@@ -39,6 +39,9 @@ def test_a_spare_stays_out_of_the_graph_until_sigusr1_makes_it_the_node(processe
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=20) == 0, out.text()
     assert "Traceback" not in out.text()
+    # its summary line, on the console only: the context (and rosout) went first
+    assert "marker tracking: 0 inputs" in out.text(), out.text()
+    assert "Failed to publish log message to rosout" not in out.text(), out.text()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -14,6 +14,7 @@ A stage node (ros2/demos style: a few dozen lines that wire topics to a core) su
 """
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -116,6 +117,13 @@ class StageNode(Node):
         refused = self.refusals.count
         dropped = self.worker.dropped if self.worker else 0
         received = self.worker.submitted if self.worker else published + refused
-        self.get_logger().info(f"{self.what}: {received} inputs, {published} published, "
-                               f"{refused} refused, {dropped} dropped")
+        summary = (f"{self.what}: {received} inputs, {published} published, {refused} "
+                   f"refused, {dropped} dropped")
+        if self.context.ok():
+            self.get_logger().info(summary)
+        else:
+            # SIGINT / SIGTERM shut the context down first: the logger's rosout publisher is
+            # gone (rcl would add "Failed to publish log message to rosout"), the console is not
+            print(f"[INFO] [{time.time():.9f}] [{self.get_logger().name}]: {summary}",
+                  file=sys.stderr, flush=True)
         return super().destroy_node()
