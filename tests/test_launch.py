@@ -178,7 +178,7 @@ def _facecap(*args) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("case", ["no_session", "bad_session", "bad_vmc", "vmc_port",
                                   "existing_record", "record_folder", "missing_source",
-                                  "bad_params_section"])
+                                  "bad_params_section", "unknown_spare", "source_spare"])
 def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, case):
     from facecap_bringup.cli import main
 
@@ -195,7 +195,9 @@ def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsy
              "existing_record": ["--record", existing],
              "record_folder": ["--record", tmp_path / "no" / "take.mcap"],
              "missing_source": ["--source", tmp_path / "nothing.mkv"],
-             "bad_params_section": ["--params-file", params]}[case]
+             "bad_params_section": ["--params-file", params],
+             "unknown_spare": ["--spares", "tracker,trakcer"],
+             "source_spare": ["--spares", "frame_source"]}[case]
     args = ["launch", "--session", SESSION, "--run-dir", tmp_path / "run"]
     code = main([str(a) for a in args + extra])
     err = capsys.readouterr().err.strip()

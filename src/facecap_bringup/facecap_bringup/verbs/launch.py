@@ -159,6 +159,7 @@ def build_graph(args) -> tuple[LaunchOptions, list[NodeEntry]]:
 
 def run(args) -> int:
     opt, nodes = build_graph(args)
+    spares = spare_names(args.spares, nodes) if not args.no_restart else set()
     if args.write_params:
         out = check_output(args.write_params, args.force, "--write-params file")
         out.write_text(graph_spec.dump_params(nodes, f"# facecap launch --session "
@@ -172,7 +173,6 @@ def run(args) -> int:
     params.write_text(graph_spec.dump_params(nodes))
     policy = RestartPolicy(restart=not args.no_restart, backoff_s=args.restart_backoff,
                            stable_s=DEFAULT_STABLE_S, max_failures=args.max_restarts)
-    spares = spare_names(args.spares, nodes) if not args.no_restart else set()
     return Launcher(nodes, run_dir, params, policy, args.startup_timeout, spares).run()
 
 
