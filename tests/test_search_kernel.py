@@ -178,3 +178,36 @@ def test_the_kernel_reads_patches_as_extract_does_at_the_borders(field):
         search_kernel._gather(img, cx, cy, 4, field, out)
         ref = extract(img, np.array([[cx, cy]]), 4, None if field < 0 else field)[0]
         np.testing.assert_array_equal(out, ref)
+
+
+@pytest.mark.parametrize("field", [search_kernel.NO_FIELD, 0, 1])
+def test_the_centroid_read_from_the_region_is_the_centroid_of_a_fresh_gather(field):
+    """The kernel takes the centroid's window from the search region when it lies inside it:
+    the same pixels as gathering that window anew, so the same centroid, bit for bit (image
+    borders, either field)."""
+    from facecap_tracker.subpixel import BACKGROUND_RING_PX
+
+    rng = np.random.default_rng(9)
+    img = rng.integers(0, 256, (30, 40, 3), np.uint8)
+    img[10:14, 20:23] = (40, 200, 60)                       # a dot, so that there is contrast
+    half, big = 2, 7
+    hr = half + BACKGROUND_RING_PX
+    sr = 2 * hr + 1
+    scale = 1 if field < 0 else 2
+    region = np.empty((2 * big + 1, 2 * big + 1, 3), np.float32)
+    ring = np.empty((sr, sr, 3), np.float32)
+    w = np.empty((2 * half + 1, 2 * half + 1))
+    counts = np.zeros(search_kernel.MEDIAN_BINS, np.int64)
+    compared = 0
+    for cx, cy in ((21, 12), (2, 1), (38, 28), (20, 0)):
+        search_kernel._gather(img, cx, cy, big, field, region)
+        for dy in range(-big + hr, big - hr + 1):
+            for dx in range(-big + hr, big - hr + 1):
+                bx, by = cx + dx, cy + dy
+                inside = search_kernel._centroid(region, big + dy - hr, big + dx - hr, bx, by,
+                                                 half, scale, w, counts)
+                search_kernel._gather(img, bx, by, hr, field, ring)
+                fresh = search_kernel._centroid(ring, 0, 0, bx, by, half, scale, w, counts)
+                np.testing.assert_array_equal(inside, fresh)
+                compared += np.isfinite(fresh[0])
+    assert compared > 50
