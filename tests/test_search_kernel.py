@@ -211,3 +211,65 @@ def test_the_centroid_read_from_the_region_is_the_centroid_of_a_fresh_gather(fie
                 np.testing.assert_array_equal(inside, fresh)
                 compared += np.isfinite(fresh[0])
     assert compared > 50
+
+
+def test_the_compiled_one_dot_per_track_test_equals_the_numpy_one(capture):
+    """Every call of MarkerTracker._exclusive in a run (both passes of every frame) answered by
+    the compiled pass over the pairs and by the NumPy (k, k) distances: equal, and clashes
+    happen (the test is not vacuous)."""
+    session, images = capture
+    session = replace(session, tracker=replace(session.tracker, kernel="numpy", interlace=1))
+    tracker = MarkerTracker(session)
+    reference = tracker._exclusive
+    seen = {"calls": 0, "held": 0}
+
+    def both(act, z, cost, accept, was_measured, pred, gate):
+        free = reference(act, z, cost, accept, was_measured, pred, gate)
+        compiled = search_kernel.exclusive(tracker._view[act], z, cost, accept, was_measured,
+                                           pred, gate,
+                                           float(tracker.config.min_separation_px))
+        np.testing.assert_array_equal(compiled, free)
+        seen["calls"] += 1
+        seen["held"] += int((~free).sum())
+        return free
+
+    tracker._exclusive = both
+    for i, img in enumerate(images):
+        tracker.update(img, i)
+    assert seen["calls"] >= 2 * (FRAMES - 1)
+    # a run of the sample's rig has few clashes: force some with a wide separation
+    wide = MarkerTracker(replace(session, tracker=replace(session.tracker,
+                                                          min_separation_px=12.0)))
+    reference = wide._exclusive
+    tracker = wide
+    wide._exclusive = both
+    for i, img in enumerate(images[:4]):
+        wide.update(img, i)
+    assert seen["held"] > 0
+
+
+def test_the_compiled_neighbour_mean_equals_the_numpy_one(capture):
+    """Every neighbour mean of a run (the retry's shift, the consistency check, the motion a
+    rejected track follows, its velocity) by both: equal means where any neighbour counted,
+    the same flags."""
+    session, images = capture
+    session = replace(session, tracker=replace(session.tracker, kernel="numpy", interlace=1))
+    tracker = MarkerTracker(session)
+    reference = tracker._neighbour_mean
+    seen = {"calls": 0, "partial": 0}
+
+    def both(act, values, valid):
+        mean, has = reference(act, values, valid)
+        mean2, has2 = search_kernel.neighbour_mean(act, np.ascontiguousarray(values, float),
+                                                   np.ascontiguousarray(valid, bool),
+                                                   tracker._neighbours, tracker._n)
+        np.testing.assert_array_equal(has2, has)
+        np.testing.assert_array_equal(mean2[has], mean[has])
+        seen["calls"] += 1
+        seen["partial"] += int((has & ~valid).sum())
+        return mean, has
+
+    tracker._neighbour_mean = both
+    for i, img in enumerate(images):
+        tracker.update(img, i)
+    assert seen["calls"] >= 3 * (FRAMES - 1) and seen["partial"] > 0

@@ -584,6 +584,64 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     return best, sub, cost, margin, rim
 
 
+@_jit
+def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px):
+    """(k,) False for a track whose match ``z`` (k, 2) lies within ``min_separation_px`` of an
+    accepted match of the same ``view`` (k,) with priority (:meth:`.tracker.MarkerTracker.
+    _exclusive`, the same sums in the same order: equal results). One pass over the pairs, no
+    (k, k) matrix; a NaN distance compares False as the NumPy path's inf does."""
+    k = z.shape[0]
+    prio = np.empty(k)
+    for i in range(k):
+        if accept[i]:
+            near = ((z[i, 0] - pred[i, 0]) ** 2 + (z[i, 1] - pred[i, 1]) ** 2) / gate[i] ** 2
+            prio[i] = near + cost[i] + (0.0 if was_measured[i] else 10.0)
+        else:
+            prio[i] = np.inf
+    free = np.ones(k, np.bool_)
+    for i in range(k):
+        for j in range(k):
+            if j == i or view[j] != view[i] or not prio[j] < prio[i]:
+                continue
+            d = np.sqrt((z[i, 0] - z[j, 0]) ** 2 + (z[i, 1] - z[j, 1]) ** 2)
+            if d < min_separation_px:
+                free[i] = False
+                break
+    return free
+
+
+@_jit
+def neighbour_mean(act, values, valid, neighbours, n_tracks):
+    """Mean of ``values`` (k, 2) of tracks ``act`` (k,) over each one's ``neighbours`` (T, K)
+    that are among ``act``, ``valid`` (k,) and finite, itself excluded (:meth:`.tracker.
+    MarkerTracker._neighbour_mean`, the same sums in the same order); (k, 2) means (0 where
+    none) and (k,) whether any counted."""
+    k = act.shape[0]
+    slot = np.full(n_tracks, -1, np.int64)
+    for a in range(k):
+        if valid[a] and np.isfinite(values[a, 0]) and np.isfinite(values[a, 1]):
+            slot[act[a]] = a
+    mean = np.zeros((k, 2))
+    has = np.zeros(k, np.bool_)
+    for a in range(k):
+        sx = 0.0
+        sy = 0.0
+        count = 0
+        for q in range(neighbours.shape[1]):
+            nb = neighbours[act[a], q]
+            b = slot[nb]
+            if b < 0 or nb == act[a]:
+                continue
+            sx += values[b, 0]
+            sy += values[b, 1]
+            count += 1
+        c = max(count, 1)
+        mean[a, 0] = sx / c
+        mean[a, 1] = sy / c
+        has[a] = count > 0
+    return mean, has
+
+
 def compile_now() -> None:
     """Compile (or load from numba's on-disk cache) :func:`search` for the argument types the
     tracker passes (a writable or a read-only frame), so that the first frame of a run does not
@@ -600,6 +658,10 @@ def compile_now() -> None:
         search(img, NO_FIELD, np.full((1, 2), 4.0), 2.0 * one, colour, colour, one,
                np.zeros((1, 3, 3, 3), np.float32), colour, colour, np.empty((1, 0, 2)),
                1, 0.5, 0.5, 32, 3.0, 15.0, 1.0, 2.5, 2)
+    yes = np.ones(1, bool)
+    exclusive(np.zeros(1, np.int64), np.zeros((1, 2)), one, yes, yes, np.zeros((1, 2)), one,
+              1.5)
+    neighbour_mean(np.zeros(1, np.int64), np.zeros((1, 2)), yes, np.zeros((1, 1), np.int64), 1)
 
 
 if __name__ == "__main__":

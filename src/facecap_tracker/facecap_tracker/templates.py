@@ -136,6 +136,9 @@ class Templates:
         # the image's own memory order) times this (3 S^2, 6) block matrix gives its 3 channel
         # correlations with the zero-mean template and its 3 channel sums
         self._block = np.zeros((n, 3 * s * s, 6), np.float32)
+        # built when eq. 3 is next evaluated in NumPy (cost_of), not at every adaptation: the
+        # compiled search reads the zero-mean templates instead
+        self._block_stale = np.zeros(n, bool)
         self._ones = np.zeros((3 * s * s, 3), np.float32)
         for c in range(3):
             self._block[:, c::3, 3 + c] = 1.0
@@ -168,14 +171,25 @@ class Templates:
         z = t - t.mean(axis=(1, 2), keepdims=True)
         var = np.einsum("mijc,mijc->mc", z, z)
         self._zero_mean[index] = z
-        k, n = z.shape[0], z.shape[1] * z.shape[2]
-        tz = z.transpose(0, 3, 1, 2).reshape(k, 3, n)
-        block = self._block[index]
-        for c in range(3):
-            block[:, c::3, c] = tz[:, c]
-        self._block[index] = block
+        self._block_stale[index] = True
         self._norm[index] = np.sqrt(var + z.shape[1] * z.shape[2] * NOISE_DN ** 2)
         self._weight[index] = var / np.maximum(var.sum(axis=1, keepdims=True), 1e-12)
+
+    def _block_of(self, index) -> np.ndarray:
+        """The block matrices (k, 3 S^2, 6) of tracks ``index``, those of templates changed
+        since they were last built rebuilt from the zero-mean templates."""
+        every = np.atleast_1d(np.arange(len(self._block))[index])
+        stale = every[self._block_stale[every]]
+        if len(stale):
+            z = self._zero_mean[stale]
+            k, n = z.shape[0], z.shape[1] * z.shape[2]
+            tz = z.transpose(0, 3, 1, 2).reshape(k, 3, n)
+            block = self._block[stale]
+            for c in range(3):
+                block[:, c::3, c] = tz[:, c]
+            self._block[stale] = block
+            self._block_stale[stale] = False
+        return self._block[index]
 
     def noise_cost(self, index) -> np.ndarray:
         """(k,) eq. 3 expected of a perfect match of the templates ``index`` in image noise of
@@ -213,7 +227,7 @@ class Templates:
         per track and channel (NCC ignores it); a small one keeps float32 exact."""
         n = patches.shape[-1] // 3
         p = patches
-        a = np.matmul(p, self._block[index])                                # (k, M, 6)
+        a = np.matmul(p, self._block_of(index))                             # (k, M, 6)
         energy = np.matmul(p * p, np.broadcast_to(self._ones, (p.shape[0],) + self._ones.shape))
         pvar = np.maximum(energy - a[..., 3:] ** 2 / n, 0.0) + n * NOISE_DN ** 2
         rho = a[..., :3] / (self._norm[index][:, None, :] * np.sqrt(pvar))

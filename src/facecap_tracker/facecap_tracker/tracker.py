@@ -534,6 +534,10 @@ class MarkerTracker:
     def _neighbour_mean(self, act, values, valid) -> tuple:
         """Mean of ``values`` (k, 2) over each track's neighbours that are ``valid`` (k,);
         (k, 2) means and (k,) True where at least one neighbour was valid."""
+        if self.compiled:
+            return search_kernel.neighbour_mean(act, np.ascontiguousarray(values, float),
+                                                np.ascontiguousarray(valid, bool),
+                                                self._neighbours, self._n)
         full_v = np.zeros((self._n, 2))
         full_ok = np.zeros(self._n, bool)
         full_v[act] = np.where(np.isfinite(values), values, 0.0)
@@ -549,6 +553,9 @@ class MarkerTracker:
         neighbour's accepted match that has priority: measured before, then the dot nearer to
         its own prediction (in gate units; identity follows motion, same-colour dots look
         alike), then the lower cost."""
+        if self.compiled:
+            return search_kernel.exclusive(self._view[act], z, cost, accept, was_measured,
+                                           pred, gate, float(self.config.min_separation_px))
         full_z = np.full((self._n, 2), np.nan)
         full_z[act] = z
         prio = np.full(self._n, np.inf)
