@@ -273,3 +273,49 @@ def test_the_compiled_neighbour_mean_equals_the_numpy_one(capture):
     for i, img in enumerate(images):
         tracker.update(img, i)
     assert seen["calls"] >= 3 * (FRAMES - 1) and seen["partial"] > 0
+
+
+def _ownership_numpy(view, z, pred, accept, back):
+    """The re-acquisition ownership test as MarkerTracker._step wrote it in NumPy."""
+    owner = np.where(accept[:, None], z, pred)
+    d = np.sqrt(((z[back][:, None] - owner[None]) ** 2).sum(axis=2))
+    d[(view[back][:, None] != view[None]) | np.isnan(d)] = np.inf
+    d[np.arange(len(back)), back] = np.inf
+    own = np.linalg.norm(z[back] - pred[back], axis=1)
+    return d.min(axis=1) < own
+
+
+def test_the_compiled_ownership_test_equals_the_numpy_one():
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        k = int(rng.integers(2, 40))
+        view = rng.integers(0, 3, k)
+        pred = rng.uniform(0, 60, (k, 2))
+        z = pred + rng.normal(0, 4, (k, 2))
+        z[rng.random(k) < 0.1] = np.nan
+        accept = rng.random(k) < 0.7
+        back = np.flatnonzero(accept & (rng.random(k) < 0.4))
+        if not len(back):
+            continue
+        np.testing.assert_array_equal(
+            search_kernel.taken_elsewhere(view, z, pred, accept, back),
+            _ownership_numpy(view, z, pred, accept, back))
+
+
+def test_the_compiled_polygon_test_equals_the_numpy_one(capture):
+    from facecap_tracker.tracker import _inside_edges, polygon_edges
+
+    session, _ = capture
+    edges, has = polygon_edges([session.views.get(v) for v in ("front", "mirror_left",
+                                                               "mirror_right")])
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-20, 740, (5000, 2))
+    points[::97] = np.nan
+    views = rng.integers(0, 3, len(points))
+    expected = _inside_edges(points, edges[views]) & has[views]
+    assert 0 < expected.sum() < len(points)
+    np.testing.assert_array_equal(search_kernel.inside_views(points, views, edges, has),
+                                  expected)
+    # a view without a polygon holds nothing
+    none = (edges, np.array([True, False, True]))
+    assert not search_kernel.inside_views(points, np.ones(len(points), np.int64), *none).any()

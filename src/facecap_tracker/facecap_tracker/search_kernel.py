@@ -642,6 +642,45 @@ def neighbour_mean(act, values, valid, neighbours, n_tracks):
     return mean, has
 
 
+@_jit
+def taken_elsewhere(view, z, pred, accept, back):
+    """(b,) True where the dot ``z[back[i]]`` of a re-acquired track lies nearer to another
+    track of its view (that track's accepted match, else its prediction) than to its own
+    prediction (the ownership test of :meth:`.tracker.MarkerTracker._step`, the same
+    distances: equal results)."""
+    out = np.zeros(back.shape[0], np.bool_)
+    for i in range(back.shape[0]):
+        p = back[i]
+        own = np.sqrt((z[p, 0] - pred[p, 0]) ** 2 + (z[p, 1] - pred[p, 1]) ** 2)
+        for j in range(z.shape[0]):
+            if j == p or view[j] != view[p]:
+                continue
+            ox, oy = (z[j, 0], z[j, 1]) if accept[j] else (pred[j, 0], pred[j, 1])
+            if np.sqrt((z[p, 0] - ox) ** 2 + (z[p, 1] - oy) ** 2) < own:
+                out[i] = True
+                break
+    return out
+
+
+@_jit
+def inside_views(points, views, edges, has_polygon):
+    """(m,) even-odd rule of ``points`` (m, 2) against the polygon of each one's view
+    (``edges`` (P, K, 4) of :func:`.tracker.polygon_edges`; False where the view has none or
+    the point is not finite), as :func:`.tracker._inside_edges` computes it."""
+    out = np.zeros(points.shape[0], np.bool_)
+    for a in range(points.shape[0]):
+        x, y, v = points[a, 0], points[a, 1], views[a]
+        if not (has_polygon[v] and np.isfinite(x) and np.isfinite(y)):
+            continue
+        crossings = 0
+        for e in range(edges.shape[1]):
+            x0, y0, x1, y1 = edges[v, e, 0], edges[v, e, 1], edges[v, e, 2], edges[v, e, 3]
+            if (y0 > y) != (y1 > y) and x < (x1 - x0) * (y - y0) / (y1 - y0) + x0:
+                crossings += 1
+        out[a] = crossings % 2 == 1
+    return out
+
+
 def compile_now() -> None:
     """Compile (or load from numba's on-disk cache) :func:`search` for the argument types the
     tracker passes (a writable or a read-only frame), so that the first frame of a run does not
@@ -662,6 +701,9 @@ def compile_now() -> None:
     exclusive(np.zeros(1, np.int64), np.zeros((1, 2)), one, yes, yes, np.zeros((1, 2)), one,
               1.5)
     neighbour_mean(np.zeros(1, np.int64), np.zeros((1, 2)), yes, np.zeros((1, 1), np.int64), 1)
+    taken_elsewhere(np.zeros(1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)), yes,
+                    np.zeros(1, np.int64))
+    inside_views(np.zeros((1, 2)), np.zeros(1, np.int64), np.zeros((1, 3, 4)), yes)
 
 
 if __name__ == "__main__":

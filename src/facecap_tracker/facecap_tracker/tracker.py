@@ -342,7 +342,10 @@ class MarkerTracker:
         # re-acquisition: a dot nearer to another track of the view (its measurement, else its
         # prediction) than to this track's own prediction is that track's, not this one's
         back = np.flatnonzero(accept & ~was_measured)
-        if len(back):
+        if len(back) and self.compiled:
+            accept[back[search_kernel.taken_elsewhere(self._view[act], z, pred, accept,
+                                                      back)]] = False
+        elif len(back):
             owner = np.where(accept[:, None], z, pred)
             both = np.concatenate([z[back], owner])
             d = self._same_view_distances(np.concatenate([act[back], act]), both)
@@ -592,6 +595,9 @@ class MarkerTracker:
         """(k,) True where ``points`` (k, 2) lie inside their track's view polygon (all views
         at once: :func:`polygon_edges`)."""
         v = self._view[act]
+        if self.compiled:
+            return search_kernel.inside_views(np.ascontiguousarray(points, float), v,
+                                              self._edges, self._has_polygon)
         return _inside_edges(points, self._edges[v]) & self._has_polygon[v]
 
     def _result(self, frame, stamp_ns, measured) -> Markers2D:
