@@ -26,8 +26,9 @@ type, finite numbers, and the range or choices given to :func:`param` (``minimum
 it imports everything, initialises rclpy (its DDS participant is discovered meanwhile, but it
 has no node: nothing of it is in the ROS graph), runs its module's ``warm_up()`` if it has one
 (the tracker loads its compiled search and the registration's scipy), prints ``<name>: standby:
-ready`` and waits for SIGUSR1 (become the node: construct it and spin, as a cold start would,
-but without the imports and the DDS discovery) or SIGINT / SIGTERM (exit 0).
+ready`` and waits (on a signal wake-up pipe) for SIGUSR1 (become the node: construct it and
+spin, as a cold start would, but without the imports and the DDS discovery) or SIGINT /
+SIGTERM (exit 0).
 ``facecap launch`` keeps one per restartable stage and activates it when the stage dies.
 
 A node that can finish on its own (frame_source at the end of a file) exposes ``self.done``, an
@@ -190,11 +191,18 @@ def _standby(name: str, node_factory) -> bool:
     to exit (SIGINT, SIGTERM: also what a dying launcher sends)."""
     import signal
 
+    import select
+
     got: list[int] = []
     waited = (signal.SIGUSR1, signal.SIGTERM)      # and SIGINT: Python's KeyboardInterrupt
     # handlers (process-wide, whichever thread the kernel picks) before "ready" is printed: a
     # SIGUSR1 sent on that line must not meet its default action, which kills the process
     old = {s: signal.signal(s, lambda signum, _frame: got.append(signum)) for s in waited}
+    # the wait: select on the wake-up pipe the C-level handler writes to as the signal lands,
+    # so a signal between the check of ``got`` and the wait is not missed (signal.pause is)
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+    old_fd = signal.set_wakeup_fd(wake_w)
     try:
         factory = node_factory.func if isinstance(node_factory, functools.partial) \
             else node_factory
@@ -208,10 +216,14 @@ def _standby(name: str, node_factory) -> bool:
         inspect.getframeinfo(sys._getframe())
         print(f"{name}: {STANDBY_READY}", flush=True)
         while not got:
-            signal.pause()
+            select.select([wake_r], [], [])
+            os.read(wake_r, 64)
     except KeyboardInterrupt:
         return False
     finally:
+        signal.set_wakeup_fd(old_fd)
+        os.close(wake_r)
+        os.close(wake_w)
         for s, handler in old.items():
             signal.signal(s, handler)
         signal.signal(signal.SIGUSR1, signal.SIG_IGN)     # a second activation changes nothing
