@@ -516,7 +516,8 @@ class MarkerTracker:
         s1 = total[np.arange(m), b]
         # distinctiveness: the best candidate beyond a dot radius from the best
         far = (ci_ - bi[:, None]) ** 2 + (cj_ - bj[:, None]) ** 2 > UNIQUE_RADIUS_PX ** 2
-        margin[sel] = np.where(far, total, np.inf).min(axis=1) - s1
+        with np.errstate(invalid="ignore"):     # no candidate at all: inf - inf, cost inf
+            margin[sel] = np.where(far, total, np.inf).min(axis=1) - s1
         cost[sel] = np.where(np.isfinite(s1), eq3[np.arange(m), b]
                              + prior[np.arange(m), bi, bj], np.inf)
         best[sel] = ci[sel] + np.stack([off[bj], off[bi]], axis=1)
