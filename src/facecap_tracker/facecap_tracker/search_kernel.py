@@ -29,6 +29,12 @@ window is its own gate's size (NumPy rounds sizes up to a few buckets; the extra
 past the gate). ``tests/test_search_kernel.py`` compares the two on rig frames. The image must
 be uint8 (the tracker checks it): the ring median counts pixel values. The ``# [part]`` comments
 mark the parts ``bench/search_kernel.py --parts`` times.
+
+Besides the search, the steps of ``_step`` that compare tracks pairwise or walk neighbour lists
+run here when the search does: :func:`exclusive` (one dot per track), :func:`neighbour_mean`,
+:func:`taken_elsewhere` (the re-acquisition ownership test) and :func:`inside_views` (the view
+polygons). Each does its NumPy method's arithmetic in the same order, so they decide exactly
+as it does (tests/test_search_kernel.py compares them call by call).
 """
 from __future__ import annotations
 
@@ -587,9 +593,10 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
 @_jit
 def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px):
     """(k,) False for a track whose match ``z`` (k, 2) lies within ``min_separation_px`` of an
-    accepted match of the same ``view`` (k,) with priority (:meth:`.tracker.MarkerTracker.
-    _exclusive`, the same sums in the same order: equal results). One pass over the pairs, no
-    (k, k) matrix; a NaN distance compares False as the NumPy path's inf does."""
+    accepted match of the same ``view`` (k,) with priority, as
+    :meth:`.tracker.MarkerTracker._exclusive` decides (the same sums in the same order: equal
+    results). One pass over the pairs, no (k, k) matrix; a NaN distance compares False as the
+    NumPy path's inf does."""
     k = z.shape[0]
     prio = np.empty(k)
     for i in range(k):
@@ -613,9 +620,9 @@ def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px
 @_jit
 def neighbour_mean(act, values, valid, neighbours, n_tracks):
     """Mean of ``values`` (k, 2) of tracks ``act`` (k,) over each one's ``neighbours`` (T, K)
-    that are among ``act``, ``valid`` (k,) and finite, itself excluded (:meth:`.tracker.
-    MarkerTracker._neighbour_mean`, the same sums in the same order); (k, 2) means (0 where
-    none) and (k,) whether any counted."""
+    that are among ``act``, ``valid`` (k,) and finite, itself excluded, as
+    :meth:`.tracker.MarkerTracker._neighbour_mean` computes it (the same sums in the same
+    order); (k, 2) means (0 where none) and (k,) whether any counted."""
     k = act.shape[0]
     slot = np.full(n_tracks, -1, np.int64)
     for a in range(k):
