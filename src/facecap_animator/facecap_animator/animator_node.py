@@ -143,8 +143,9 @@ class AnimatorNode(StageNode):
 
 
 def warm_up() -> None:
-    """What a warm spare does before it waits (:mod:`facecap_common.node`): build the generic
-    face model (cached for the process)."""
+    """Run before rclpy starts, and by a warm spare before it waits
+    (:mod:`facecap_common.node`): build the generic face model (cached for the process; an
+    animator given its own ``model`` does not use it)."""
     generic_model()
 
 

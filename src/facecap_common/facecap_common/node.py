@@ -22,10 +22,14 @@ Parameters declared with :func:`declare_parameters` are validated like the sessi
 type, finite numbers, and the range or choices given to :func:`param` (``minimum``, ``maximum``,
 ``choices``); a bad value is refused with ONE line naming the parameter and the valid range.
 
+Before rclpy starts, the node module's ``warm_up()`` (if it has one) imports and loads what the
+node needs (the tracker: numba, scipy and its compiled search; the animator: the face model),
+so that a node visible in the ROS graph is never halfway through an import when a launcher
+stops it with SIGINT.
+
 **Warm spare.** With ``FACECAP_STANDBY=1`` in its environment a node process is a warm spare:
-it imports everything, initialises rclpy (its DDS participant is discovered meanwhile, but it
-has no node: nothing of it is in the ROS graph), runs its module's ``warm_up()`` if it has one
-(the tracker loads its compiled search and the registration's scipy), prints ``<name>: standby:
+it has run its ``warm_up()``, initialises rclpy (its DDS participant is discovered meanwhile,
+but it has no node: nothing of it is in the ROS graph), prints ``<name>: standby:
 ready`` and waits (on a signal wake-up pipe) for SIGUSR1 (become the node: construct it and
 spin, as a cold start would, but without the imports and the DDS discovery) or SIGINT /
 SIGTERM (exit 0).
@@ -108,6 +112,12 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
         print_error(name, e)
         return EXIT_USAGE_ERROR
     standby = os.environ.get(STANDBY_ENV, "").strip() not in ("", "0")
+    try:
+        # the node's heavy preparation before it joins the ROS graph: a node a launcher sees
+        # in the graph is one that a SIGINT stops cleanly, never one halfway through an import
+        _warm_up(node_factory)
+    except KeyboardInterrupt:
+        return EXIT_OK
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -186,6 +196,16 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
         rclpy.try_shutdown()
 
 
+def _warm_up(node_factory) -> None:
+    """Run the node module's ``warm_up()`` if it has one (imports and caches the node would
+    otherwise load while it is built: the tracker's numba and scipy, the animator's model)."""
+    factory = node_factory.func if isinstance(node_factory, functools.partial) else node_factory
+    warm_up = getattr(sys.modules.get(getattr(factory, "__module__", ""), None), "warm_up",
+                      None)
+    if callable(warm_up):
+        warm_up()
+
+
 def _standby(name: str, node_factory) -> bool:
     """Wait as a warm spare (module docstring); True when activated (SIGUSR1), False when told
     to exit (SIGINT, SIGTERM: also what a dying launcher sends)."""
@@ -204,12 +224,6 @@ def _standby(name: str, node_factory) -> bool:
     os.set_blocking(wake_w, False)
     old_fd = signal.set_wakeup_fd(wake_w)
     try:
-        factory = node_factory.func if isinstance(node_factory, functools.partial) \
-            else node_factory
-        warm_up = getattr(sys.modules.get(getattr(factory, "__module__", ""), None),
-                          "warm_up", None)
-        if callable(warm_up):
-            warm_up()
         # rclpy's first log call finds its caller's module by scanning every loaded module's
         # file (inspect.getmodule, ~0.13 s with numba and scipy loaded): fill that cache now
         import inspect

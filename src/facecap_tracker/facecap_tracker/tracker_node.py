@@ -62,8 +62,7 @@ class TrackerNode(StageNode):
         self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
         self._status_sum = [0, 0, 0]            # measured, predicted, lost since the last status
-        # the core (numba, scipy: ~1-2 s to import and load) after the publisher exists, so
-        # DDS matches markers_2d's readers meanwhile (a restarted tracker answers sooner), but
+        # the core (imported and its compiled search loaded by warm_up, before rclpy started)
         # before the image subscription: a frame source that waits for its subscribers must
         # not start while this node cannot take frames (the reader keeps only IMAGE_QOS.depth)
         from .tracker import MarkerTracker
@@ -142,8 +141,9 @@ def reference_stamp_ns(session) -> int | None:
 
 
 def warm_up() -> None:
-    """What a warm spare does before it waits (:mod:`facecap_common.node`): import the core
-    (numba, scipy) and load its compiled search from numba's cache."""
+    """Run before rclpy starts, and by a warm spare before it waits
+    (:mod:`facecap_common.node`): import the core (numba, scipy) and load its compiled search
+    from numba's cache."""
     from facecap_common.bag import BagReader  # noqa: F401  (a bag source's reader)
 
     from . import search_kernel
