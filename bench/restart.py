@@ -48,6 +48,11 @@ class Lines:
                 self.cond.notify_all()
 
     def wait(self, pattern: str, start: int = 0, timeout: float = 90.0) -> re.Match:
+        return self.wait_line(pattern, start, timeout)[0]
+
+    def wait_line(self, pattern: str, start: int = 0, timeout: float = 90.0
+                  ) -> tuple[re.Match, int]:
+        """The first match of ``pattern`` in a line from index ``start`` on, and its index."""
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
         with self.cond:
@@ -56,7 +61,7 @@ class Lines:
                 for i in range(i, len(self.lines)):
                     m = rx.search(self.lines[i][1])
                     if m:
-                        return m
+                        return m, i
                 i = len(self.lines)
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -105,18 +110,11 @@ def run_mode(mode: str, node: str, kills: int, domain: int) -> list[dict]:
     try:
         up = out.wait(r"every node is up: (.*)$").group(1)
         pid = int(re.search(rf"{node} \(pid (\d+)\)", up).group(1))
-        ready = 0
+        after_ready = 0          # where the next spare's "ready" line is looked for
         for k in range(kills):
             if mode == "warm":       # the spare for this kill is ready
-                ready += 1
-                count = 0
-                while count < ready:
-                    out.wait(rf"\[{node} spare\] {node}: standby: ready")
-                    with out.cond:
-                        count = sum(f"[{node} spare] {node}: standby: ready" in t
-                                    for _, t in out.lines)
-                    if count < ready:
-                        time.sleep(0.2)
+                _, i = out.wait_line(rf"\[{node} spare\] {node}: standby: ready", after_ready)
+                after_ready = i + 1
             time.sleep(SETTLE_S)
             mark = len(out.lines)
             killed = time.monotonic()

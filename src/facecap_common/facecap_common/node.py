@@ -136,7 +136,7 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
             print_error(name, f"cannot initialise ROS: {e}")
         return EXIT_USAGE_ERROR
     if standby:
-        if not _standby(name, node_factory):
+        if not _standby(name):
             rclpy.try_shutdown()
             return EXIT_OK
         rclpy.signals.install_signal_handlers(SignalHandlerOptions.ALL)
@@ -206,7 +206,7 @@ def _warm_up(node_factory) -> None:
         warm_up()
 
 
-def _standby(name: str, node_factory) -> bool:
+def _standby(name: str) -> bool:
     """Wait as a warm spare (module docstring); True when activated (SIGUSR1), False when told
     to exit (SIGINT, SIGTERM: also what a dying launcher sends)."""
     import signal
@@ -250,8 +250,6 @@ def _standby(name: str, node_factory) -> bool:
 def make_executor(context=None):
     """The executor :func:`run_node` spins a node with: the EventsExecutor when this rclpy has
     it (and ``FACECAP_EXECUTOR`` is not ``single``), else the SingleThreadedExecutor."""
-    import os
-
     if os.environ.get(EXECUTOR_ENV, "").strip().lower() != "single":
         try:
             from rclpy.experimental import EventsExecutor
