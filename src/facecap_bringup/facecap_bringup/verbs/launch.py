@@ -62,6 +62,8 @@ DEFAULT_SPARES = ("tracker", "reconstructor", "animator")
 SPARE_START_DELAY_S = 5.0
 #: The spares of a starting graph are started this far apart (s).
 SPARE_STAGGER_S = 2.0
+#: A spare that died while waiting is replaced this much later (s).
+SPARE_RETRY_S = 10.0
 
 
 def add_parser(sub) -> None:
@@ -420,8 +422,8 @@ class Launcher:
             del self.spares[name]
             self.spare_ready.discard(name)
             self.say(f"{name} spare {exit_description(p.returncode)}; a new one in "
-                     f"{DEFAULT_STABLE_S:g} s")
-            self.spare_due[name] = time.monotonic() + DEFAULT_STABLE_S
+                     f"{SPARE_RETRY_S:g} s")
+            self.spare_due[name] = time.monotonic() + SPARE_RETRY_S
             return
         if self.graph.procs.get(name) is not p:
             return
