@@ -363,11 +363,14 @@ def test_face_joints(processes, ros_node):
     proc = start(processes, "face_joints")
     pub = Publisher(ros_node)
     pub.wait_for()
-    pub.head([0.2, 0.0, 0.0], [0.0, 0.0, 0.58], STAMP0_NS)
     w = np.zeros(52)
     w[INDEX["jawOpen"]] = 1.0
     n = 40
     for k in range(n):
+        # a head pose with every frame, as the reconstructor sends them: one sent only before
+        # the first frame could reach the node after the last (its head_pose reader matched
+        # later than its blendshapes one), and the pan would stay 0
+        pub.head([0.2, 0.0, 0.0], [0.0, 0.0, 0.58], STAMP0_NS + k * FRAME_NS)
         pub.frame(w, STAMP0_NS + k * FRAME_NS)
         assert ros_node.spin_until(lambda: len(got) > k, TIMEOUT_S), f"command {k} missing"
     names, _, _, stamp = got[0]
