@@ -101,3 +101,32 @@ def test_gate_shrinks_with_measurements_and_grows_while_coasting():
         kf.predict()
         coast.append(kf.position_sigma[0, 0])
     assert np.all(np.diff(coast) > 0)
+
+
+@pytest.mark.parametrize("dt", [1.0, 0.5])
+def test_the_compiled_filter_steps_equal_the_batched_filter_bit_for_bit(dt):
+    """step_kernel.predict / update (the compiled tracker step's filter) against
+    BatchedKalman.predict / update on the same states: equal bit for bit over 40 steps with
+    per-track variances and skipped updates, so the filterpy equivalence above holds for them."""
+    step_kernel = pytest.importorskip("facecap_tracker.step_kernel")
+    if step_kernel.numba is None:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(8)
+    n = 97
+    ref = BatchedKalman(n, 2.0, dt=dt)
+    ref.initialise(np.arange(n), rng.uniform(0, 700, (n, 2)), 0.5, 2.0,
+                   velocity=rng.normal(0, 3, (n, 2)))
+    s, cov = ref.s.copy(), ref.cov.copy()
+    for step in range(40):
+        ref.predict()
+        step_kernel.predict(s, cov, ref.dt, *ref._q)
+        np.testing.assert_array_equal(s, ref.s)
+        np.testing.assert_array_equal(cov, ref.cov)
+        mask = rng.random(n) < 0.8
+        z = ref.position + rng.normal(0, 1.5, (n, 2))
+        var = 0.25 + 4.0 * rng.random(n)
+        ref.update(z, var, mask)
+        idx = np.flatnonzero(mask)
+        step_kernel.update(s, cov, idx, np.ascontiguousarray(z[idx]), var[idx])
+        np.testing.assert_array_equal(s, ref.s)
+        np.testing.assert_array_equal(cov, ref.cov)

@@ -166,6 +166,19 @@ class Templates:
         self.current[index] = t
         self._derive(index)
 
+    def adapt_compiled(self, bgr: np.ndarray, field: int, index: np.ndarray,
+                       centres: np.ndarray, rate: float, anchor: float) -> None:
+        """:meth:`adapt` toward the patches of the (H, W, 3) uint8 frame ``bgr`` around the
+        integer pixels ``centres`` (k, 2) of tracks ``index`` (k,) (``field`` -1: whole frames),
+        compiled (:func:`.step_kernel.adapt_templates`: the same float32 arithmetic, the same
+        templates bit for bit)."""
+        from .step_kernel import adapt_templates
+
+        adapt_templates(bgr, field, index, np.ascontiguousarray(centres, np.int64),
+                        self.current, self.initial, self._zero_mean, self._norm, self._weight,
+                        float(rate), float(anchor))
+        self._block_stale[index] = True
+
     def _derive(self, index) -> None:
         t = self.current[index]
         z = t - t.mean(axis=(1, 2), keepdims=True)

@@ -37,7 +37,7 @@ from facecap_common.stages import Markers2D, MarkerStatus
 
 from .dots import detect_dots
 from .initialise import register_layout
-from . import search_kernel
+from . import search_kernel, step_kernel
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
@@ -79,6 +79,8 @@ SNAP_MIN_FRACTION = 1.0 / 9.0
 SNAP_MIN_ROUNDNESS = 0.6
 #: Floor of a dot's initial colour match (a dot seen edge-on is mostly skin).
 MIN_DOTNESS = 0.2
+#: The retry's matches when no track is retried (positions, costs, flags, best pixels).
+_NO_MATCHES = (np.empty((0, 2)), np.empty(0), np.empty(0, bool), np.empty((0, 2), np.int64))
 
 
 class TrackerError(FacecapError):
@@ -121,6 +123,9 @@ class MarkerTracker:
                          and subpixel == "centroid")
         if self.compiled:     # load it from numba's cache now, not on the first frame (~0.3 s)
             search_kernel.compile_now()
+        #: the rest of a step compiled too (:mod:`.step_kernel`; False: NumPy around the
+        #: compiled search, the reference the tests compare it with)
+        self.compiled_step = self.compiled
         self.n_views, self.n_markers = len(VIEWS), len(session.markers)
         n = self.n_views * self.n_markers
         self._n = n
@@ -285,6 +290,8 @@ class MarkerTracker:
     def _step(self, image, field) -> np.ndarray:
         """Predict, search, refine, gate and update every active track on one image;
         returns (T,) bool measured."""
+        if self.compiled_step:
+            return self._step_compiled(image, field)
         cfg = self.config
         kf = self.kf
         act = np.flatnonzero(self._active)
@@ -397,6 +404,60 @@ class MarkerTracker:
                                  cfg.template_rate, cfg.template_anchor)
         measured = np.zeros(self._n, bool)
         measured[act[accept]] = True
+        return measured
+
+    def _step_compiled(self, image, field) -> np.ndarray:
+        """:meth:`_step` with its stretches between the searches compiled
+        (:mod:`.step_kernel`: the same arithmetic in the same order, so the same results bit
+        for bit); the searches are :func:`.search_kernel.search` calls as in :meth:`_step`."""
+        cfg = self.config
+        kf = self.kf
+        act = np.flatnonzero(self._active)
+        views = self._view[act]
+        q = kf._q
+        pred, was_measured, gate, inside, c0, lost_cost = step_kernel.gate(
+            act, kf.s, kf.cov, kf.dt, q[0], q[1], q[2], self._status, self._faint,
+            self.templates._noise_cost, self._view, self._edges, self._has_polygon,
+            self._gate, float(cfg.sigma_base_px ** 2), float(cfg.gate_sigmas),
+            float(cfg.min_search_px), float(cfg.search_window_px), float(cfg.reacquire_px),
+            float(cfg.lost_cost))
+        # pass 1: around the prediction
+        z, cost, rim, best = self._search(image, act, pred, gate, field)
+        # pass 2: around the prediction moved by the measured neighbours' mean innovation
+        ok, sel, centres = step_kernel.retry_centres(act, z, pred, cost, rim, inside,
+                                                     was_measured, lost_cost,
+                                                     self._neighbours, self._n)
+        if len(sel):
+            z2, c2, r2, b2 = self._search(image, act[sel], centres, gate[sel], field)
+        else:
+            z2, c2, r2, b2 = _NO_MATCHES
+        accept, limit, lose = step_kernel.accept(
+            views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was_measured, pred, gate,
+            c0, lost_cost, float(cfg.reacquire_cost), self._edges, self._has_polygon,
+            float(cfg.min_separation_px))
+        # pass 3: a track whose dot a neighbour holds with priority looks again without it
+        # (rare: NumPy, as in _step)
+        if len(lose):
+            held = np.where(accept[:, None], z, np.nan)
+            d = self._same_view_distances(act, held)[lose]                      # (l, k)
+            near = np.argsort(d, axis=1)[:, :EXCLUDED_DOTS]
+            nbz = np.where(np.isfinite(np.take_along_axis(d, near, 1))[..., None],
+                           held[near], np.nan)                                  # (l, E, 2)
+            z3, c3, _, b3 = self._search(image, act[lose], pred[lose], gate[lose], field,
+                                         exclude=nbz)
+            z[lose], cost[lose], best[lose] = z3, c3, b3
+            accept[lose] = (c3 <= limit[lose]) & self._inside_views(act[lose], z3)
+        good, measured = step_kernel.finish(
+            act, views, z, cost, accept, was_measured, pred, gate, c0, kf.s, kf.cov,
+            self._last, self._status, self._missed, self._cost, self._neighbours,
+            FIELD_MEAN_DELAY_FRAMES if int(cfg.interlace) == 1 else 0.0,
+            float(cfg.sigma_base_px ** 2), float(cfg.alpha), float(cfg.min_separation_px),
+            float(cfg.max_deviation_px), int(cfg.predicted_frames), float(cfg.adapt_cost),
+            float(INITIAL_VELOCITY_SIGMA_PX ** 2))
+        if cfg.template_rate > 0 and good.any():
+            self.templates.adapt_compiled(image.bgr, search_kernel.NO_FIELD if field is None
+                                          else int(field), act[good], best[good],
+                                          cfg.template_rate, cfg.template_anchor)
         return measured
 
     def _by_track(self, act, values) -> np.ndarray:
