@@ -20,7 +20,8 @@ pytestmark = pytest.mark.skipif(not search_kernel.available(), reason="numba not
 
 FRAMES = 14
 KERNELS = (step_kernel.gate, step_kernel.retry_centres, step_kernel.accept,
-           step_kernel.finish, step_kernel.adapt_templates, step_kernel.update)
+           step_kernel.finish, step_kernel.adapt_templates, step_kernel.update,
+           step_kernel.result, step_kernel.track_terms, step_kernel.search_result)
 
 
 @pytest.fixture(scope="module")

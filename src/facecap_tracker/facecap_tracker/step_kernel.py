@@ -354,6 +354,73 @@ def adapt_templates(img, field, index, centres, current, initial, zero_mean, nor
         weight[t, 2] = v2 / total
 
 
+@_jit
+def track_terms(index, dot, bg, dotness, zero_mean, norm, weight):
+    """The rows ``index`` (k,) of the per-track arrays the search reads (copies, as
+    ``array[index]``): the dot's and the skin's colours (k, 3), the dotness (k,), the
+    zero-mean templates (k, S, S, 3) and their channel norms and weights (k, 3)."""
+    k = index.shape[0]
+    s = zero_mean.shape[1]
+    d = np.empty((k, 3), dot.dtype)
+    b = np.empty((k, 3), bg.dtype)
+    f = np.empty(k, dotness.dtype)
+    zm = np.empty((k, s, s, 3), zero_mean.dtype)
+    nm = np.empty((k, 3), norm.dtype)
+    w = np.empty((k, 3), weight.dtype)
+    for q in range(k):
+        t = index[q]
+        f[q] = dotness[t]
+        for ch in range(3):
+            d[q, ch] = dot[t, ch]
+            b[q, ch] = bg[t, ch]
+            nm[q, ch] = norm[t, ch]
+            w[q, ch] = weight[t, ch]
+        zm[q] = zero_mean[t]
+    return d, b, f, zm, nm, w
+
+
+@_jit
+def search_result(index, best, sub, cost, margin, rim, offset, ambiguity_margin):
+    """The positions (k, 2) of a search's matches (the centroid, else the best pixel plus the
+    dot's offset in the template (``offset`` (n, 2)); NaN where no candidate) and (k,) the flag
+    of a match on the gate's rim or with a runner-up within ``ambiguity_margin``, as
+    :meth:`.tracker.MarkerTracker._search` returns them."""
+    k = index.shape[0]
+    z = np.empty((k, 2))
+    flag = np.empty(k, np.bool_)
+    for q in range(k):
+        for a in range(2):
+            if not np.isfinite(cost[q]):
+                z[q, a] = np.nan
+            elif np.isfinite(sub[q, a]):
+                z[q, a] = sub[q, a]
+            else:
+                z[q, a] = best[q, a] + offset[index[q], a]
+        flag[q] = rim[q] or margin[q] < ambiguity_margin
+    return z, flag
+
+
+@_jit
+def result(active, status, s, measured, cost_all, sigma_base2, alpha):
+    """What :meth:`.tracker.MarkerTracker._result` reports of every track (n,): the position
+    (n, 2) of a track not LOST (else NaN), its status (n,) uint8 (LOST when inactive), and
+    where it was measured this step its cost and sigma_p = sqrt(sigma_base^2 + alpha Cost)
+    (n,) (else NaN)."""
+    n = active.shape[0]
+    uv = np.empty((n, 2))
+    st = np.empty(n, np.uint8)
+    cost = np.empty(n)
+    sigma = np.empty(n)
+    for t in range(n):
+        tracked = active[t] and status[t] != LOST
+        uv[t, 0] = s[t, 0, 0] if tracked else np.nan
+        uv[t, 1] = s[t, 1, 0] if tracked else np.nan
+        st[t] = status[t] if active[t] else LOST
+        cost[t] = cost_all[t] if measured[t] and status[t] == MEASURED else np.nan
+        sigma[t] = np.sqrt(sigma_base2 + alpha * cost[t])
+    return uv, st, cost, sigma
+
+
 def compile_now() -> None:
     """Compile (or load from numba's cache) the step's kernels for the tracker's argument types
     (:func:`.search_kernel.compile_now` calls it; the frame's writable and read-only kinds)."""
@@ -379,6 +446,9 @@ def compile_now() -> None:
            one.copy(), nb, 0.25, 0.25, 4.0, 1.5, 4.0, 10, 0.3, 4.0)
     tpl = np.zeros((1, 3, 3, 3), np.float32)
     c3 = np.ones((1, 3), np.float32)
+    result(yes, status, s, yes, one, 0.25, 4.0)
+    track_terms(i1, c3, c3, one, tpl, c3, c3)
+    search_result(i1, best, p2, one, one, yes, p2, 0.1)
     frozen = np.zeros((8, 8, 3), np.uint8)
     frozen.flags.writeable = False
     for img in (np.zeros((8, 8, 3), np.uint8), frozen):

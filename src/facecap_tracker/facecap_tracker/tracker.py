@@ -509,21 +509,23 @@ class MarkerTracker:
         """:meth:`_search` by the compiled kernel (:func:`.search_kernel.search`, one loop over
         the tracks; the same procedure, float64 sums)."""
         cfg = self.config
-        zero_mean, norm, weight = self.templates.correlation_terms(idx)
+        tpl = self.templates
+        # the tracks' rows of the per-track arrays, copied in one compiled call
+        dot, bg, dotness, zero_mean, norm, weight = step_kernel.track_terms(
+            idx, self._dot, self._bg, self._dotness, tpl._zero_mean, tpl._norm, tpl._weight)
         if exclude is None:
             exclude = np.empty((len(idx), 0, 2))
         best, sub, cost, margin, rim = search_kernel.search(
             image.bgr, search_kernel.NO_FIELD if field is None else int(field),
             np.ascontiguousarray(centres, float), np.ascontiguousarray(gate, float),
-            self._dot[idx], self._bg[idx], self._dotness[idx], zero_mean, norm, weight,
+            dot, bg, dotness, zero_mean, norm, weight,
             np.ascontiguousarray(exclude, float), int(cfg.template_px),
             float(cfg.colour_weight), float(cfg.distance_weight), int(cfg.search_candidates),
             float(cfg.min_separation_px * EXCLUSION_SCALE), float(cfg.search_window_px),
             RIM_MARGIN_PX, UNIQUE_RADIUS_PX, int(cfg.centroid_px))
-        ok = np.isfinite(cost)
-        z = np.where(np.isfinite(sub), sub, best + self._offset[idx])
-        z[~ok] = np.nan
-        return z, cost, rim | (margin < cfg.ambiguity_margin), best
+        z, flag = step_kernel.search_result(idx, best, sub, cost, margin, rim, self._offset,
+                                            float(cfg.ambiguity_margin))
+        return z, cost, flag, best
 
     def _search_bucket(self, image, idx, centres, gate, field, exclude, ci, sel, r,
                        out) -> None:
@@ -664,13 +666,19 @@ class MarkerTracker:
 
     def _result(self, frame, stamp_ns, measured) -> Markers2D:
         cfg = self.config
+        shape = (self.n_views, self.n_markers)
+        if self.compiled_step:
+            uv, status, cost, sigma = step_kernel.result(
+                self._active, self._status, self.kf.s, measured, self._cost,
+                float(cfg.sigma_base_px ** 2), float(cfg.alpha))
+            return Markers2D(frame, int(stamp_ns), uv.reshape(shape + (2,)),
+                             status.reshape(shape), cost.reshape(shape), sigma.reshape(shape))
         tracked = self._active & (self._status != MarkerStatus.LOST)
         uv = np.where(tracked[:, None], self.kf.position, np.nan)
         meas = measured & (self._status == MarkerStatus.MEASURED)
         cost = np.where(meas, self._cost, np.nan)
         sigma = np.sqrt(cfg.sigma_base_px ** 2 + cfg.alpha * cost)
         status = np.where(self._active, self._status, MarkerStatus.LOST).astype(np.uint8)
-        shape = (self.n_views, self.n_markers)
         return Markers2D(frame, int(stamp_ns), uv.reshape(shape + (2,)), status.reshape(shape),
                          cost.reshape(shape), sigma.reshape(shape))
 
