@@ -21,7 +21,8 @@ pytestmark = pytest.mark.skipif(not search_kernel.available(), reason="numba not
 FRAMES = 14
 KERNELS = (step_kernel.gate, step_kernel.retry_centres, step_kernel.accept,
            step_kernel.finish, step_kernel.adapt_templates, step_kernel.update,
-           step_kernel.result, step_kernel.track_terms, step_kernel.search_result)
+           step_kernel.result, step_kernel.track_terms, step_kernel.search_result,
+           step_kernel.held_dots)
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +85,49 @@ def test_the_compiled_step_tracks_as_the_numpy_step_bit_for_bit(capture, setting
     assert (a.templates.current != a.templates.initial).any()
     if settings.get("min_separation_px"):
         assert seen["excluded"] > 0                   # pass 3: searches with held dots
+
+
+def _held_dots_numpy(tracker, act, z, accept, lose, n_held):
+    """The held dots of the third search as MarkerTracker._step builds them in NumPy."""
+    held = np.where(accept[:, None], z, np.nan)
+    d = tracker._same_view_distances(act, held)[lose]
+    near = np.argsort(d, axis=1)[:, :n_held]
+    return np.where(np.isfinite(np.take_along_axis(d, near, 1))[..., None], held[near], np.nan)
+
+
+def test_the_compiled_held_dots_are_the_numpy_ones(capture):
+    """step_kernel.held_dots against the NumPy (l, k) distances and argsort: the same dots
+    nearest first, on random layouts with unaccepted and unmatched tracks, several tracks on
+    one dot (equal distances: NumPy's argsort may order ties otherwise, so the rows are
+    compared as the same points) and rows with fewer than n_held dots (NaN-padded: an
+    excluded NaN dot excludes nothing)."""
+    session, _ = capture
+    tracker = MarkerTracker(session)
+    rng = np.random.default_rng(12)
+    compared = 0
+    for trial in range(100):
+        k = int(rng.integers(2, 60))
+        act = np.sort(rng.choice(tracker._n, k, replace=False))
+        z = rng.uniform(0, 40, (k, 2))
+        twins = rng.random(k) < 0.3
+        z[twins] = z[rng.integers(0, k, twins.sum())]      # tracks measuring one dot
+        z[rng.random(k) < 0.1] = np.nan
+        accept = rng.random(k) < 0.7
+        lose = np.flatnonzero(accept & (rng.random(k) < 0.5))
+        n_held = int(rng.choice([1, 3, 8]))
+        got = step_kernel.held_dots(tracker._view[act], z, accept, lose, n_held)
+        want = _held_dots_numpy(tracker, act, z, accept, lose, n_held)
+        # NumPy's rows are at most k - 1 wide; the kernel pads with NaN (no dot: excludes none)
+        assert np.isnan(got[:, want.shape[1]:]).all()
+        got = got[:, :want.shape[1]]
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        for g, w in zip(got, want):          # nearest first; ties: the same points
+            np.testing.assert_array_equal(g[np.lexsort(g.T[::-1])], w[np.lexsort(w.T[::-1])])
+        d_got = np.linalg.norm(got - z[lose, None], axis=2)
+        d_want = np.linalg.norm(want - z[lose, None], axis=2)
+        np.testing.assert_array_equal(d_got, d_want)
+        compared += int(np.isfinite(got[..., 0]).sum())
+    assert compared > 500
 
 
 @pytest.mark.parametrize("field", [search_kernel.NO_FIELD, 0, 1])

@@ -595,8 +595,8 @@ def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px
     """(k,) False for a track whose match ``z`` (k, 2) lies within ``min_separation_px`` of an
     accepted match of the same ``view`` (k,) with priority, as
     :meth:`.tracker.MarkerTracker._exclusive` decides (the same sums in the same order: equal
-    results). One pass over the pairs, no (k, k) matrix; a NaN distance compares False as the
-    NumPy path's inf does."""
+    results). One pass over the pairs of each view (:func:`view_members`), no (k, k) matrix; a
+    NaN distance compares False as the NumPy path's inf does."""
     k = z.shape[0]
     prio = np.empty(k)
     for i in range(k):
@@ -606,15 +606,40 @@ def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px
         else:
             prio[i] = np.inf
     free = np.ones(k, np.bool_)
+    start, members = view_members(view)
     for i in range(k):
-        for j in range(k):
-            if j == i or view[j] != view[i] or not prio[j] < prio[i]:
+        v = view[i]
+        for q in range(start[v], start[v + 1]):
+            j = members[q]
+            if j == i or not prio[j] < prio[i]:
                 continue
             d = np.sqrt((z[i, 0] - z[j, 0]) ** 2 + (z[i, 1] - z[j, 1]) ** 2)
             if d < min_separation_px:
                 free[i] = False
                 break
     return free
+
+
+@_jit
+def view_members(view):
+    """The tracks of each view: ``members[start[v]:start[v + 1]]`` are the indices i (in
+    increasing order) with ``view[i] == v`` (a counting sort of ``view`` (k,), values >= 0), so
+    that pairwise tests visit only the pairs of a view."""
+    k = view.shape[0]
+    n_views = 1
+    for i in range(k):
+        n_views = max(n_views, view[i] + 1)
+    start = np.zeros(n_views + 1, np.int64)
+    for i in range(k):
+        start[view[i] + 1] += 1
+    for v in range(n_views):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    members = np.empty(k, np.int64)
+    for i in range(k):
+        members[fill[view[i]]] = i
+        fill[view[i]] += 1
+    return start, members
 
 
 @_jit
@@ -656,11 +681,13 @@ def taken_elsewhere(view, z, pred, accept, back):
     prediction (the ownership test of :meth:`.tracker.MarkerTracker._step`, the same
     distances: equal results)."""
     out = np.zeros(back.shape[0], np.bool_)
+    start, members = view_members(view)
     for i in range(back.shape[0]):
         p = back[i]
         own = np.sqrt((z[p, 0] - pred[p, 0]) ** 2 + (z[p, 1] - pred[p, 1]) ** 2)
-        for j in range(z.shape[0]):
-            if j == p or view[j] != view[p]:
+        for q in range(start[view[p]], start[view[p] + 1]):
+            j = members[q]
+            if j == p:
                 continue
             ox, oy = (z[j, 0], z[j, 1]) if accept[j] else (pred[j, 0], pred[j, 1])
             if np.sqrt((z[p, 0] - ox) ** 2 + (z[p, 1] - oy) ** 2) < own:

@@ -34,7 +34,7 @@ import numpy as np
 from facecap_common.stages import MarkerStatus
 
 from .search_kernel import (_gather, _jit, exclusive, inside_views, neighbour_mean, numba,
-                            taken_elsewhere)
+                            taken_elsewhere, view_members)
 from .templates import NOISE_DN
 
 MEASURED = int(MarkerStatus.MEASURED)
@@ -196,6 +196,38 @@ def accept(views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was, pred, g,
             lose[m] = i
             m += 1
     return acc, lim, lose
+
+
+@_jit
+def held_dots(views, z, acc, lose, n_held):
+    """(l, ``n_held``, 2) the nearest accepted matches ``z`` of the same view to each track of
+    ``lose`` (l,) (itself left out), nearest first, NaN past the last: the dots the third search
+    of :meth:`.tracker.MarkerTracker._step` excludes (its ``argsort`` of the (l, k) distances;
+    ties in index order)."""
+    start, members = view_members(views)
+    out = np.full((lose.shape[0], n_held, 2), np.nan)
+    dist = np.empty(n_held)
+    near = np.empty(n_held, np.int64)
+    for r in range(lose.shape[0]):
+        i = lose[r]
+        m = 0
+        for q in range(start[views[i]], start[views[i] + 1]):
+            j = members[q]
+            if j == i or not acc[j]:
+                continue
+            d = np.sqrt((z[i, 0] - z[j, 0]) ** 2 + (z[i, 1] - z[j, 1]) ** 2)
+            if not np.isfinite(d) or (m == n_held and not d < dist[m - 1]):
+                continue
+            p = min(m, n_held - 1)            # insert after the entries not farther than d
+            while p > 0 and dist[p - 1] > d:
+                dist[p], near[p] = dist[p - 1], near[p - 1]
+                p -= 1
+            dist[p], near[p] = d, j
+            m = min(m + 1, n_held)
+        for e in range(m):
+            out[r, e, 0] = z[near[e], 0]
+            out[r, e, 1] = z[near[e], 1]
+    return out
 
 
 @_jit
@@ -442,6 +474,7 @@ def compile_now() -> None:
     best = np.zeros((1, 2), np.int64)
     acc, lim, lose = accept(i1, p2.copy(), one.copy(), yes.copy(), best, i1, p2, one, yes,
                             best.copy(), inside, was, pred, g, c0, limit, 0.4, edges, yes, 1.5)
+    held_dots(i1, p2, acc, lose, 8)
     finish(i1, i1, p2, one, acc, was, pred, g, c0, s, cov, p2.copy(), status, missed,
            one.copy(), nb, 0.25, 0.25, 4.0, 1.5, 4.0, 10, 0.3, 4.0)
     tpl = np.zeros((1, 3, 3, 3), np.float32)

@@ -436,13 +436,8 @@ class MarkerTracker:
             c0, lost_cost, float(cfg.reacquire_cost), self._edges, self._has_polygon,
             float(cfg.min_separation_px))
         # pass 3: a track whose dot a neighbour holds with priority looks again without it
-        # (rare: NumPy, as in _step)
         if len(lose):
-            held = np.where(accept[:, None], z, np.nan)
-            d = self._same_view_distances(act, held)[lose]                      # (l, k)
-            near = np.argsort(d, axis=1)[:, :EXCLUDED_DOTS]
-            nbz = np.where(np.isfinite(np.take_along_axis(d, near, 1))[..., None],
-                           held[near], np.nan)                                  # (l, E, 2)
+            nbz = step_kernel.held_dots(views, z, accept, lose, EXCLUDED_DOTS)  # (l, E, 2)
             z3, c3, _, b3 = self._search(image, act[lose], pred[lose], gate[lose], field,
                                          exclude=nbz)
             z[lose], cost[lose], best[lose] = z3, c3, b3
