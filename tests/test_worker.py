@@ -67,3 +67,23 @@ def test_a_deeper_queue_keeps_order_and_drops_the_oldest():
     finally:
         gate.set()
         w.stop()
+
+
+def test_a_start_up_depth_keeps_every_item_until_it_is_lowered():
+    """The tracker node's start: a deep queue while the first item takes long, then live."""
+    held = Held(depth=10)
+    w, gate, first_taken, seen = held.worker, held.gate, held.first_taken, held.seen
+    try:
+        w.submit(0)
+        assert first_taken.wait(10)          # the slow first item
+        assert not any(w.submit(i) for i in range(1, 8))     # all wait: nothing dropped
+        assert w.pending == 7
+        w.set_depth(1)                       # the ones waiting stay ...
+        assert w.pending == 7
+        assert w.submit(8)                   # ... and the next submit drops the oldest
+        gate.set()
+        assert w.wait_idle(10)
+        assert seen == [0, 2, 3, 4, 5, 6, 7, 8] and w.dropped == 1
+    finally:
+        gate.set()
+        w.stop()

@@ -56,6 +56,20 @@ class LatestWorker:
             self._cond.notify()
         return full
 
+    @property
+    def pending(self) -> int:
+        """Items waiting (not counting the one in progress)."""
+        with self._cond:
+            return len(self._queue)
+
+    def set_depth(self, depth: int) -> None:
+        """Change how many items may wait; the waiting ones stay (a smaller depth applies
+        from the next :meth:`submit`)."""
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
+        with self._cond:
+            self.depth = int(depth)
+
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Until every submitted item was processed or dropped (tests, end of a run)."""
         with self._cond:

@@ -8,7 +8,10 @@ status (rate, measured/predicted/lost marker-views, dropped and refused frames).
 The node only converts messages: :class:`~facecap_tracker.tracker.MarkerTracker` (the same
 object ``facecap process`` runs) does the tracking, on a worker thread that always takes the
 newest frame (``queue_depth`` frames may wait; beyond that the oldest is dropped and counted):
-frames are never queued without bound. A frame of the wrong size or
+frames are never queued without bound. Only while it starts (the first frame's snap or layout
+registration, ~0.3 s, and the catch-up after it) up to ``startup_queue_depth`` frames wait, so
+that the track follows the face from its first frame instead of jumping ahead by the frames a
+live queue would drop. A frame of the wrong size or
 encoding is refused with one logged error per cause, and the node keeps running.
 
 Initialisation (``tracker.initialise``, docs/tracking.md): with ``auto`` the node starts at the
@@ -27,7 +30,7 @@ from dataclasses import dataclass
 
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
-from facecap_common import qos, topics
+from facecap_common import intra, qos, topics
 from facecap_common.node import param, run_node
 from facecap_common.stage_node import StageNode
 from facecap_common.stages import MarkerStatus
@@ -50,6 +53,12 @@ class TrackerParams:
                                 "dropped beyond that. 1 (live): always the newest frame; a "
                                 "recording's length: nothing is dropped, latency grows instead.",
                              minimum=1)
+    startup_queue_depth: int = param(60, "Frames that may wait while the tracker starts: its "
+                                         "first frame (snapping the clicks, or registering "
+                                         "the layout on a live frame: ~0.3 s) and the catch-up "
+                                         "after it, so that tracking follows the motion from "
+                                         "the first frame on instead of jumping ahead; then "
+                                         "queue_depth.", minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
 
@@ -59,7 +68,7 @@ class TrackerNode(StageNode):
         super().__init__(NODE_NAME, TrackerParams(), "marker tracking")
         compressed = self.params.compressed
         self._decode = compressed_from_msg if compressed else image_from_msg
-        self.pub = self.create_publisher(PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
+        self.pub = intra.create_publisher(self, PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
         self._status_sum = [0, 0, 0]            # measured, predicted, lost since the last status
         # the core (imported and its compiled search loaded by warm_up, before rclpy started)
@@ -70,11 +79,16 @@ class TrackerNode(StageNode):
         self._reference_ns = reference_stamp_ns(self.session)
         kind, topic = ((CompressedImage, topics.IMAGE_COMPRESSED) if compressed
                        else (Image, topics.IMAGE_RAW))
-        worker = self.start_worker(self._track, self.params.queue_depth)
+        # until the first frame is tracked and the frames that came meanwhile are caught up
+        self._starting = True
+        worker = self.start_worker(self._track, max(self.params.queue_depth,
+                                                    self.params.startup_queue_depth))
         # image_raw is taken serialised (raw): a frame the worker drops costs no deserialising,
-        # one it tracks is read in place (wire.image.image_from_cdr)
-        self.sub = self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS,
-                                            raw=not compressed)
+        # one it tracks is read in place (wire.image.image_from_cdr); in-process from a frame
+        # source composed into this process (facecap_common.intra)
+        self.sub = (self.create_subscription(kind, topic, worker.submit, qos.IMAGE_QOS)
+                    if compressed else
+                    self.subscribe_stage(kind, topic, worker.submit, qos.IMAGE_QOS))
         cam = self.session.camera
         self.get_logger().info(
             f"{self.session.name}: tracking {len(self.session.markers)} markers in "
@@ -105,6 +119,9 @@ class TrackerNode(StageNode):
                                        f"reference frame: registering its marker layout")
         markers = self.tracker.update(image, stamp)
         self.pub.publish(markers_2d_to_cdr(markers, msg.header.frame_id))
+        if self._starting and self.worker.pending <= self.params.queue_depth:
+            self._starting = False            # caught up: live from here on
+            self.worker.set_depth(self.params.queue_depth)
         counts = [int((markers.status == s).sum()) for s in MarkerStatus]
         with self._status_lock:
             self._status_sum = [a + b for a, b in zip(self._status_sum, counts)]
