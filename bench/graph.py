@@ -72,6 +72,13 @@ PLANE_WARM_UP_EXTRA_S = 1.0
 # answers the frames it held for the plane estimate in a burst that the animator works off.
 AFTER_FIRST_OUTPUT_S = 1.0
 START_TIMEOUT_S = 90.0
+# --compose: these nodes in one container process (facecap_bringup.container), and the frames
+# its source plays beyond the warm-up and the measured seconds, for the time until the first
+# output (the plane estimate)
+COMPOSED = ("frame_source", "tracker", "reconstructor", "animator")
+CONTAINER = "container"
+CONTAINER_MODULE = "facecap_bringup.container"
+COMPOSE_START_S = 3.0
 # After the source's last frame: wait until every stage's /diagnostics account for all its
 # input (at most DRAIN_TIMEOUT_S: the plane estimate takes seconds on a loaded machine), then
 # until the last topic has been quiet for QUIET_S (messages in flight).
@@ -307,12 +314,16 @@ class CpuSampler:
 
 # ----------------------------------------------------------------------------- one cell
 def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
-             run_dir: Path, overrides: dict | None = None, record: bool = False) -> dict:
+             run_dir: Path, overrides: dict | None = None, record: bool = False,
+             compose: bool = False) -> dict:
     """One cell: the graph runs until ``seconds`` of frames were published after its first
     output (+ ``AFTER_FIRST_OUTPUT_S``), then the source is stopped and the stages drain.
     ``overrides``: {node: {parameter: value}} over the launch graph's (--set); ``record``: with
     the recorder of ``facecap launch --record``, also recording the raw ``image_raw``
-    (``RUN_DIR/capture.mcap``, deleted after it was counted)."""
+    (``RUN_DIR/capture.mcap``, deleted after it was counted). ``compose``: frame_source,
+    tracker, reconstructor and animator in one container process (``facecap launch
+    --compose``); the source then plays a fixed number of frames (``max_frames``) and the
+    container keeps running until the stages have drained."""
     from facecap_common.session import load_session
 
     bag, session_path = make_capture(size, 0, cache)
@@ -336,35 +347,53 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
         if n.name == "recorder":
             n.parameters["topics"] = n.parameters["topics"] + [f"{NS}/{topics.IMAGE_RAW}"]
         n.parameters.update((overrides or {}).get(n.name, {}))
+    n_frames = 0
+    if compose:   # the source cannot be stopped alone: it plays as many frames as a run needs
+        n_frames = int(rate * (warm_up_s + AFTER_FIRST_OUTPUT_S + COMPOSE_START_S + seconds))
+        for n in nodes:
+            if n.name == "frame_source":
+                n.parameters["max_frames"] = n_frames
     params = run_dir / "facecap.params.yaml"
     params.write_text(graph_spec.dump_params(nodes))
+    specs = [NodeSpec(n.name, n.module, n.parameters) for n in nodes]
+    if compose:
+        specs = [s for s in specs if s.name not in COMPOSED] + [
+            NodeSpec(CONTAINER, CONTAINER_MODULE, composes=COMPOSED)]
+        consumers = {t: c - 1 if t == f"{NS}/{topics.IMAGE_RAW}" else c
+                     for t, c in consumers.items() if t == f"{NS}/{topics.IMAGE_RAW}"}
+    source = CONTAINER if compose else "frame_source"
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # Graph's nodes inherit it
     collector = Collector(domain)
     t_start = time.monotonic()
     try:
         with Graph(run_dir, domain_id=domain) as graph:
             cpu = CpuSampler(graph)
-            for node in nodes:   # start order: consumers first, the frame source last
-                if node.source and not wait_for_subscriptions(
+            for spec in specs:   # start order: consumers first, the frame source last
+                if spec.name == source and not wait_for_subscriptions(
                         domain, consumers, START_TIMEOUT_S,
-                        alive=lambda: all(graph.alive(n.name) for n in nodes if not n.source)):
+                        alive=lambda: all(graph.alive(s.name) for s in specs
+                                          if s.name != source)):
                     raise RuntimeError("the graph did not come up: " + "; ".join(
-                        f"{n.name}: {graph.last_line(n.name)}" for n in nodes if not n.source))
-                graph.start(NodeSpec(node.name, node.module, node.parameters),
-                            params_file=params)
+                        f"{s.name}: {graph.last_line(s.name)}" for s in specs
+                        if s.name != source))
+                graph.start(spec, params_file=params)
             wait_until(lambda: collector.count(topics.IMAGE_RAW) > 0 or
-                       not graph.alive("frame_source"), START_TIMEOUT_S)
+                       not graph.alive(source), START_TIMEOUT_S)
             t_frames = time.monotonic()
             cpu.mark()   # the first frame is out: CPU from here on is the frames' work
             if not wait_until(lambda: collector.count(END_TOPIC) > 0 or
-                              not graph.alive("frame_source"), START_TIMEOUT_S):
+                              not graph.alive(source), START_TIMEOUT_S):
                 raise RuntimeError(f"no {END_TOPIC} within {START_TIMEOUT_S:g} s: " + "; ".join(
-                    f"{n.name}: {graph.last_line(n.name)}" for n in nodes))
+                    f"{s.name}: {graph.last_line(s.name)}" for s in specs))
             t_first = time.monotonic()
-            stop_at = max(t_frames + warm_up_s, t_first + AFTER_FIRST_OUTPUT_S) + seconds
-            wait_until(lambda: time.monotonic() >= stop_at or not graph.alive("frame_source"),
-                       stop_at - time.monotonic() + 1.0, interval=0.05)
-            graph.stop("frame_source")
+            if compose:   # until the source's last frame went out
+                wait_until(lambda: collector.count(topics.IMAGE_RAW) >= n_frames or
+                           not graph.alive(source), n_frames / rate * 3 + START_TIMEOUT_S)
+            else:
+                stop_at = max(t_frames + warm_up_s, t_first + AFTER_FIRST_OUTPUT_S) + seconds
+                wait_until(lambda: time.monotonic() >= stop_at or not graph.alive(source),
+                           stop_at - time.monotonic() + 1.0, interval=0.05)
+                graph.stop(source)
             t_end = time.monotonic()
             settled = wait_until(lambda: collector.settled(t_end + DIAGNOSTICS_PERIOD_S),
                                  DRAIN_TIMEOUT_S, interval=0.1)
@@ -379,14 +408,14 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
             cpu_s = cpu.used()
             if record:
                 graph.stop("recorder")   # SIGINT: drains its queue, closes the bag
-            logs = {n.name: graph.last_line(n.name) for n in nodes}
+            logs = {s.name: graph.last_line(s.name) for s in specs}
     finally:
         collector.close()
     res = analyse(collector.got, warm_up_s)
     if record:
         res["recorded"] = count_recorded(recorded, collector.got)
         recorded.unlink(missing_ok=True)
-    res.update(size=size, rate=rate, warm_up_s=warm_up_s,
+    res.update(size=size, rate=rate, warm_up_s=warm_up_s, composed=compose,
                plane_frames=plane_frames, start_s=round(t_frames - t_start, 1),
                play_s=round(t_end - t_frames, 1), logs=logs, settled=settled,
                cpu_s={n: round(t, 2) for n, t in cpu_s.items()})
@@ -520,7 +549,8 @@ def print_cells(cells: list[dict]) -> None:
 
 # The topic whose messages count a node's frames (CPU per frame it answered).
 NODE_OUTPUT = {"frame_source": topics.IMAGE_RAW, "tracker": topics.MARKERS_2D,
-               "reconstructor": topics.MARKERS_3D, "animator": topics.FACE_MESH_VERTICES}
+               "reconstructor": topics.MARKERS_3D, "animator": topics.FACE_MESH_VERTICES,
+               CONTAINER: topics.FACE_MESH_VERTICES}
 
 
 def print_recorded(cells: list[dict]) -> None:
@@ -616,6 +646,10 @@ def main(argv=None) -> int:
     ap.add_argument("--record", action="store_true",
                     help="add the recorder of facecap launch --record (plus the raw image_raw) "
                          "and count what reached the bag, by stamp")
+    ap.add_argument("--compose", action="store_true",
+                    help="frame_source, tracker, reconstructor and animator composed in one "
+                         "container process (facecap launch --compose), stage topics "
+                         "in-process")
     ap.add_argument("--json", help="also write the results to this file")
     a = ap.parse_args(argv)
     overrides: dict[str, dict] = {}
@@ -639,7 +673,7 @@ def main(argv=None) -> int:
         domain = PRIVATE_DOMAIN_BASE + (os.getpid() + i) % PRIVATE_DOMAIN_SPAN
         t0 = time.monotonic()
         c = run_cell(size, rate, a.seconds, cache, domain,
-                     cache / f"run_{size}_{rate:g}Hz", overrides, a.record)
+                     cache / f"run_{size}_{rate:g}Hz", overrides, a.record, a.compose)
         end = c["hops"][-1]["total_ms"]
         if not c["settled"]:
             print(f"  warning: the stages' diagnostics did not account for every frame within "

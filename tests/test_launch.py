@@ -156,6 +156,29 @@ def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes
     assert not any(_alive(pid) for pid in [*pids.values(), new_pid, *_spare_pids(out)])
 
 
+def test_compose_runs_the_chain_in_one_container_process(tmp_path, processes, ros_node):
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.qos import DATA_QOS
+
+    got_3d: list = []
+    ros_node.create_subscription(PointCloud2, "/facecap/markers_3d",
+                                 lambda m: got_3d.append(m), DATA_QOS)
+    p, out, pids = _launch(processes, tmp_path, "--compose", "--loop")
+    assert set(pids) == {"container"}, out.text()     # one process for the four nodes
+    # ... each of them in the ROS graph under its own name
+    assert ros_node.spin_until(lambda: {"frame_source", "tracker", "reconstructor",
+                                        "animator"} <= set(ros_node.get_node_names()), 10)
+    assert ros_node.spin_until(lambda: got_3d, 40), out.text()
+    assert out.wait_for(r"\[container\] .*\[facecap\.tracker\]: .*in-process", 1)
+    assert not any("spare" in (line or "") for line in out.lines)   # none by default
+    doc = yaml.safe_load((tmp_path / "run" / "facecap.params.yaml").read_text())
+    assert set(doc) == {f"/facecap/{n}" for n in graph_spec.COMPOSABLE}   # their own sections
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=40) == 0, out.text()
+    assert not _alive(pids["container"])
+
+
 def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path, processes):
     from facecap_bringup.launch import wait_until
 
@@ -178,7 +201,8 @@ def _facecap(*args) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("case", ["no_session", "bad_session", "bad_vmc", "vmc_port",
                                   "existing_record", "record_folder", "missing_source",
-                                  "bad_params_section", "unknown_spare", "source_spare"])
+                                  "bad_params_section", "unknown_spare", "source_spare",
+                                  "composed_spare"])
 def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, case):
     from facecap_bringup.cli import main
 
@@ -197,7 +221,8 @@ def test_bad_input_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsy
              "missing_source": ["--source", tmp_path / "nothing.mkv"],
              "bad_params_section": ["--params-file", params],
              "unknown_spare": ["--spares", "tracker,trakcer"],
-             "source_spare": ["--spares", "frame_source"]}[case]
+             "source_spare": ["--spares", "frame_source"],
+             "composed_spare": ["--compose", "--spares", "tracker"]}[case]
     args = ["launch", "--session", SESSION, "--run-dir", tmp_path / "run"]
     code = main([str(a) for a in args + extra])
     err = capsys.readouterr().err.strip()

@@ -24,6 +24,7 @@ setup(
             "recorder = facecap_bringup.recorder_node:main",
             "player = facecap_bringup.player_node:main",
             "viewer = facecap_bringup.viewer_node:main",
+            "container = facecap_bringup.container:main",
         ],
     },
 )

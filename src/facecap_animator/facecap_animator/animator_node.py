@@ -29,7 +29,7 @@ import numpy as np
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import Marker
 
-from facecap_common import qos, topics
+from facecap_common import intra, qos, topics
 from facecap_common.errors import FacecapError
 from facecap_common.node import param, run_node
 from facecap_common.outputs import check_output
@@ -83,15 +83,15 @@ class AnimatorNode(StageNode):
                          flag="-p overwrite:=true")
         self.stage = FaceStage(self.session, model, attachment)
         self.pub_mesh = self.create_publisher(Marker, topics.FACE_MESH, qos.DATA_QOS)
-        self.pub_vertices = self.create_publisher(PointCloud2, topics.FACE_MESH_VERTICES,
-                                                  qos.BURST_QOS)
+        self.pub_vertices = intra.create_publisher(self, PointCloud2, topics.FACE_MESH_VERTICES,
+                                                   qos.BURST_QOS)
         self.pub_blend = self.create_publisher(JointState, topics.BLENDSHAPES, qos.BURST_QOS) \
             if p.publish_blendshapes else None
         self._missing_lock = threading.Lock()
         self._missing = 0
         worker = self.start_worker(self._animate, self.params.queue_depth)
-        self.sub = self.create_subscription(PointCloud2, topics.FACIAL_MOTION, worker.submit,
-                                            qos.BURST_QOS, raw=True)   # the worker reads it
+        self.sub = self.subscribe_stage(PointCloud2, topics.FACIAL_MOTION, worker.submit,
+                                        qos.BURST_QOS)      # serialised: the worker reads it
         model = self.stage.model
         self.get_logger().info(
             f"{self.session.name}: animating model {model.name!r} ({model.n_vertices} "

@@ -90,10 +90,17 @@ class NodeEntry:
     parameters: dict = field(default_factory=dict)
     restart: bool = True     #: restart when it dies (not the recorder: it would replace its bag)
     source: bool = False     #: the frame source: started last, once its consumers are up
+    #: a container (:func:`compose`): the nodes it runs in its one process
+    composes: tuple[str, ...] = ()
 
     @property
     def fqn(self) -> str:
         return f"{NAMESPACE}/{self.name}"
+
+    @property
+    def fqns(self) -> list[str]:
+        """The ROS nodes this process shows in the graph (a container: each composed node)."""
+        return [f"{NAMESPACE}/{n}" for n in self.composes] if self.composes else [self.fqn]
 
 
 def _entry(name: str, parameters: dict, **kw) -> NodeEntry:
@@ -134,6 +141,28 @@ def graph(opt: LaunchOptions) -> list[NodeEntry]:
               "wait_for_subscribers": 1 + (1 if opt.record else 0) + (1 if opt.viewer else 0)}
     nodes.append(_entry("frame_source", source, source=True))
     return nodes
+
+
+#: The nodes ``facecap launch --compose`` runs in one process: the processing chain, whose stage
+#: topics then go from node to node in-process (:mod:`facecap_common.intra`).
+COMPOSABLE = ("frame_source", "tracker", "reconstructor", "animator")
+CONTAINER = "container"
+CONTAINER_MODULE = "facecap_bringup.container"
+
+
+def compose(nodes: list[NodeEntry]) -> list[NodeEntry]:
+    """``nodes`` with those of :data:`COMPOSABLE` replaced by one container entry (started
+    where the frame source was: last). Parameters stay the nodes' own (the parameter file is
+    written from ``nodes`` before this; each composed node reads its own section). The
+    container is restarted as one unit when it dies."""
+    inside = tuple(n.name for n in nodes if n.name in COMPOSABLE)
+    if not inside:
+        return list(nodes)
+    package = "facecap_bringup"
+    container = NodeEntry(CONTAINER, package, CONTAINER, CONTAINER_MODULE, {}, restart=True,
+                          source=any(n.source for n in nodes if n.name in inside),
+                          composes=inside)
+    return [n for n in nodes if n.name not in COMPOSABLE] + [container]
 
 
 def is_device(source: str) -> bool:

@@ -62,6 +62,9 @@ class NodeSpec:
     module: str                    #: python module with a ``main()``
     parameters: dict = field(default_factory=dict)
     namespace: str = "/facecap"
+    #: for a container (:mod:`facecap_bringup.container`): the nodes it composes, passed as its
+    #: arguments; each keeps its own name (no ``__node`` remap)
+    composes: tuple[str, ...] = ()
 
 
 class GraphError(FacecapError):
@@ -94,7 +97,8 @@ class Graph:
         if params_file is None:
             params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}},
                                              sort_keys=False))
-        cmd = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
+        rename = [] if spec.composes else ["-r", f"__node:={spec.name}"]
+        cmd = [sys.executable, "-m", spec.module, *spec.composes, "--ros-args", *rename,
                "-r", f"__ns:={spec.namespace}", "--params-file", str(params)]
         env = dict(self.env, **{STANDBY_ENV: "1"}) if spare else self.env
         if spare and not pipe:

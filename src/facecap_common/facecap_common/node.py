@@ -85,9 +85,16 @@ def print_error(name: str, message) -> None:
     print(f"{name}: error: {text}", file=sys.stderr, flush=True)
 
 
-def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
-             parameters: Iterable[type] | None = None, description: str | None = None) -> int:
+def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args=None, *,
+             name: str, parameters: Iterable[type] | None = None,
+             description: str | None = None) -> int:
     """Run one node in this process until it finishes or is interrupted; returns the exit code.
+
+    ``node_factory`` may also be a list: the nodes are *composed* in this process (built in
+    that order, producers first, so that :mod:`facecap_common.intra` serves their stage topics
+    in-process), spun by one executor and destroyed in the same order. A composed node that
+    finishes cleanly (a file source at its end) leaves the others running; one that fails ends
+    the process with its exit code.
 
     ``args``: the command line including the program name (``sys.argv`` when ``None``), as
     ``rclpy.init`` takes it. ``parameters``: the node's parameter dataclasses, for ``--help``
@@ -95,12 +102,14 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
     :func:`param`); ``description``: the help's first paragraph (default: the first paragraph
     of the factory's module docstring).
     """
+    factories = list(node_factory) if isinstance(node_factory, (list, tuple)) \
+        else [node_factory]
     argv = list(sys.argv if args is None else args)   # argv[0]: the program, as for rcl
     user_args = _non_ros_args(argv[1:])
     if any(a in ("-h", "--help") for a in user_args):
         if parameters is None:
-            parameters = _module_parameter_classes(node_factory)
-        print(usage(name, parameters, description or _module_summary(node_factory)))
+            parameters = [c for f in factories for c in _module_parameter_classes(f)]
+        print(usage(name, parameters, description or _module_summary(factories[0])))
         return EXIT_OK
     if user_args:
         print_error(name, f"unexpected argument {user_args[0]!r}: parameters are given as "
@@ -115,7 +124,8 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
     try:
         # the node's heavy preparation before it joins the ROS graph: a node a launcher sees
         # in the graph is one that a SIGINT stops cleanly, never one halfway through an import
-        _warm_up(node_factory)
+        for factory in factories:
+            _warm_up(factory)
     except KeyboardInterrupt:
         return EXIT_OK
 
@@ -141,35 +151,46 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
             return EXIT_OK
         rclpy.signals.install_signal_handlers(SignalHandlerOptions.ALL)
 
-    node = None
+    nodes: list = []
     executor = None
     try:
         try:
-            node = _construct(node_factory)
+            for factory in factories:
+                nodes.append(_construct(factory))
         except FacecapError as e:
             print_error(name, e)
             return EXIT_USAGE_ERROR
-        # a node's own threads start only now that ``node`` is set: a SIGINT during the
+        # a node's own threads start only now that it is in ``nodes``: a SIGINT during a
         # constructor (KeyboardInterrupt below) then never leaves a worker running in C++ code
         # (cv2, rclpy) at interpreter exit, where it aborts the process ("terminate called
         # without an active exception", exit -6); destroy_node below stops a started one
-        start = getattr(node, "start", None)
-        if callable(start):
-            start()
-        warn_unknown_parameters(node)
+        for node in nodes:
+            start = getattr(node, "start", None)
+            if callable(start):
+                start()
         executor = make_executor()
-        executor.add_node(node)
-        done = getattr(node, "done", None)
-        while rclpy.ok() and not (done is not None and done.done()):
+        for node in nodes:
+            warn_unknown_parameters(node)
+            executor.add_node(node)
+        watched = [n for n in nodes if getattr(n, "done", None) is not None]
+        ended = None
+        while rclpy.ok() and ended is None:
             try:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             except Exception:  # noqa: BLE001 - only a shutdown race is swallowed
                 if rclpy.ok():
                     raise
                 break   # SIGINT/SIGTERM shut the context down under a take: a clean stop
-        if done is None or not done.done():
+            for n in [n for n in watched if n.done.done()]:
+                watched.remove(n)
+                if len(nodes) == 1 or n.done.exception() is not None or n.done.result():
+                    ended = n
+                else:   # composed: a source at the end of its file; the others go on
+                    n.get_logger().info(f"{n.get_name()} has finished; the other nodes of "
+                                        f"this process keep running (Ctrl-C stops them)")
+        if ended is None:
             return EXIT_OK  # context shut down (SIGINT / SIGTERM)
-        error = done.exception()
+        error = ended.done.exception()
         if isinstance(error, (SessionError, SourceError)):
             print_error(name, error)   # bad input found while running (a corrupt image)
             return EXIT_USAGE_ERROR
@@ -178,14 +199,14 @@ def run_node(node_factory: Callable[[], Any], args=None, *, name: str,
             return EXIT_RUNTIME_ERROR
         if error is not None:
             raise error
-        result = done.result()
+        result = ended.done.result()
         return EXIT_OK if result is None else int(result)
     except (KeyboardInterrupt, ExternalShutdownException):
         return EXIT_OK
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_TIMEOUT_S)
-        if node is not None:
+        for node in nodes:      # upstream first: no new input reaches a stopped stage
             node.destroy_node()
             done = getattr(node, "done", None)
             if done is not None and done.done():

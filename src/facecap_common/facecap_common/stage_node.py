@@ -21,7 +21,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from . import topics
+from . import intra, topics
 from .errors import FacecapError
 from .node import declare_parameters
 from .refusals import Refusals
@@ -46,6 +46,7 @@ class StageNode(Node):
         self.session = load_session(p.session)
         self.what = what
         self.worker: LatestWorker | None = None
+        self._stage_subscriptions: list = []
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               DIAGNOSTICS_DEPTH)
         self._lock = threading.Lock()
@@ -62,6 +63,14 @@ class StageNode(Node):
         self.worker = LatestWorker(process, name=self.get_name(), depth=depth,
                                    on_error=self._worker_failed)
         return self.worker
+
+    def subscribe_stage(self, msg_type, topic: str, callback, qos):
+        """The subscription of the stage's serialised input (the callback gets the bytes): from a
+        publisher of this process when one publishes ``topic`` (nodes composed in one process,
+        :mod:`facecap_common.intra`), else from DDS."""
+        sub = intra.create_subscription(self, msg_type, topic, callback, qos)
+        self._stage_subscriptions.append(sub)
+        return sub
 
     def _worker_failed(self, error: BaseException) -> None:
         if not self.context.ok():
@@ -110,6 +119,7 @@ class StageNode(Node):
             hardware_id=self.session.name))
 
     def destroy_node(self):
+        intra.destroy_local(*self._stage_subscriptions)
         if self.worker is not None:
             self.worker.stop()
         with self._lock:

@@ -33,7 +33,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from facecap_common import qos, topics
+from facecap_common import intra, qos, topics
 from facecap_common.errors import FacecapError
 from facecap_common.node import param, run_node
 from facecap_common.stage_node import StageNode
@@ -85,9 +85,11 @@ class ReconstructorNode(StageNode):
             self.config = replace(self.config, mirrors_file=p.mirrors_file)
         self.rec = Reconstructor(self.session, config=self.config)
         self.frame_id = self.session.camera_frame_id
-        self.pub_3d = self.create_publisher(PointCloud2, topics.MARKERS_3D, qos.BURST_QOS)
+        self.pub_3d = intra.create_publisher(self, PointCloud2, topics.MARKERS_3D,
+                                             qos.BURST_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, topics.HEAD_POSE, qos.BURST_QOS)
-        self.pub_motion = self.create_publisher(PointCloud2, topics.FACIAL_MOTION, qos.BURST_QOS)
+        self.pub_motion = intra.create_publisher(self, PointCloud2, topics.FACIAL_MOTION,
+                                                 qos.BURST_QOS)
         self.pub_mirrors = self.create_publisher(MarkerArray, topics.MIRRORS, qos.LATCHED_QOS)
         self.pub_tf = None
         if tf_available():
@@ -101,8 +103,7 @@ class ReconstructorNode(StageNode):
         # camera_info goes through the same worker: the reconstructor's state has one thread.
         # markers_2d is taken serialised (raw): the worker reads the bytes (wire.pointcloud)
         worker = self.start_worker(self._on_message, p.queue_depth)
-        self.sub = self.create_subscription(PointCloud2, topics.MARKERS_2D, worker.submit,
-                                            depth, raw=True)
+        self.sub = self.subscribe_stage(PointCloud2, topics.MARKERS_2D, worker.submit, depth)
         self.sub_info = self.create_subscription(CameraInfo, topics.CAMERA_INFO, worker.submit,
                                                  qos.LATCHED_QOS)
         self.frames = 0                   # markers_2d messages accepted (the frame index)

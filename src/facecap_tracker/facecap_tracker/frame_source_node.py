@@ -42,7 +42,7 @@ from rclpy.serialization import serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from facecap_common import qos, topics
+from facecap_common import intra, qos, topics
 from facecap_common.camera import CameraIntrinsics
 from facecap_common.errors import FacecapError, SessionError
 from facecap_common.node import declare_parameters, param, run_node, wait_for_acks
@@ -141,7 +141,8 @@ class FrameSourceNode(Node):
             self.get_logger().info(f"{self.src.name}: camera_info as recorded in the bag")
         self.camera: CameraIntrinsics | None = camera
 
-        self.pub_image = self.create_publisher(Image, topics.IMAGE_RAW, qos.IMAGE_QOS)
+        # serialised frames, also handed in-process to a tracker composed into this process
+        self.pub_image = intra.create_publisher(self, Image, topics.IMAGE_RAW, qos.IMAGE_QOS)
         self.pub_info = (self.create_publisher(CameraInfo, topics.CAMERA_INFO, qos.LATCHED_QOS)
                          if camera is not None else None)
         self.pub_compressed = (self.create_publisher(CompressedImage, topics.IMAGE_COMPRESSED,

@@ -104,10 +104,15 @@ def add_parser(sub) -> None:
                         f"{DEFAULT_MAX_FAILURES})")
     p.add_argument("--startup-timeout", type=float, default=DEFAULT_STARTUP_TIMEOUT_S,
                    metavar="S", help="seconds every node may take to come up")
-    p.add_argument("--spares", default=",".join(DEFAULT_SPARES), metavar="NODES",
+    p.add_argument("--spares", default=None, metavar="NODES",
                    help="stages kept with a warm spare process that takes over at once when "
                         "the stage dies ('none': cold restarts only; default "
-                        f"{','.join(DEFAULT_SPARES)})")
+                        f"{','.join(DEFAULT_SPARES)}, none with --compose)")
+    p.add_argument("--compose", action="store_true",
+                   help="run frame_source, tracker, reconstructor and animator in one "
+                        "process (a component container): the stage topics go between them "
+                        "in-process, the lowest latency (docs/launch.md); the container "
+                        "restarts as one unit")
     p.set_defaults(func=run)
 
 
@@ -161,7 +166,14 @@ def build_graph(args) -> tuple[LaunchOptions, list[NodeEntry]]:
 
 def run(args) -> int:
     opt, nodes = build_graph(args)
-    spares = spare_names(args.spares, nodes) if not args.no_restart else set()
+    compose = bool(getattr(args, "compose", False))
+    spares_text = args.spares if args.spares is not None else \
+        "none" if compose else ",".join(DEFAULT_SPARES)
+    spares = spare_names(spares_text, nodes) if not args.no_restart else set()
+    if compose and spares & set(graph_spec.COMPOSABLE):
+        raise FacecapError(f"--spares {spares_text}: with --compose, "
+                           f"{', '.join(sorted(spares & set(graph_spec.COMPOSABLE)))} run in the "
+                           f"container, which has no spare (it restarts cold)")
     if args.write_params:
         out = check_output(args.write_params, args.force, "--write-params file")
         out.write_text(graph_spec.dump_params(nodes, f"# facecap launch --session "
@@ -173,6 +185,8 @@ def run(args) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     params = run_dir / PARAMS_NAME
     params.write_text(graph_spec.dump_params(nodes))
+    if compose:      # the file keeps one section per node; the container reads theirs
+        nodes = graph_spec.compose(nodes)
     policy = RestartPolicy(restart=not args.no_restart, backoff_s=args.restart_backoff,
                            stable_s=DEFAULT_STABLE_S, max_failures=args.max_restarts)
     return Launcher(nodes, run_dir, params, policy, args.startup_timeout, spares).run()
@@ -273,8 +287,8 @@ class Launcher:
     # -- processes -------------------------------------------------------------------------
     def _start(self, name: str) -> subprocess.Popen:
         n = self.nodes[name]
-        p = self.graph.start(NodeSpec(n.name, n.module, n.parameters), params_file=self.params,
-                             pipe=True)
+        p = self.graph.start(NodeSpec(n.name, n.module, n.parameters, composes=n.composes),
+                             params_file=self.params, pipe=True)
         self.started_at[name] = time.monotonic()
         reader = self.readers[name] = threading.Thread(
             target=self._forward, args=(name, p), name=f"log-{name}", daemon=True)
@@ -322,7 +336,7 @@ class Launcher:
         """Wait until every node of ``names`` is in the ROS graph. False if interrupted; raises
         FacecapError (after the caller's shutdown) when one exits or the timeout passes."""
         deadline = time.monotonic() + self.startup_timeout
-        want = {self.nodes[n].fqn: n for n in names}
+        want = {fqn: n for n in names for fqn in self.nodes[n].fqns}
         while True:
             if self.stop_signal is not None:
                 return False
@@ -334,7 +348,7 @@ class Launcher:
                                      f"{self.graph.last_line(name)}", p.returncode)
             visible = self._visible()
             self.up.update(n for fqn, n in want.items() if fqn in visible)
-            missing = [n for fqn, n in want.items() if fqn not in visible]
+            missing = [fqn.rsplit("/", 1)[-1] for fqn in want if fqn not in visible]
             if not missing:
                 return True
             if time.monotonic() > deadline:
