@@ -248,6 +248,38 @@ def test_the_compiled_one_dot_per_track_test_equals_the_numpy_one(capture):
     assert seen["held"] > 0
 
 
+def test_the_compiled_one_dot_per_track_sweep_equals_the_numpy_test_on_crowded_views(capture):
+    """search_kernel.exclusive (a sweep along x per view) against MarkerTracker._exclusive in
+    NumPy on random crowded layouts: several tracks on one dot, pairs just inside and just
+    outside min_separation_px along x, NaN matches, equal priorities; the same flags."""
+    session, _ = capture
+    tracker = MarkerTracker(replace(session, tracker=replace(session.tracker, kernel="numpy")))
+    sep = float(tracker.config.min_separation_px)
+    rng = np.random.default_rng(21)
+    held = 0
+    for trial in range(300):
+        k = int(rng.integers(2, 120))
+        act = np.sort(rng.choice(tracker._n, k, replace=False))
+        z = rng.uniform(0, 3 * np.sqrt(k), (k, 2))
+        twins = rng.random(k) < 0.2
+        z[twins] = z[rng.integers(0, k, twins.sum())]
+        edge = rng.random(k) < 0.2                       # a neighbour at about sep along x
+        other = rng.integers(0, k, edge.sum())
+        z[edge] = z[other] + np.stack([sep * (1 + rng.choice([-1e-12, 0, 1e-12], edge.sum())),
+                                       np.zeros(edge.sum())], axis=1)
+        z[rng.random(k) < 0.05] = np.nan
+        cost = rng.choice([0.1, 0.2, 0.3], k)
+        accept = rng.random(k) < 0.8
+        was = rng.random(k) < 0.7
+        pred = z + rng.choice([0.0, 0.5], (k, 1))
+        gate = np.full(k, 4.0)
+        numpy_free = tracker._exclusive(act, z, cost, accept, was, pred, gate)
+        free = search_kernel.exclusive(tracker._view[act], z, cost, accept, was, pred, gate, sep)
+        np.testing.assert_array_equal(free, numpy_free)
+        held += int((~free).sum())
+    assert held > 1000
+
+
 def test_the_compiled_neighbour_mean_equals_the_numpy_one(capture):
     """Every neighbour mean of a run (the retry's shift, the consistency check, the motion a
     rejected track follows, its velocity) by both: equal means where any neighbour counted,

@@ -53,6 +53,9 @@ NO_FIELD = -1
 #: Bins of the histogram that narrows the selection of the best candidates by the priors to
 #: the values of one bin (~200 priors of a disc: ~6 a bin, ~32 selected).
 SELECT_BINS = 32
+#: Relative slack of the sweep of :func:`exclusive`: pairs further apart along x than
+#: min_separation_px (1 + this) cannot be closer than min_separation_px, rounding included.
+SWEEP_SLACK = 1e-9
 #: Bins of the ring median's count: pixels are integers in [0, 255], or halves of them on a
 #: line-doubled field (x 2: integers in [0, 510]).
 MEDIAN_BINS = 512
@@ -595,8 +598,10 @@ def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px
     """(k,) False for a track whose match ``z`` (k, 2) lies within ``min_separation_px`` of an
     accepted match of the same ``view`` (k,) with priority, as
     :meth:`.tracker.MarkerTracker._exclusive` decides (the same sums in the same order: equal
-    results). One pass over the pairs of each view (:func:`view_members`), no (k, k) matrix; a
-    NaN distance compares False as the NumPy path's inf does."""
+    results). Each view's matches sorted by x and only the pairs within ``min_separation_px``
+    along x compared (a sweep: O(k log k), no (k, k) matrix; which pairs clash does not depend
+    on the order they are visited in); a NaN match clashes with none, as the NumPy path's inf
+    distance."""
     k = z.shape[0]
     prio = np.empty(k)
     for i in range(k):
@@ -606,17 +611,37 @@ def exclusive(view, z, cost, accept, was_measured, pred, gate, min_separation_px
         else:
             prio[i] = np.inf
     free = np.ones(k, np.bool_)
+    # a pair whose x differ by more than this is farther apart than min_separation_px also
+    # after rounding (d >= |dx| (1 - 2^-52))
+    reach = min_separation_px * (1.0 + SWEEP_SLACK)
     start, members = view_members(view)
-    for i in range(k):
-        v = view[i]
+    placed = np.empty(k, np.int64)
+    xs = np.empty(k)
+    for v in range(start.shape[0] - 1):
+        # the view's matches sorted by x (NaN ones clash with none: left out), each compared
+        # with those within reach along x
+        m = 0
         for q in range(start[v], start[v + 1]):
             j = members[q]
-            if j == i or not prio[j] < prio[i]:
-                continue
-            d = np.sqrt((z[i, 0] - z[j, 0]) ** 2 + (z[i, 1] - z[j, 1]) ** 2)
-            if d < min_separation_px:
-                free[i] = False
-                break
+            if np.isfinite(z[j, 0]) and np.isfinite(z[j, 1]):
+                placed[m] = j
+                m += 1
+        for q in range(m):
+            xs[q] = z[placed[q], 0]
+        order = np.argsort(xs[:m])
+        for q in range(m):
+            xs[q] = z[placed[order[q]], 0]
+        for p in range(m):
+            i = placed[order[p]]
+            for step in (-1, 1):
+                q = p + step
+                while 0 <= q < m and abs(xs[q] - xs[p]) <= reach and free[i]:
+                    j = placed[order[q]]
+                    if prio[j] < prio[i]:
+                        d = np.sqrt((z[i, 0] - z[j, 0]) ** 2 + (z[i, 1] - z[j, 1]) ** 2)
+                        if d < min_separation_px:
+                            free[i] = False
+                    q += step
     return free
 
 
