@@ -21,10 +21,13 @@ visible marker-views), ms per frame of the core (decoding and rendering excluded
 one thread). With ``--seeds N`` (N > 1) a second table pools every method over all captures.
 A speed table then times the core on 55 x 3 and 300 x 3 synthetic tracks against LK, in wall
 time and in the main thread's CPU time (steadier on a shared machine), with the compiled search
-(``tracker.kernel: compiled``, the default where numba is installed) and the NumPy one.
+(``tracker.kernel: compiled``, the default where numba is installed) and the NumPy one;
+``--sections`` then times each part of a compiled step (the search kernel, each compiled
+stretch of the step between the searches).
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
         [--seeds N] [--variants 'tracker/frames;tracker/frames, exhaustive'] [--profile]
+        [--sections]
 """
 from __future__ import annotations
 
@@ -298,6 +301,71 @@ def speed_table(images, session, n_markers_list=(55, 300), frames: int = 60) -> 
                   f"{clk * 1e3:.2f} | {ct / clk:.1f} |")
 
 
+#: The parts of a step timed by ``--sections``: (owner, attribute, label); the compiled step
+#: calls the search and each stretch between the searches through these names.
+SECTION_PARTS = (
+    ("search_kernel", "search", "search kernel (search_kernel.search)"),
+    ("tracker", "_search", "search calls (with the Python around the kernel)"),
+    ("step_kernel", "track_terms", "the searched tracks' rows (track_terms)"),
+    ("step_kernel", "search_result", "the matches' positions and flags (search_result)"),
+    ("step_kernel", "gate", "predict, gate, polygons (gate)"),
+    ("step_kernel", "retry_centres", "retry centres (retry_centres)"),
+    ("step_kernel", "accept", "acceptance, one dot per track (accept)"),
+    ("step_kernel", "held_dots", "held dots of the third search (held_dots)"),
+    ("step_kernel", "finish", "filter update, neighbours, status (finish)"),
+    ("templates", "adapt_compiled", "template adaptation (adapt_compiled)"),
+    ("step_kernel", "result", "Markers2D (result)"),
+    ("tracker", "_step", "the whole step"),
+    ("tracker", "update", "the whole update"),
+)
+
+
+def section_profile(images, session, n: int = 55, frames: int = 60, runs: int = 5) -> None:
+    """CPU of each part of a compiled step (SECTION_PARTS; the fastest of ``runs`` per part) on
+    the speed table's load of ``n`` markers x views, ms per frame."""
+    from facecap_tracker import search_kernel, step_kernel, tracker as tracker_mod
+    from facecap_tracker.templates import Templates
+
+    owners = {"search_kernel": search_kernel, "step_kernel": step_kernel,
+              "tracker": tracker_mod.MarkerTracker, "templates": Templates}
+    spent: dict[str, int] = {}
+    saved = []
+
+    def timed(fn, label):
+        def call(*args, **kw):
+            t0 = time.thread_time_ns()
+            try:
+                return fn(*args, **kw)
+            finally:
+                spent[label] = spent.get(label, 0) + time.thread_time_ns() - t0
+        return call
+
+    for owner, name, label in SECTION_PARTS:
+        obj = owners[owner]
+        saved.append((obj, name, getattr(obj, name)))
+        setattr(obj, name, timed(getattr(obj, name), label))
+    s = replicated_session(session, n)
+    best: dict[str, float] = {}
+    try:
+        for _ in range(runs):
+            tr = MarkerTracker(s, replace(s.tracker, interlace=1))
+            tr.update(images[0], 0)
+            spent.clear()
+            for i in range(1, frames):
+                tr.update(images[i % len(images)], i)
+            for label, ns in spent.items():
+                best[label] = min(best.get(label, np.inf), ns / 1e6 / (frames - 1))
+    finally:
+        for obj, name, fn in saved:
+            setattr(obj, name, fn)
+    print(f"\nParts of a compiled step, {n} markers x views, CPU ms per frame (fastest of {runs}; "
+          f"the timers add ~1 us a call)\n")
+    print("| part | ms/frame |\n|---|---|")
+    for _, _, label in SECTION_PARTS:
+        if label in best:
+            print(f"| {label} | {best[label]:.3f} |")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=90)
@@ -305,6 +373,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cache", type=Path, default=None,
                     help="folder for rendered captures (rendering is ~0.25 s/frame)")
     ap.add_argument("--profile", action="store_true", help="print the tracker's profile")
+    ap.add_argument("--sections", action="store_true",
+                    help="also time each part of a compiled step on the 55 x 3 load")
     ap.add_argument("--seeds", type=int, default=1,
                     help="captures per rig preset (seeds 0..N-1): single threshold decisions "
                          "change whole tracks, so compare settings over several")
@@ -358,6 +428,8 @@ def main(argv=None) -> None:
               f"captures together; gross<60 summed)\n")
         print_table(pooled_rows(pools))
     speed_table(*first)
+    if args.sections:
+        section_profile(*first)
 
 
 def pooled_rows(pools: dict) -> list[tuple[str, dict]]:

@@ -11,21 +11,28 @@ neighbours' motion, the status bookkeeping, the template adaptation); here each 
    the covariance gate and the view polygons at the prediction, the faint dots' cost limit;
 2. :func:`retry_centres` -- which first matches failed, and the prediction moved by the
    measured neighbours' mean innovation for the retry;
-3. :func:`accept` -- the better of the two searches, the acceptance and one dot per track;
+3. :func:`accept` -- the better of the two searches, the acceptance and one dot per track,
+   and :func:`held_dots` -- the dots the third search excludes for a track that lost its dot;
 4. :func:`finish` -- one dot per track again, the neighbours' consistency, the re-acquisition
    ownership test, the interlace correction, the filter's update
    (:meth:`.kalman.BatchedKalman.update`, Joseph form) and restarts, the rejected tracks'
    following of their neighbours, the status, and which templates adapt;
 5. :func:`adapt_templates` -- the patch at the best pixel blended into the template and the
    zero-mean template, channel norms and weights of eq. 3 derived again
-   (:meth:`.templates.Templates.adapt`).
+   (:meth:`.templates.Templates.adapt`);
+
+and around each search :func:`track_terms` (the searched tracks' rows of the per-track
+arrays) and :func:`search_result` (the matches' positions and flags), and :func:`result` (the
+``Markers2D`` arrays).
 
 Every function does its NumPy counterpart's arithmetic in the same order and precision
 (float64 for the filter and the decisions; the templates in float32, their sums over the
 pixels in raster order as NumPy's reductions over those axes do), so the compiled step gives
 the same ``Markers2D`` bit for bit (tests/test_step_kernel.py compares the two runs and each
-function with its reference). The searches between them (the retry, and the search with held
-dots excluded, which is rare) stay calls of :func:`.search_kernel.search`.
+function with its reference; the one exception, :func:`held_dots`, may pick another of two
+held dots at exactly the same distance at its last place, where NumPy's ``argsort`` order is
+unspecified: the dots are the same points when the tracks hold one dot). The three searches
+stay calls of :func:`.search_kernel.search` from Python (bench/search_kernel.py records them).
 """
 from __future__ import annotations
 

@@ -2,7 +2,8 @@
 
 One :class:`MarkerTracker` follows all markers of a session through the frames of one camera:
 ``update(image, stamp_ns) -> Markers2D``. Per frame, for all tracks at once (numpy, no Python
-loop over markers):
+loop over markers; with ``tracker.kernel`` compiled, the search is :mod:`.search_kernel` and
+the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md):
 
 1. predict each track with the batched constant-velocity filter (:mod:`.kalman`, step 2);
 2. search a window around the prediction whose half-size is ``gate_sigmas`` times the predicted
