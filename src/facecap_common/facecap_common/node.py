@@ -62,6 +62,10 @@ EXIT_USAGE_ERROR = 2
 # How long one executor turn may block waiting for work: bounds how late run_node notices that the
 # node's ``done`` future completed or that the context was shut down.
 SPIN_TIMEOUT_S = 0.1
+# After an exception from spin_once: how long the context may take to report a shutdown under
+# way (SIGINT's), polled every SHUTDOWN_POLL_S, before the exception counts as the node's fault.
+SHUTDOWN_RACE_S = 0.5
+SHUTDOWN_POLL_S = 0.01
 # How long run_node waits for the executor's callbacks to finish when shutting it down.
 EXECUTOR_SHUTDOWN_TIMEOUT_S = 1.0
 # The executor of every node: rclpy's EventsExecutor (C++; the installed rclpy 7.1 has it as
@@ -178,7 +182,7 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
             try:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             except Exception:  # noqa: BLE001 - only a shutdown race is swallowed
-                if rclpy.ok():
+                if not _shutting_down(rclpy):
                     raise
                 break   # SIGINT/SIGTERM shut the context down under a take: a clean stop
             for n in [n for n in watched if n.done.done()]:
@@ -215,6 +219,19 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
                 # fetch it so that rclpy does not print "exception was never retrieved".
                 done.exception()
         rclpy.try_shutdown()
+
+
+def _shutting_down(rclpy) -> bool:
+    """Whether the context is shut down, or is within :data:`SHUTDOWN_RACE_S`: an exception
+    from ``spin_once`` while SIGINT's shutdown is under way (the EventsExecutor raised
+    "Unable to convert call argument '0'" once in ~18 stops, a few ms before ``rclpy.ok()``
+    turned false) is that shutdown, not a fault of the node. Called only after an exception."""
+    deadline = time.monotonic() + SHUTDOWN_RACE_S
+    while rclpy.ok():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(SHUTDOWN_POLL_S)
+    return True
 
 
 def _warm_up(node_factory) -> None:
