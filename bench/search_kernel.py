@@ -68,6 +68,7 @@ def load_module(path: Path, name: str, parts: bool = False) -> tuple:
     """A copy of a search_kernel.py as module ``name`` (relative imports made absolute; with
     ``parts`` a clock read at each part marker, adding into its ``TIMES``); and the part names."""
     src = path.read_text()
+    src = src.replace("from . import", "from facecap_tracker import")
     src = src.replace("from .", "from facecap_tracker.")
     names = []
     if parts:
