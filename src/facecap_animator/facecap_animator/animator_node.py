@@ -44,6 +44,8 @@ from .face_model import generic_model, load_model
 from .face_stage import FaceStage
 
 NODE_NAME = "animator"
+#: What a warm spare subscribes to ahead (facecap_common.node._prime_inputs).
+STANDBY_INPUTS = ((PointCloud2, topics.FACIAL_MOTION),)
 
 
 @dataclass(frozen=True)

@@ -149,8 +149,11 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
         else:
             print_error(name, f"cannot initialise ROS: {e}")
         return EXIT_USAGE_ERROR
+    primer = None
     if standby:
+        primer = _prime_inputs(factories, name)
         if not _standby(name):
+            primer.destroy_node()
             rclpy.try_shutdown()
             return EXIT_OK
         rclpy.signals.install_signal_handlers(SignalHandlerOptions.ALL)
@@ -168,6 +171,9 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
         # constructor (KeyboardInterrupt below) then never leaves a worker running in C++ code
         # (cv2, rclpy) at interpreter exit, where it aborts the process ("terminate called
         # without an active exception", exit -6); destroy_node below stops a started one
+        if primer is not None:     # the node's own subscriptions exist now
+            primer.destroy_node()
+            primer = None
         for node in nodes:
             start = getattr(node, "start", None)
             if callable(start):
@@ -208,6 +214,8 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
     except (KeyboardInterrupt, ExternalShutdownException):
         return EXIT_OK
     finally:
+        if primer is not None:
+            primer.destroy_node()
         if executor is not None:
             executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_TIMEOUT_S)
         for node in nodes:      # upstream first: no new input reaches a stopped stage
@@ -237,11 +245,42 @@ def _shutting_down(rclpy) -> bool:
 def _warm_up(node_factory) -> None:
     """Run the node module's ``warm_up()`` if it has one (imports and caches the node would
     otherwise load while it is built: the tracker's numba and scipy, the animator's model)."""
-    factory = node_factory.func if isinstance(node_factory, functools.partial) else node_factory
-    warm_up = getattr(sys.modules.get(getattr(factory, "__module__", ""), None), "warm_up",
-                      None)
+    warm_up = getattr(_module_of(node_factory), "warm_up", None)
     if callable(warm_up):
         warm_up()
+
+
+def _prime_inputs(factories, name: str):
+    """A warm spare's hidden node (``_<name>_standby``, never spun) with a best-effort,
+    depth-1 raw subscription to each topic of its modules' ``STANDBY_INPUTS`` ((message type,
+    topic) pairs: what the node will subscribe to), destroyed once the node is built.
+
+    Measured (docs/launch.md, "Warm spares"): a subscription created after the node it
+    replaces was SIGKILLed got its first frame only 1-3.5 s later (the publisher still had the
+    dead reader matched: shared memory and UDP alike), while one created in a participant that
+    already had a reader of the topic got it at once (0.08-0.15 s after the kill). The spare's
+    own readers make its participant such a one; unspun, they cost no Python."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from . import topics
+
+    node = rclpy.create_node(f"_{name}_standby", namespace=topics.NAMESPACE)
+    profile = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    for factory in factories:
+        module = _module_of(factory)
+        for msg_type, topic in getattr(module, "STANDBY_INPUTS", ()):
+            node.create_subscription(msg_type, topic, _ignore, profile, raw=True)
+    return node
+
+
+def _ignore(_msg) -> None:
+    """The callback of a subscription that is never spun."""
+
+
+def _module_of(factory):
+    factory = factory.func if isinstance(factory, functools.partial) else factory
+    return sys.modules.get(getattr(factory, "__module__", ""), None)
 
 
 def _standby(name: str) -> bool:

@@ -49,6 +49,8 @@ from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 from .reconstructor import Reconstructor
 
 NODE_NAME = "reconstructor"
+#: What a warm spare subscribes to ahead (facecap_common.node._prime_inputs).
+STANDBY_INPUTS = ((PointCloud2, topics.MARKERS_2D), (CameraInfo, topics.CAMERA_INFO))
 # markers_2d DDS queue: the executor takes them at once into the worker's queue; this covers a
 # stalled executor on a loaded machine.
 MARKERS_QUEUE_DEPTH = 100

@@ -41,6 +41,8 @@ from facecap_common.wire.markers import markers_2d_to_cdr
 from .sources import SourceError, open_source
 
 NODE_NAME = "tracker"
+#: What a warm spare subscribes to ahead (facecap_common.node._prime_inputs): the frames.
+STANDBY_INPUTS = ((Image, topics.IMAGE_RAW), (CompressedImage, topics.IMAGE_COMPRESSED))
 
 
 @dataclass(frozen=True)
