@@ -57,3 +57,18 @@ def rms_mm(a: np.ndarray, b: np.ndarray) -> float:
     """RMS 3D distance (mm) over the points finite in both (metres in)."""
     d = np.linalg.norm(a - b, axis=-1)
     return 1000.0 * float(np.sqrt(np.nanmean(d * d)))
+
+
+def bag_truth_3d(bag, n_markers: int) -> dict[int, np.ndarray]:
+    """The ground-truth 3D markers a sim bag records (``/facecap/ground_truth/markers_3d``), by
+    header stamp (ns): (n_markers, 3) metres, NaN where the truth has no point."""
+    from facecap_common.bag import BagReader
+    from facecap_common.wire.markers import markers_3d_from_msg
+
+    truth = {}
+    for _, msg, _, _ in BagReader(bag).messages(topics=["/facecap/ground_truth/markers_3d"]):
+        q = markers_3d_from_msg(msg)
+        X = np.full((n_markers, 3), np.nan)
+        X[q["marker"].astype(int)] = np.stack([q["x"], q["y"], q["z"]], 1)
+        truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = X
+    return truth

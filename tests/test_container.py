@@ -76,10 +76,10 @@ def test_the_composed_chain_runs_the_sample_in_one_process(tmp_path, processes, 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, PointCloud2
 
-    from facecap_common.bag import BagReader
     from facecap_common.qos import IMAGE_QOS
     from facecap_common.session import load_session
-    from facecap_common.wire.markers import markers_3d_from_msg, markers_3d_stage_from_msg
+    from facecap_common.wire.markers import markers_3d_stage_from_msg
+    from geometry_support import bag_truth_3d
 
     session = _session(tmp_path)
     n = len(load_session(session).markers)
@@ -114,12 +114,7 @@ def test_the_composed_chain_runs_the_sample_in_one_process(tmp_path, processes, 
         "/facecap/image_raw", "/facecap/markers_2d", "/facecap/facial_motion"}, out.text()
     out.wait_for(r"frame_source has finished; the other nodes of this process keep running", 10)
     assert p.poll() is None                      # the stages go on after the file's end
-    truth = {}
-    for _, msg, _, _ in BagReader(SAMPLE).messages(topics=["/facecap/ground_truth/markers_3d"]):
-        q = markers_3d_from_msg(msg)
-        X = np.full((n, 3), np.nan)
-        X[q["marker"].astype(int)] = np.stack([q["x"], q["y"], q["z"]], 1)
-        truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = X
+    truth = bag_truth_3d(SAMPLE, n)
     assert set(got["markers_2d"]) == set(truth)              # every frame, recorded stamps
     assert len(frames) == SAMPLE_FRAMES
     assert set(got["face_mesh/vertices"]) == set(got["markers_3d"]) == set(truth)

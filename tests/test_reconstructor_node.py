@@ -12,7 +12,7 @@ from facecap_common.stages import Mirror
 from facecap_common.wire.header import header
 from facecap_sim.capture import session_dict
 
-from geometry_support import markers_2d, observations, simulator
+from geometry_support import bag_truth_3d, markers_2d, observations, simulator
 
 N_FRAMES = 16
 PLANE_FRAMES = 8
@@ -191,10 +191,8 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     from sensor_msgs.msg import PointCloud2
 
     from conftest import REPO
-    from facecap_common.bag import BagReader
     from facecap_common.session import load_session
-    from facecap_common.wire.markers import (markers_2d_from_msg, markers_3d_from_msg,
-                                             markers_3d_stage_from_msg)
+    from facecap_common.wire.markers import markers_2d_from_msg, markers_3d_stage_from_msg
 
     sample = REPO / "bags" / "sample.mcap"
     session_path = tmp_path / "session.yaml"
@@ -207,12 +205,7 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     data["source"]["uri"] = str(sample)
     session_path.write_text(yaml.safe_dump(data, sort_keys=False))
     n = len(load_session(session_path).markers)
-    truth = {}
-    for _, msg, _, _ in BagReader(sample).messages(topics=["/facecap/ground_truth/markers_3d"]):
-        p = markers_3d_from_msg(msg)
-        X = np.full((n, 3), np.nan)
-        X[p["marker"].astype(int)] = np.stack([p["x"], p["y"], p["z"]], 1)
-        truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = X
+    truth = bag_truth_3d(sample, n)
     got, measured = {}, {}
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 
