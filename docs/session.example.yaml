@@ -71,6 +71,8 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   gate_sigmas: 3.0            # search window half-size in predicted position sigmas
   min_search_px: 2            # smallest half-size of the search window
   predicted_frames: 10        # frames a rejected marker is predicted before it is lost
+  confirm_frames: 3           # a re-acquired marker is reported measured after this many
+                              # measured frames in a row (tentative before; 0/1: at once)
   neighbours: 6               # nearest markers of the view a predicted marker moves with
   reacquire_px: 4.0           # search window cap of a predicted or lost marker
   reacquire_cost: 0.4         # cost below which a predicted or lost marker is re-acquired

@@ -331,6 +331,41 @@ def test_occlusion_no_swaps_and_reacquisition(rig_capture, rig_tracks, mode):
     assert np.all(err[after][back] < 3.0)
 
 
+def test_a_reacquired_track_is_reported_measured_once_confirmed(rig_capture, rig_tracks):
+    """Step 7: with confirm_frames 3 the tracking is the same as with 1 (positions bit for
+    bit), only the first two frames of each re-acquired run are reported PREDICTED (no cost,
+    no sigma); the tracks snapped at frame 0 and a user's placement count at once."""
+    session = rig_capture["session"]
+    cfg = replace(session.tracker, interlace=1)
+    assert cfg.confirm_frames == 3                            # the default
+    _, every = _run(session, rig_capture["images"], config=replace(cfg, confirm_frames=1))
+    uv, status = rig_tracks[1]
+    raw = np.stack([m.status for m in every]) == MarkerStatus.MEASURED
+    np.testing.assert_array_equal(uv, np.stack([m.uv for m in every]))
+    reported = status == MarkerStatus.MEASURED
+    assert np.array_equal(reported[0], raw[0])                # the snapped clicks
+    hidden = raw & ~reported
+    assert hidden.sum() > 0 and not (reported & ~raw).any()
+    assert (status[hidden] == MarkerStatus.PREDICTED).all()
+    # exactly the first confirm_frames - 1 frames of each measured run after frame 0
+    run = np.zeros(raw.shape[1:], int)
+    from_start = np.ones(raw.shape[1:], bool)
+    for f in range(len(raw)):
+        run = np.where(raw[f], run + 1, 0)
+        from_start &= raw[f]
+        np.testing.assert_array_equal(hidden[f], raw[f] & ~from_start & (run < 3))
+    # a user's placement (facecap label / process --corrections) needs no confirmation
+    v, n = 0, int(np.flatnonzero(reported[:5, 0].all(axis=0))[0])   # a front marker
+    tr = MarkerTracker(session, cfg)
+    for i in range(4):
+        if i == 2:
+            tr.reinitialise(n, v, (np.nan, np.nan))          # the user: hidden from here
+        assert (tr.update(rig_capture["images"][i], i).status[v, n]
+                == (MarkerStatus.MEASURED if i < 2 else MarkerStatus.LOST))
+    tr.reinitialise(n, v, rig_capture["uv"][4, v, n])         # ... and placed again
+    assert tr.update(rig_capture["images"][4], 4).status[v, n] == MarkerStatus.MEASURED
+
+
 def test_interlace_is_neither_derailing_nor_biased(rig_capture, rig_tracks):
     """On interlaced frames, the measured positions carry no motion bias along the velocity
     in per-frame mode (1) or per-field mode (2), while the uncorrected mode (0) lags a quarter

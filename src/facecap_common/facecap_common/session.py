@@ -50,6 +50,9 @@ class TrackerConfig:
     gate_sigmas: float = 3.0        #: search window half-size in predicted position sigmas
     min_search_px: int = 2          #: smallest half-size of the search window
     predicted_frames: int = 10      #: frames a rejected marker is predicted before it is lost
+    confirm_frames: int = 3         #: a re-acquired marker is reported measured only once it
+    #:                                 was measured this many frames in a row (before: predicted;
+    #:                                 0 or 1: every measurement is reported)
     neighbours: int = 6             #: nearest markers of the view whose motion a predicted
     #:                                 marker follows
     reacquire_px: float = 4.0       #: search window cap of a predicted or lost marker

@@ -20,7 +20,11 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
 6. a rejected marker is PREDICTED: it follows the mean displacement of its ``neighbours``
    nearest measured neighbours in that view; after ``predicted_frames`` frames it is LOST; it
    keeps being searched (with a window capped at ``reacquire_px``) and is re-acquired when a
-   good match reappears near that prediction.
+   good match reappears near that prediction;
+7. a re-acquired track is *tentative* (reported PREDICTED, its measurements still update the
+   filter) until it was measured ``confirm_frames`` frames in a row (the M-of-N confirmation of
+   track management): a re-acquisition of the wrong dot seldom holds that long. The tracks
+   snapped at initialisation and those a user placed are confirmed at once.
 
 Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
 measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
@@ -140,6 +144,8 @@ class MarkerTracker:
         self._active = np.zeros(n, bool)          # has a template (placed at least once)
         self._status = np.full(n, MarkerStatus.LOST, np.uint8)
         self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
+        self._run = np.zeros(n, np.int64)         # consecutive measured frames (step 7)
+        self._confirmed = np.zeros(n, bool)       # measured and confirmed last frame
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -169,14 +175,35 @@ class MarkerTracker:
         image = PackedImage(image)          # once per frame: every patch gather reads it
         if self.frame == 0:
             self._initialise(image)
-            out = self._result(0, stamp_ns, self._measured_now)
+            out = self._confirm(self._result(0, stamp_ns, self._measured_now),
+                                np.ones(self.n_views * self.n_markers, bool))
         else:
+            placed = np.zeros(self.n_views * self.n_markers, bool)
+            placed[list(self._pending)] = True      # a user's placement needs no confirmation
             self._apply_pending(image)
-            out = self._result(self.frame, stamp_ns, self._step(image, self._fields[0]))
+            out = self._confirm(self._result(self.frame, stamp_ns,
+                                             self._step(image, self._fields[0])), placed)
         if int(self.config.interlace) == 2:   # the odd field, half a frame later
             self._step(image, 1)
         self.frame += 1
         return out
+
+    def _confirm(self, m: Markers2D, trusted: np.ndarray) -> Markers2D:
+        """Step 7: the measured tracks of ``m`` not yet measured ``confirm_frames`` frames in a
+        row (and not ``trusted``: (T,) bool, snapped or placed this frame) reported PREDICTED,
+        with no cost or sigma, as a predicted track is. Only the report changes: the filter
+        has taken their measurements."""
+        measured = m.status.reshape(-1) == MarkerStatus.MEASURED
+        self._run = np.where(measured, self._run + 1, 0)
+        self._confirmed = measured & (self._confirmed | trusted
+                                      | (self._run >= self.config.confirm_frames))
+        tentative = (measured & ~self._confirmed).reshape(m.status.shape)
+        if not tentative.any():
+            return m
+        return Markers2D(m.frame, m.stamp_ns, m.uv,
+                         np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
+                         np.where(tentative, np.nan, m.cost),
+                         np.where(tentative, np.nan, m.sigma_px))
 
     @property
     def search_window_px(self) -> np.ndarray:
