@@ -60,17 +60,21 @@ def main(args=None) -> int:
     argv = list(sys.argv if args is None else args)
     ros = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     names, ros_args = argv[1:ros], argv[ros:]
-    if not names or any(a in ("-h", "--help") for a in names):
+    helps = [a for a in names if a in ("-h", "--help")]
+    names = [a for a in names if a not in helps]
+    if not names:
         print(f"usage: {NAME} NODE [NODE...] [--ros-args ...]\n\n"
               + __doc__.strip().split("\n\n", 2)[2].split("\n\n")[0]
-              + f"\n\nnodes: {', '.join(COMPOSE_ORDER)}")
-        return 0 if names else EXIT_USAGE_ERROR
+              + f"\n\nnodes: {', '.join(COMPOSE_ORDER)}\n\nparameters: each node's own, from "
+                f"its section of the --params-file (its default otherwise); `{NAME} NODE... "
+                f"--help` lists those of the nodes named")
+        return 0 if helps else EXIT_USAGE_ERROR
     try:
         factories = [node_class(n) for n in composed(names)]
     except FacecapError as e:
         print_error(NAME, e)
         return EXIT_USAGE_ERROR
-    return run_node(factories, [argv[0]] + ros_args, name=NAME)
+    return run_node(factories, [argv[0]] + helps[:1] + ros_args, name=NAME)
 
 
 if __name__ == "__main__":
