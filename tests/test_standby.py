@@ -16,7 +16,9 @@ SESSION = REPO / "bags" / "sample.session.yaml"
 
 
 def _spare(processes, ros_env) -> tuple[subprocess.Popen, OutputLines]:
-    p = processes.start(console_script("tracker"), "--ros-args", "-p", f"session:={SESSION}",
+    # as facecap launch starts it: the node's name remapped on the command line
+    p = processes.start(console_script("tracker"), "--ros-args", "-r", "__node:=tracker",
+                        "-p", f"session:={SESSION}",
                         env=dict(ros_env, **{STANDBY_ENV: "1"}), stderr=subprocess.STDOUT)
     out = OutputLines(p.stdout)
     out.wait_for(f"tracker: {STANDBY_READY}", 120)
@@ -29,12 +31,17 @@ def test_a_spare_stays_out_of_the_graph_until_sigusr1_makes_it_the_node(processe
     # a ready spare has no node: a launch-side probe sees no tracker (its own node, and a
     # marker of discovery having run, is there)
     assert ros_node.spin_until(lambda: "facecap_test" in ros_node.get_node_names(), 10)
+    # ... only its hidden primer, which reads the frames ahead (its name not remapped)
+    assert ros_node.spin_until(lambda: "_tracker_standby" in ros_node.get_node_names(), 10)
+    assert ros_node.spin_until(
+        lambda: ros_node.count_subscribers("/facecap/image_raw") == 1, 10)
     assert "tracker" not in ros_node.get_node_names()
     p.send_signal(signal.SIGUSR1)
     out.wait_for(f"tracker: {STANDBY_ACTIVATED}", 10)
     assert ros_node.spin_until(lambda: "tracker" in ros_node.get_node_names(), 30), out.text()
-    assert ros_node.spin_until(
-        lambda: ros_node.count_subscribers("/facecap/image_raw") == 1, 30), out.text()
+    assert ros_node.spin_until(                      # the primer is gone, the node reads
+        lambda: ros_node.count_subscribers("/facecap/image_raw") == 1
+        and "_tracker_standby" not in ros_node.get_node_names(), 30), out.text()
     p.send_signal(signal.SIGUSR1)                    # a second activation changes nothing
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=20) == 0, out.text()

@@ -265,7 +265,9 @@ def _prime_inputs(factories, name: str):
 
     from . import topics
 
-    node = rclpy.create_node(f"_{name}_standby", namespace=topics.NAMESPACE)
+    # not remapped by the command line's ``-r __node:=<name>``: it must not be that node
+    node = rclpy.create_node(f"_{name}_standby", namespace=topics.NAMESPACE,
+                             use_global_arguments=False)
     profile = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
     for factory in factories:
         module = _module_of(factory)
