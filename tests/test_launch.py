@@ -373,6 +373,31 @@ def test_the_launch_file_names_the_same_executables_and_parameters_as_the_verb(
     assert ("frame_source" in respawned) == (options.get("source") == "/dev/video0")
 
 
+def test_the_launch_file_composes_the_chain_as_the_verb_does(tmp_path, monkeypatch, capsys):
+    from facecap_bringup.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["launch", "--session", str(SESSION), "--record", "take.mcap",
+                 "--write-params", "graph.yaml"]) == 0, capsys.readouterr().err
+    verb = yaml.safe_load((tmp_path / "graph.yaml").read_text())
+    nodes, declared = _launch_file_nodes(monkeypatch, session=str(SESSION), compose="true",
+                                         record=str(tmp_path / "take.mcap"))
+    assert declared["compose"] == "false"                     # separate processes by default
+    containers = [n for n in nodes if n["executable"] == graph_spec.CONTAINER]
+    assert len(containers) == 1
+    c = containers[0]
+    assert "name" not in c                                   # each composed node keeps its own
+    assert c["package"] == "facecap_bringup" and c["respawn"]
+    assert set(c["arguments"]) == set(graph_spec.COMPOSABLE)   # built producers first
+    composed = yaml.safe_load(Path(c["parameters"][0]).read_text())
+    assert composed == {k: v for k, v in verb.items()
+                        if k.rsplit("/", 1)[1] in graph_spec.COMPOSABLE}
+    others = {f"{n['namespace']}/{n['name']}": {"ros__parameters": n["parameters"][0]}
+              for n in nodes if n is not c}
+    assert others == {k: v for k, v in verb.items() if k not in composed}   # the recorder
+    assert _entry_points()[graph_spec.CONTAINER] == graph_spec.CONTAINER_MODULE
+
+
 def test_an_edited_params_file_adds_its_nodes_and_its_values_win(tmp_path, capsys):
     from facecap_bringup.cli import main
 

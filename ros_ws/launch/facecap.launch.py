@@ -6,12 +6,15 @@ The same graph as ``facecap launch``: the nodes, executables and parameters come
     cd ros_ws && colcon build --symlink-install && source install/setup.bash
     ros2 launch launch/facecap.launch.py session:=/path/my.session.yaml \\
         source:=/dev/video0 vmc:=127.0.0.1:39539 [record:=take.mcap] [params_file:=my.yaml] \\
-        [rerun:=true | rerun_rrd:=view.rrd]
+        [rerun:=true | rerun_rrd:=view.rrd] [compose:=true]
 
 Nodes are respawned when they exit (``respawn_delay`` = the launcher's first back-off); not
 the recorder (a new one would replace its bag) nor a file or bag frame source (it ends). ``facecap launch`` adds what launch_ros does
 not: the doubling back-off, giving up on a node that keeps dying, and the recorder stopped last.
 """
+import tempfile
+from pathlib import Path
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
@@ -33,6 +36,8 @@ ARGUMENTS = {
     "rerun": ("false", "the rerun viewer node, spawning a native rerun viewer"),
     "rerun_rrd": ("", "the rerun viewer node, logging into this .rrd (empty: no file)"),
     "params_file": ("", "an edited parameter file (facecap launch --write-params): its values win"),
+    "compose": ("false", "frame_source, tracker, reconstructor and animator in one container "
+                         "process (stage topics in-process; facecap launch --compose)"),
 }
 
 
@@ -58,10 +63,24 @@ def _nodes(context, *_, **__):
     params_file = LaunchConfiguration("params_file").perform(context)
     if params_file:
         nodes = graph_spec.merge_params_file(nodes, params_file, opt)
+    actions = []
+    if str(LaunchConfiguration("compose").perform(context)).strip().lower() in ("1", "true",
+                                                                                "yes"):
+        # one process for the chain; its nodes keep their names, so the container gets the
+        # parameter file with one section per node (a dict would apply to all of them)
+        inside = [n for n in nodes if n.name in graph_spec.COMPOSABLE]
+        container = graph_spec.compose(inside)[0]
+        path = Path(tempfile.mkdtemp(prefix="facecap_launch_")) / "composed.params.yaml"
+        path.write_text(graph_spec.dump_params(inside))
+        actions.append(Node(package=container.package, executable=container.executable,
+                            namespace=graph_spec.NAMESPACE, arguments=list(container.composes),
+                            parameters=[str(path)], output="screen", emulate_tty=True,
+                            respawn=True, respawn_delay=DEFAULT_BACKOFF_S))
+        nodes = [n for n in nodes if n.name not in graph_spec.COMPOSABLE]
     return [Node(package=n.package, executable=n.executable, name=n.name,
                  namespace=graph_spec.NAMESPACE, parameters=[n.parameters], output="screen",
                  emulate_tty=True, respawn=graph_spec.respawn(n, opt), respawn_delay=DEFAULT_BACKOFF_S)
-            for n in nodes]
+            for n in nodes] + actions
 
 
 def generate_launch_description():
