@@ -6,8 +6,9 @@ Subscribes ``image_raw`` (sensor_msgs/Image) or, with ``compressed:=true``,
 status (rate, measured/predicted/lost marker-views, dropped and refused frames).
 
 The node only converts messages: :class:`~facecap_tracker.tracker.MarkerTracker` (the same
-object ``facecap process`` runs) does the tracking, on a worker thread that always takes the
-newest frame (``queue_depth`` frames may wait; beyond that the oldest is dropped and counted):
+object ``facecap process`` runs) does the tracking, on a worker thread with a short queue
+(``queue_depth``, 2: one frame may wait behind the one in progress; beyond that the oldest is
+dropped and counted):
 frames are never queued without bound. Only while it starts (the first frame's snap or layout
 registration, ~0.3 s, and the catch-up after it) up to ``startup_queue_depth`` frames wait, so
 that the track follows the face from its first frame instead of jumping ahead by the frames a
@@ -51,10 +52,11 @@ class TrackerParams:
                              "view polygons and the tracker section.")
     compressed: bool = param(False, "Subscribe image_raw/compressed (jpeg/png) instead of "
                                     "image_raw.")
-    queue_depth: int = param(1, "Frames that may wait while the tracker is busy; the oldest is "
-                                "dropped beyond that. 1 (live): always the newest frame; a "
-                                "recording's length: nothing is dropped, latency grows instead.",
-                             minimum=1)
+    queue_depth: int = param(2, "Frames that may wait while the tracker is busy; the oldest is "
+                                "dropped beyond that. 2 (live): one frame may wait behind the "
+                                "one in progress, so a single slow frame drops nothing; 1: "
+                                "always the newest frame; a recording's length: nothing is "
+                                "dropped, latency grows instead.", minimum=1)
     startup_queue_depth: int = param(60, "Frames that may wait while the tracker starts: its "
                                          "first frame (snapping the clicks, or registering "
                                          "the layout on a live frame: ~0.3 s) and the catch-up "
