@@ -38,18 +38,18 @@ SEEDS_SHARE_MAX = 0.45
 #: 0.25-0.87: the seeds work where the head is back near its first-frame pose).
 GAIN = 0.15
 #: Tracking on from a registered start against the tracker from frame 0 over the same frames:
-#: RMS (px) within this factor, coverage within this (measured in the bench's table). Since
-#: re-acquisitions are confirmed (tracker.confirm_frames: 3) the run from frame 0 hides its
-#: doubtful re-acquired tracks while the registered start reports what it placed at once:
-#: start 20 measured 1.08 px at 78 % coverage against 0.75 px at 71 % (the bound was 1.3x
-#: before the confirmation).
-RMS_FACTOR = 1.5
+#: RMS (px) within this factor, coverage within this (measured in the bench's table).
+RMS_FACTOR = 1.3
 COVERAGE_SLACK = 0.06
 
 
 @pytest.fixture(scope="module")
 def sample():
     images, uv, visible, session = bench.sample_capture()
+    # every measurement reported (no confirmation of re-acquired tracks, tested in
+    # test_tracker.py): a registered start reports what it placed at once, so the run from
+    # frame 0 it is compared with must report its re-acquisitions at once too
+    session = replace(session, tracker=replace(session.tracker, confirm_frames=1))
     ref, _ = bench.track(session, images[:max(STARTS) + TRACK_FRAMES], 0, "seeds")
     return images, uv, visible, session, ref
 
