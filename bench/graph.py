@@ -72,12 +72,9 @@ PLANE_WARM_UP_EXTRA_S = 1.0
 # answers the frames it held for the plane estimate in a burst that the animator works off.
 AFTER_FIRST_OUTPUT_S = 1.0
 START_TIMEOUT_S = 90.0
-# --compose: these nodes in one container process (facecap_bringup.container), and the frames
-# its source plays beyond the warm-up and the measured seconds, for the time until the first
-# output (the plane estimate)
-COMPOSED = ("frame_source", "tracker", "reconstructor", "animator")
-CONTAINER = "container"
-CONTAINER_MODULE = "facecap_bringup.container"
+# --compose (graph_spec.compose: the chain in one container process): the frames its source
+# plays beyond the warm-up and the measured seconds, for the time until the first output
+# (the plane estimate)
 COMPOSE_START_S = 3.0
 # After the source's last frame: wait until every stage's /diagnostics account for all its
 # input (at most DRAIN_TIMEOUT_S: the plane estimate takes seconds on a loaded machine), then
@@ -355,13 +352,12 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
                 n.parameters["max_frames"] = n_frames
     params = run_dir / "facecap.params.yaml"
     params.write_text(graph_spec.dump_params(nodes))
-    specs = [NodeSpec(n.name, n.module, n.parameters) for n in nodes]
-    if compose:
-        specs = [s for s in specs if s.name not in COMPOSED] + [
-            NodeSpec(CONTAINER, CONTAINER_MODULE, composes=COMPOSED)]
+    entries = graph_spec.compose(nodes) if compose else nodes
+    specs = [NodeSpec(n.name, n.module, n.parameters, composes=n.composes) for n in entries]
+    source = next(n.name for n in entries if n.source)      # frame_source, or the container
+    if compose:   # before the container starts only the bench subscribes (its tracker is local)
         consumers = {t: c - 1 if t == f"{NS}/{topics.IMAGE_RAW}" else c
                      for t, c in consumers.items() if t == f"{NS}/{topics.IMAGE_RAW}"}
-    source = CONTAINER if compose else "frame_source"
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # Graph's nodes inherit it
     collector = Collector(domain)
     t_start = time.monotonic()
@@ -550,7 +546,7 @@ def print_cells(cells: list[dict]) -> None:
 # The topic whose messages count a node's frames (CPU per frame it answered).
 NODE_OUTPUT = {"frame_source": topics.IMAGE_RAW, "tracker": topics.MARKERS_2D,
                "reconstructor": topics.MARKERS_3D, "animator": topics.FACE_MESH_VERTICES,
-               CONTAINER: topics.FACE_MESH_VERTICES}
+               graph_spec.CONTAINER: topics.FACE_MESH_VERTICES}
 
 
 def print_recorded(cells: list[dict]) -> None:

@@ -146,7 +146,9 @@ def graph(opt: LaunchOptions) -> list[NodeEntry]:
 #: The nodes ``facecap launch --compose`` runs in one process: the processing chain, whose stage
 #: topics then go from node to node in-process (:mod:`facecap_common.intra`).
 COMPOSABLE = ("frame_source", "tracker", "reconstructor", "animator")
+#: The container: its name in the launcher and its console script, package and module.
 CONTAINER = "container"
+CONTAINER_PACKAGE = "facecap_bringup"
 CONTAINER_MODULE = "facecap_bringup.container"
 
 
@@ -158,9 +160,8 @@ def compose(nodes: list[NodeEntry]) -> list[NodeEntry]:
     inside = tuple(n.name for n in nodes if n.name in COMPOSABLE)
     if not inside:
         return list(nodes)
-    package = "facecap_bringup"
-    container = NodeEntry(CONTAINER, package, CONTAINER, CONTAINER_MODULE, {}, restart=True,
-                          source=any(n.source for n in nodes if n.name in inside),
+    container = NodeEntry(CONTAINER, CONTAINER_PACKAGE, CONTAINER, CONTAINER_MODULE, {},
+                          restart=True, source=any(n.source for n in nodes if n.name in inside),
                           composes=inside)
     return [n for n in nodes if n.name not in COMPOSABLE] + [container]
 

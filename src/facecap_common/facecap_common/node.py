@@ -29,7 +29,8 @@ stops it with SIGINT.
 
 **Warm spare.** With ``FACECAP_STANDBY=1`` in its environment a node process is a warm spare:
 it has run its ``warm_up()``, initialises rclpy (its DDS participant is discovered meanwhile,
-but it has no node: nothing of it is in the ROS graph), prints ``<name>: standby:
+but the node is not in the ROS graph: only a hidden, never-spun ``_<name>_standby`` whose
+readers subscribe ahead to the node's inputs, ``STANDBY_INPUTS``), prints ``<name>: standby:
 ready`` and waits (on a signal wake-up pipe) for SIGUSR1 (become the node: construct it and
 spin, as a cold start would, but without the imports and the DDS discovery) or SIGINT /
 SIGTERM (exit 0).

@@ -166,7 +166,7 @@ def build_graph(args) -> tuple[LaunchOptions, list[NodeEntry]]:
 
 def run(args) -> int:
     opt, nodes = build_graph(args)
-    compose = bool(getattr(args, "compose", False))
+    compose = args.compose
     spares_text = args.spares if args.spares is not None else \
         "none" if compose else ",".join(DEFAULT_SPARES)
     spares = spare_names(spares_text, nodes) if not args.no_restart else set()
