@@ -91,8 +91,6 @@ class LocalSubscription:
     """A subscription served by a publisher of the same process (what :func:`create_subscription`
     returns in place of an rclpy subscription)."""
 
-    local = True
-
     def __init__(self, topic_name: str, callback, table: LocalTopics):
         self.topic_name = topic_name
         self._callback = callback
