@@ -73,6 +73,8 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   predicted_frames: 10        # frames a rejected marker is predicted before it is lost
   confirm_frames: 3           # a re-acquired marker is reported measured after this many
                               # measured frames in a row (tentative before; 0/1: at once)
+  confirm_layout_px: 4.0      # ... and if its offsets to its layout neighbours moved by at
+                              # most this since last confirmed (0: no check)
   neighbours: 6               # nearest markers of the view a predicted marker moves with
   reacquire_px: 4.0           # search window cap of a predicted or lost marker
   reacquire_cost: 0.4         # cost below which a predicted or lost marker is re-acquired

@@ -334,26 +334,33 @@ def test_occlusion_no_swaps_and_reacquisition(rig_capture, rig_tracks, mode):
 def test_a_reacquired_track_is_reported_measured_once_confirmed(rig_capture, rig_tracks):
     """Step 7: with confirm_frames 3 the tracking is the same as with 1 (positions bit for
     bit), only the first two frames of each re-acquired run are reported PREDICTED (no cost,
-    no sigma); the tracks snapped at frame 0 and a user's placement count at once."""
+    no sigma), and with the layout check (the default) some more; the tracks snapped at frame
+    0 and a user's placement count at once."""
     session = rig_capture["session"]
     cfg = replace(session.tracker, interlace=1)
-    assert cfg.confirm_frames == 3                            # the default
+    assert cfg.confirm_frames == 3 and cfg.confirm_layout_px > 0     # the defaults
     _, every = _run(session, rig_capture["images"], config=replace(cfg, confirm_frames=1))
+    _, runs = _run(session, rig_capture["images"], config=replace(cfg, confirm_layout_px=0))
     uv, status = rig_tracks[1]
     raw = np.stack([m.status for m in every]) == MarkerStatus.MEASURED
     np.testing.assert_array_equal(uv, np.stack([m.uv for m in every]))
+    np.testing.assert_array_equal(uv, np.stack([m.uv for m in runs]))
     reported = status == MarkerStatus.MEASURED
     assert np.array_equal(reported[0], raw[0])                # the snapped clicks
     hidden = raw & ~reported
-    assert hidden.sum() > 0 and not (reported & ~raw).any()
+    assert not (reported & ~raw).any()
     assert (status[hidden] == MarkerStatus.PREDICTED).all()
-    # exactly the first confirm_frames - 1 frames of each measured run after frame 0
+    # without the layout check: exactly the first confirm_frames - 1 frames of each measured
+    # run after frame 0
+    hidden_runs = raw & (np.stack([m.status for m in runs]) != MarkerStatus.MEASURED)
+    assert hidden_runs.sum() > 0
     run = np.zeros(raw.shape[1:], int)
     from_start = np.ones(raw.shape[1:], bool)
     for f in range(len(raw)):
         run = np.where(raw[f], run + 1, 0)
         from_start &= raw[f]
-        np.testing.assert_array_equal(hidden[f], raw[f] & ~from_start & (run < 3))
+        np.testing.assert_array_equal(hidden_runs[f], raw[f] & ~from_start & (run < 3))
+    assert (hidden >= hidden_runs).all()                      # the layout only withholds more
     # a user's placement (facecap label / process --corrections) needs no confirmation
     v, n = 0, int(np.flatnonzero(reported[:5, 0].all(axis=0))[0])   # a front marker
     tr = MarkerTracker(session, cfg)

@@ -53,6 +53,8 @@ class TrackerConfig:
     confirm_frames: int = 3         #: a re-acquired marker is reported measured only once it
     #:                                 was measured this many frames in a row (before: predicted;
     #:                                 0 or 1: every measurement is reported)
+    confirm_layout_px: float = 4.0  #: ... and only if its offsets to its layout neighbours moved
+    #:                                 by at most this (median) since last confirmed (0: no check)
     neighbours: int = 6             #: nearest markers of the view whose motion a predicted
     #:                                 marker follows
     reacquire_px: float = 4.0       #: search window cap of a predicted or lost marker

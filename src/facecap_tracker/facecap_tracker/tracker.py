@@ -23,8 +23,10 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    good match reappears near that prediction;
 7. a re-acquired track is *tentative* (reported PREDICTED, its measurements still update the
    filter) until it was measured ``confirm_frames`` frames in a row (the M-of-N confirmation of
-   track management): a re-acquisition of the wrong dot seldom holds that long. The tracks
-   snapped at initialisation and those a user placed are confirmed at once.
+   track management) with its offsets to its layout neighbours within ``confirm_layout_px`` of
+   theirs when last confirmed (:mod:`.confirm`): a re-acquisition of the wrong dot seldom holds
+   that long, or sits off the layout. The tracks snapped at initialisation and those a user
+   placed are confirmed at once.
 
 Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
 measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
@@ -43,6 +45,7 @@ from facecap_common.stages import Markers2D, MarkerStatus
 from .dots import detect_dots
 from .initialise import register_layout
 from . import search_kernel, step_kernel
+from .confirm import TrackConfirmation
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
@@ -144,8 +147,7 @@ class MarkerTracker:
         self._active = np.zeros(n, bool)          # has a template (placed at least once)
         self._status = np.full(n, MarkerStatus.LOST, np.uint8)
         self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
-        self._run = np.zeros(n, np.int64)         # consecutive measured frames (step 7)
-        self._confirmed = np.zeros(n, bool)       # measured and confirmed last frame
+        self._confirmation = None                 # step 7 (.confirm), from the first output
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -189,15 +191,17 @@ class MarkerTracker:
         return out
 
     def _confirm(self, m: Markers2D, trusted: np.ndarray) -> Markers2D:
-        """Step 7: the measured tracks of ``m`` not yet measured ``confirm_frames`` frames in a
-        row (and not ``trusted``: (T,) bool, snapped or placed this frame) reported PREDICTED,
-        with no cost or sigma, as a predicted track is. Only the report changes: the filter
-        has taken their measurements."""
-        measured = m.status.reshape(-1) == MarkerStatus.MEASURED
-        self._run = np.where(measured, self._run + 1, 0)
-        self._confirmed = measured & (self._confirmed | trusted
-                                      | (self._run >= self.config.confirm_frames))
-        tentative = (measured & ~self._confirmed).reshape(m.status.shape)
+        """Step 7 (:mod:`.confirm`): the measured tracks of ``m`` not confirmed (``trusted``
+        (T,) bool: snapped or placed this frame, confirmed at once) reported PREDICTED, with no
+        cost or sigma, as a predicted track is. Only the report changes: the filter has taken
+        their measurements."""
+        if self._confirmation is None:
+            cfg = self.config
+            self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
+                                                   cfg.neighbours)
+        measured = m.status == MarkerStatus.MEASURED
+        tentative = measured & ~self._confirmation.update(
+            m.uv, measured, trusted.reshape(measured.shape))
         if not tentative.any():
             return m
         return Markers2D(m.frame, m.stamp_ns, m.uv,

@@ -1,0 +1,63 @@
+"""Step 7 of the tracker (facecap_tracker.confirm): re-acquired tracks are confirmed after a run
+of measurements that keeps the layout of their neighbours."""
+import numpy as np
+import pytest
+
+from facecap_tracker.confirm import TrackConfirmation, layout_neighbours, row_median
+
+#: One view: a marker (0) with four neighbours 10 px around it.
+LAYOUT = np.array([[[100.0, 100.0], [110.0, 100.0], [90.0, 100.0], [100.0, 110.0],
+                    [100.0, 90.0]]])
+
+
+def _frames(shift_px: float, n: int = 12):
+    """uv and measured per frame: marker 0 missing in frames 1-2, then back ``shift_px`` off
+    its place; the whole face moves 2 px a frame meanwhile (the layout is relative)."""
+    out = []
+    for f in range(n):
+        uv = LAYOUT + [2.0 * f, 0.0]
+        measured = np.ones(LAYOUT.shape[:2], bool)
+        if f in (1, 2):
+            measured[0, 0] = False
+        elif f > 2:
+            uv[0, 0] += [shift_px, 0.0]
+        out.append((uv, measured))
+    return out
+
+
+def _confirmed(shift_px: float, layout_px: float = 4.0) -> list[bool]:
+    c = TrackConfirmation(frames=3, layout_px=layout_px, neighbours=4)
+    trusted = np.zeros(LAYOUT.shape[:2], bool)
+    got = []
+    for f, (uv, measured) in enumerate(_frames(shift_px)):
+        got.append(bool(c.update(uv, measured, trusted | (f == 0))[0, 0]))
+    return got
+
+
+def test_a_reacquisition_that_keeps_the_layout_is_confirmed_on_its_third_frame():
+    assert _confirmed(1.0) == [True, False, False, False, False] + [True] * 7
+
+
+def test_one_off_the_layout_stays_tentative_unless_the_check_is_off():
+    assert _confirmed(6.0) == [True] + [False] * 11
+    assert _confirmed(6.0, layout_px=0) == [True, False, False, False, False] + [True] * 7
+
+
+def test_the_neighbours_and_the_median():
+    uv = np.concatenate([LAYOUT, [[[np.nan, np.nan]]]], axis=1)        # a 6th marker, lost
+    nb = layout_neighbours(uv, 4)
+    assert nb.shape == (1, 6, 4)
+    assert set(nb[0, 0]) == {1, 2, 3, 4} and 5 not in nb[0, :5]
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(300, 6))
+    v[rng.random(v.shape) < 0.4] = np.nan
+    v = v[np.isfinite(v).any(axis=1)]
+    np.testing.assert_array_equal(row_median(v), np.nanmedian(v, axis=1))
+
+
+@pytest.mark.parametrize("frames", [0, 1])
+def test_confirm_frames_0_or_1_reports_every_measurement(frames):
+    c = TrackConfirmation(frames=frames, layout_px=4.0, neighbours=4)
+    trusted = np.zeros(LAYOUT.shape[:2], bool)
+    for uv, measured in _frames(6.0):                 # even 6 px off the layout
+        np.testing.assert_array_equal(c.update(uv, measured, trusted), measured)
