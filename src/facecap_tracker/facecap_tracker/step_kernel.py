@@ -193,16 +193,7 @@ def accept(views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was, pred, g,
     for i in range(k):
         acc[i] = inside[i] and cost[i] <= lim[i] and not rim[i] and there[i]
     free = exclusive(views, z, cost, acc, was, pred, g, min_separation_px)
-    m = 0
-    for i in range(k):
-        m += acc[i] and not free[i]
-    lose = np.empty(m, np.int64)
-    m = 0
-    for i in range(k):
-        if acc[i] and not free[i]:
-            lose[m] = i
-            m += 1
-    return acc, lim, lose
+    return acc, lim, np.flatnonzero(acc & ~free)
 
 
 @_jit
@@ -263,16 +254,9 @@ def finish(act, views, z, cost, acc, was, pred, g, c0, s, cov, last, status, mis
         dy = disp[i, 1] - med[i, 1]
         acc[i] = acc[i] and (not has[i] or np.sqrt(dx * dx + dy * dy) <= max_deviation_px)
     # re-acquisition: a dot nearer to another track of the view is that track's
-    n_back = 0
-    for i in range(k):
-        n_back += acc[i] and not was[i]
+    back = np.flatnonzero(acc & ~was)
+    n_back = len(back)
     if n_back:
-        back = np.empty(n_back, np.int64)
-        m = 0
-        for i in range(k):
-            if acc[i] and not was[i]:
-                back[m] = i
-                m += 1
         taken = taken_elsewhere(views, z, pred, acc, back)
         for m in range(n_back):
             if taken[m]:
