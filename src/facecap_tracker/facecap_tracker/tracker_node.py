@@ -8,11 +8,10 @@ status (rate, measured/predicted/lost marker-views, dropped and refused frames).
 The node only converts messages: :class:`~facecap_tracker.tracker.MarkerTracker` (the same
 object ``facecap process`` runs) does the tracking, on a worker thread with a short queue
 (``queue_depth``, 2: one frame may wait behind the one in progress; beyond that the oldest is
-dropped and counted):
-frames are never queued without bound. Only while it starts (the first frame's snap or layout
-registration, ~0.3 s, and the catch-up after it) up to ``startup_queue_depth`` frames wait, so
-that the track follows the face from its first frame instead of jumping ahead by the frames a
-live queue would drop. A frame of the wrong size or
+dropped and counted): frames are never queued without bound. Only while it starts (the first
+frame's snap or layout registration, ~0.3 s, and the catch-up after it) up to
+``startup_queue_depth`` frames wait, so that the track follows the face from its first frame
+instead of jumping ahead by the frames a live queue would drop. A frame of the wrong size or
 encoding is refused with one logged error per cause, and the node keeps running.
 
 Initialisation (``tracker.initialise``, docs/tracking.md): with ``auto`` the node starts at the
