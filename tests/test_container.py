@@ -146,3 +146,19 @@ def test_bad_container_arguments_are_one_line(args, message):
     if args:
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("container: "
                                                                                 "error: ")
+
+
+def test_a_composed_node_refusing_its_parameters_is_one_line_and_exit_2(tmp_path, ros_env):
+    """The second node named cannot be built (no session): one line naming the parameter, and
+    the node built before it is destroyed cleanly (no traceback, no abort)."""
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"/facecap/frame_source": {"ros__parameters": {
+        "source": str(SAMPLE)}}}))
+    r = subprocess.run([str(console_script("container")), "frame_source", "tracker",
+                        "--ros-args", "--params-file", str(params)], env=ros_env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("container: error:")]
+    assert errors == ["container: error: parameter 'session': a session file is required "
+                      "(-p session:=session.yaml)"], r.stderr
+    assert "Traceback" not in r.stdout + r.stderr and "terminate called" not in r.stderr
