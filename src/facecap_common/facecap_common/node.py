@@ -47,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import gc
 import math
 import os
 import sys
@@ -160,7 +161,8 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
         rclpy.signals.install_signal_handlers(SignalHandlerOptions.ALL)
 
     nodes: list = []
-    executor = None
+    watched: list = []      # the nodes with a ``done`` future
+    ended = executor = None
     try:
         try:
             for factory in factories:
@@ -183,8 +185,7 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
         for node in nodes:
             warn_unknown_parameters(node)
             executor.add_node(node)
-        watched = [n for n in nodes if getattr(n, "done", None) is not None]
-        ended = None
+        watched[:] = [n for n in nodes if getattr(n, "done", None) is not None]
         while rclpy.ok() and ended is None:
             try:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
@@ -227,6 +228,13 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
                 # context is invalid" after SIGINT at rate max) sets an exception nobody needs:
                 # fetch it so that rclpy does not print "exception was never retrieved".
                 done.exception()
+        # the executor (the EventsExecutor is C++) and the nodes freed while the context is
+        # still up: left to this frame's exit, they were freed after try_shutdown, and one
+        # SIGINT at a recorder's start ended in SIGSEGV there (once in a full-suite run)
+        executor = ended = primer = None
+        nodes.clear()
+        watched.clear()
+        gc.collect()
         rclpy.try_shutdown()
 
 
