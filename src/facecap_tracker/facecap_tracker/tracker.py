@@ -147,7 +147,9 @@ class MarkerTracker:
         self._active = np.zeros(n, bool)          # has a template (placed at least once)
         self._status = np.full(n, MarkerStatus.LOST, np.uint8)
         self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
-        self._confirmation = None                 # step 7 (.confirm), from the first output
+        # step 7 (.confirm): its layout neighbours are fixed by the first output
+        self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
+                                               cfg.neighbours)
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -178,9 +180,9 @@ class MarkerTracker:
         if self.frame == 0:
             self._initialise(image)
             out = self._confirm(self._result(0, stamp_ns, self._measured_now),
-                                np.ones(self.n_views * self.n_markers, bool))
+                                np.ones(self._n, bool))
         else:
-            placed = np.zeros(self.n_views * self.n_markers, bool)
+            placed = np.zeros(self._n, bool)
             placed[list(self._pending)] = True      # a user's placement needs no confirmation
             self._apply_pending(image)
             out = self._confirm(self._result(self.frame, stamp_ns,
@@ -195,10 +197,6 @@ class MarkerTracker:
         (T,) bool: snapped or placed this frame, confirmed at once) reported PREDICTED, with no
         cost or sigma, as a predicted track is. Only the report changes: the filter has taken
         their measurements."""
-        if self._confirmation is None:
-            cfg = self.config
-            self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
-                                                   cfg.neighbours)
         measured = m.status == MarkerStatus.MEASURED
         tentative = measured & ~self._confirmation.update(
             m.uv, measured, trusted.reshape(measured.shape))
