@@ -32,9 +32,8 @@ COMPOSE_ORDER = tuple(reversed(START_ORDER))
 
 
 def node_class(name: str):
-    """The rclpy node class of facecap node ``name`` (the one its module's ``main`` runs)."""
-    if name not in EXECUTABLES:
-        raise FacecapError(f"unknown node {name!r} (known: {', '.join(COMPOSE_ORDER)})")
+    """The rclpy node class of facecap node ``name`` (one of :func:`composed`'s names: the
+    one its module's ``main`` runs)."""
     module = importlib.import_module(EXECUTABLES[name][2])
     from rclpy.node import Node
 
