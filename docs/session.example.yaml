@@ -75,6 +75,9 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
                               # measured frames in a row (tentative before; 0/1: at once)
   confirm_layout_px: 4.0      # ... and if its offsets to its layout neighbours moved by at
                               # most this since last confirmed (0: no check)
+  epipolar_px: 2.0            # a marker measured in the front view and a mirror further than
+                              # this from its epipolar line is withheld (predicted) in the
+                              # view of the shorter run (0: no check)
   neighbours: 6               # nearest markers of the view a predicted marker moves with
   reacquire_px: 4.0           # search window cap of a predicted or lost marker
   reacquire_cost: 0.4         # cost below which a predicted or lost marker is re-acquired

@@ -388,7 +388,8 @@ def test_interlace_is_neither_derailing_nor_biased(rig_capture, rig_tracks):
         along = np.einsum("...i,...i->...", err, vel / np.maximum(speed, 1e-9)[..., None])
         bias[mode] = float(np.mean(along[ok]))
         cover = ((status == MarkerStatus.MEASURED) & vis).sum() / vis.sum()
-        assert cover > 0.8, (mode, cover)
+        # 0.81-0.85 without the epipolar check (step 8), which withholds ~1.5 points more
+        assert cover > 0.78, (mode, cover)
     assert abs(bias[1]) < 0.25, bias
     assert abs(bias[2]) < 0.25, bias
     assert bias[0] > abs(bias[1]), bias

@@ -38,8 +38,12 @@ SEEDS_SHARE_MAX = 0.45
 #: 0.25-0.87: the seeds work where the head is back near its first-frame pose).
 GAIN = 0.15
 #: Tracking on from a registered start against the tracker from frame 0 over the same frames:
-#: RMS (px) within this factor, coverage within this (measured in the bench's table).
-RMS_FACTOR = 1.3
+#: RMS (px) within this factor, coverage within this (measured in the bench's table). Since the
+#: epipolar check (tracker step 8) the frame-0 tracker's RMS fell more (sample, 15 frames from
+#: 40: 1.15 -> 0.79 px; from 60: 1.98 -> 1.17) than the registered start's (1.28 -> 1.12,
+#: 2.11 -> 1.45): what is left there is the registration's lip placements in the front view
+#: only, which no cross-view check sees; the ratio went from 1.1 to 1.2-1.4.
+RMS_FACTOR = 1.5
 COVERAGE_SLACK = 0.06
 
 
@@ -192,7 +196,9 @@ def test_auto_uses_the_seeds_at_the_reference_frame_and_registers_elsewhere(samp
     # positions the same within 0.5 px)
     reg0 = _first(session, images[0], "register")
     both = reg0.measured & ref[0].measured
-    assert both.sum() >= 0.95 * ref[0].measured.sum()
+    # (0.94: the epipolar check starts the registration's pairs off their lines LOST, 6 of
+    # 121 placements, 5 of them wrong by more than 1.5 px)
+    assert both.sum() >= 0.93 * ref[0].measured.sum()
     assert np.mean(np.linalg.norm(reg0.uv[both] - ref[0].uv[both], axis=1) < 0.5) > 0.85
     assert (_shares(reg0, uv[0], visible[0], session)
             >= _shares(ref[0], uv[0], visible[0], session) - 0.12).all()

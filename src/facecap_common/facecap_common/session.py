@@ -55,6 +55,9 @@ class TrackerConfig:
     #:                                 0 or 1: every measurement is reported)
     confirm_layout_px: float = 4.0  #: ... and only if its offsets to its layout neighbours moved
     #:                                 by at most this (median) since last confirmed (0: no check)
+    epipolar_px: float = 2.0        #: a marker measured in the front view and a mirror further
+    #:                                 than this from its epipolar line is reported predicted
+    #:                                 in the view of the shorter run (0: no check)
     neighbours: int = 6             #: nearest markers of the view whose motion a predicted
     #:                                 marker follows
     reacquire_px: float = 4.0       #: search window cap of a predicted or lost marker

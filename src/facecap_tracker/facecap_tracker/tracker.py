@@ -26,7 +26,11 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    track management) with its offsets to its layout neighbours within ``confirm_layout_px`` of
    theirs when last confirmed (:mod:`.confirm`): a re-acquisition of the wrong dot seldom holds
    that long, or sits off the layout. The tracks snapped at initialisation and those a user
-   placed are confirmed at once.
+   placed are confirmed at once;
+8. a marker measured in the front view and a mirror must lie on its epipolar line (the
+   mirror's normal u fitted on the first frame's tracks, paper eqs. 6-11) within
+   ``epipolar_px``; otherwise the view of the shorter run of measurements is reported
+   PREDICTED and must be confirmed again (:mod:`.epipolar`). Report only, as step 7.
 
 Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
 measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
@@ -46,6 +50,7 @@ from .dots import detect_dots
 from .initialise import register_layout
 from . import search_kernel, step_kernel
 from .confirm import TrackConfirmation
+from .epipolar import EpipolarCheck
 from .kalman import BatchedKalman
 from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
                        quadratic_vertex)
@@ -150,6 +155,8 @@ class MarkerTracker:
         # step 7 (.confirm): its layout neighbours are fixed by the first output
         self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
                                                cfg.neighbours)
+        # step 8 (.epipolar): the mirror normals are fitted on the first output
+        self.epipolar = EpipolarCheck(session.camera, cfg.epipolar_px, self.n_views)
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -193,13 +200,20 @@ class MarkerTracker:
         return out
 
     def _confirm(self, m: Markers2D, trusted: np.ndarray) -> Markers2D:
-        """Step 7 (:mod:`.confirm`): the measured tracks of ``m`` not confirmed (``trusted``
-        (T,) bool: snapped or placed this frame, confirmed at once) reported PREDICTED, with no
-        cost or sigma, as a predicted track is. Only the report changes: the filter has taken
-        their measurements."""
+        """Steps 7 and 8 (:mod:`.confirm`, :mod:`.epipolar`): the measured tracks of ``m`` not
+        confirmed (``trusted`` (T,) bool: snapped or placed this frame, confirmed at once) or
+        blamed for a pair off its epipolar line reported PREDICTED, with no cost or sigma, as a
+        predicted track is. Only the report changes: the filter has taken their
+        measurements."""
         measured = m.status == MarkerStatus.MEASURED
-        tentative = measured & ~self._confirmation.update(
-            m.uv, measured, trusted.reshape(measured.shape))
+        trusted = trusted.reshape(measured.shape)
+        runs = self._confirmation.runs
+        runs = np.zeros(measured.shape, np.int64) if runs is None else runs.reshape(
+            measured.shape)
+        # step 8: a track blamed for a pair off its epipolar line counts as not measured (the
+        # user's clicks and placements are exempt)
+        consistent = measured & ~(self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted)
+        tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
         if not tentative.any():
             return m
         return Markers2D(m.frame, m.stamp_ns, m.uv,
@@ -246,6 +260,16 @@ class MarkerTracker:
             self._start(image, idx, self._initial[idx], self._fields[0])
         else:
             self._register(image)
+        # step 8's mirror normals, from the tracks as started
+        shape = (self.n_views, self.n_markers)
+        uv = self.kf.position.reshape(shape + (2,))
+        self.epipolar.fit(uv, (self._status == MarkerStatus.MEASURED).reshape(shape))
+        if self.registers:        # a registered pair off its epipolar line is a guess: LOST
+            bad = self.epipolar.inconsistent(uv, (self._status == MarkerStatus.MEASURED)
+                                             .reshape(shape), np.zeros(shape, np.int64))
+            bad = np.flatnonzero(bad.reshape(-1))
+            self._status[bad] = MarkerStatus.LOST
+            self._missed[bad] = int(self.config.predicted_frames) + 1
         self._measured_now = self._status == MarkerStatus.MEASURED
 
     def _register(self, image) -> None:

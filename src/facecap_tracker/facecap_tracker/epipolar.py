@@ -1,0 +1,116 @@
+"""The mirrors' epipolar constraint on the tracks (step 8 of :mod:`.tracker`; docs/tracking.md).
+
+A marker's front image p and its image p' in a mirror are two views of one point: the virtual
+camera behind the mirror sees it along the reflected ray, so p, p' and the mirror normal u are
+coplanar, ``u . (p x p') = 0`` (paper section 4.1, eqs. 6-11, in normalised undistorted
+coordinates). In the image, p' lies on the line through p and the epipole u. The tracker
+estimates u per mirror from the first frame's tracks (the snapped clicks, or a registered
+start: :func:`facecap_geometry.planes.plane_normal`, refitted without outliers) and then checks
+every marker measured in the front view and a mirror each frame: a pair further than
+``max_px`` from its epipolar line holds a wrong identity in one of its two views. The view whose
+track has been measured for fewer frames in a row (the re-acquisition, or the slide onto a
+neighbour's dot) is blamed, both on a tie. Markers seen in one view only are not checked.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from facecap_common.camera import CameraIntrinsics
+from facecap_geometry.planes import MIN_PLANE_POINTS, plane_normal
+from facecap_geometry.projection import rays, undistort_normalised
+
+#: Refits of a mirror normal without the correspondences further than ``OUTLIER_SCALE *
+#: max_px`` from their epipolar line (a click on the wrong dot, an edge-on sliver).
+REFITS = 3
+OUTLIER_SCALE = 1.5
+#: A mirror whose fitted correspondences are, in the median, further than this fraction of
+#: ``max_px`` from their lines is not checked (wrong intrinsics, a moving mirror).
+MAX_MEDIAN_FRACTION = 0.5
+
+
+def epipolar_distance(front: np.ndarray, mirror: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(...,) distance of the mirror points from the epipolar lines of the front points (both
+    (..., 2) normalised undistorted coordinates) of a mirror with unit normal ``u`` (3,), in
+    normalised units (times the focal length: pixels); NaN where either point is NaN."""
+    line = np.cross(rays(front), u)                       # through p and the epipole u
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.abs((line * rays(mirror)).sum(-1)) / np.linalg.norm(line[..., :2], axis=-1)
+
+
+class EpipolarCheck:
+    """Per mirror view, the epipolar consistency of the tracks with the front view's.
+
+    ``views``: the session's view names, the first being the front view and the others
+    mirrors (:data:`facecap_common.session.VIEWS`). :meth:`fit` once on the first frame's
+    tracks, then :meth:`inconsistent` each frame. ``max_px`` 0 disables the check."""
+
+    def __init__(self, camera: CameraIntrinsics, max_px: float, n_views: int):
+        self.camera = camera
+        self.max_px = float(max_px)
+        self.n_views = int(n_views)
+        self.focal = float(camera.K[0, 0])
+        #: unit normal (3,) of each mirror view (index 1..V-1), None where not checked
+        self.normals: dict[int, np.ndarray | None] = {}
+        #: median distance (px) of the fitted correspondences of each mirror from their lines
+        self.residual_px: dict[int, float] = {}
+        #: why a mirror is not checked, one line each
+        self.skipped: dict[int, str] = {}
+
+    @property
+    def active(self) -> bool:
+        return any(u is not None for u in self.normals.values())
+
+    def fit(self, uv: np.ndarray, measured: np.ndarray) -> None:
+        """Estimate each mirror's normal from the markers ``measured`` (V, N) in the front view
+        and that mirror at raw pixels ``uv`` (V, N, 2)."""
+        if self.max_px <= 0:
+            return
+        xy = undistort_normalised(uv, self.camera)
+        limit = OUTLIER_SCALE * self.max_px / self.focal
+        for v in range(1, self.n_views):
+            ok = measured[0] & measured[v]
+            u = None
+            sel = ok
+            for _ in range(REFITS):
+                if sel.sum() < MIN_PLANE_POINTS:
+                    break
+                u, _ = plane_normal(rays(xy[0, sel]), rays(xy[v, sel]))
+                sel = ok & (epipolar_distance(xy[0], xy[v], u) <= limit)
+            if u is None or sel.sum() < MIN_PLANE_POINTS:
+                self.normals[v] = None
+                self.skipped[v] = (f"view {v}: {int(ok.sum())} markers seen in the front view "
+                                   f"and this mirror at the start, {MIN_PLANE_POINTS} needed")
+                continue
+            med = float(np.median(epipolar_distance(xy[0, sel], xy[v, sel], u))) * self.focal
+            self.residual_px[v] = med
+            if med > MAX_MEDIAN_FRACTION * self.max_px:
+                self.normals[v] = None
+                self.skipped[v] = (f"view {v}: the start's correspondences lie {med:.2f} px "
+                                   f"(median) from their epipolar lines (camera intrinsics "
+                                   f"wrong?)")
+                continue
+            self.normals[v] = u
+
+    def inconsistent(self, uv: np.ndarray, measured: np.ndarray,
+                     runs: np.ndarray) -> np.ndarray:
+        """(V, N) True where a measured track is blamed for an inconsistent pair: a marker
+        measured in the front view and a mirror further than ``max_px`` from its epipolar
+        line; blamed is the view of the shorter run of measured frames (``runs`` (V, N)
+        before this frame), both views on a tie."""
+        out = np.zeros(measured.shape, bool)
+        pairs = [(v, u) for v, u in self.normals.items() if u is not None]
+        if not pairs or not measured[0].any():
+            return out
+        xy = np.full(uv.shape, np.nan)
+        seen = measured & np.isfinite(uv).all(axis=-1)
+        xy[seen] = undistort_normalised(uv[seen], self.camera)
+        for v, u in pairs:
+            both = seen[0] & seen[v]
+            if not both.any():
+                continue
+            d = np.zeros(both.shape)
+            d[both] = epipolar_distance(xy[0, both], xy[v, both], u) * self.focal
+            bad = both & (d > self.max_px)
+            out[0] |= bad & (runs[0] <= runs[v])
+            out[v] |= bad & (runs[v] <= runs[0])
+        return out

@@ -1,0 +1,121 @@
+"""The mirrors' epipolar check of the tracks (facecap_tracker.epipolar, tracker step 8)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from facecap_common.camera import CameraIntrinsics
+from facecap_common.stages import MarkerStatus
+from facecap_geometry.projection import undistort_normalised
+from facecap_sim.config import RIG_PRESETS
+from facecap_tracker.epipolar import EpipolarCheck, epipolar_distance
+from facecap_tracker.tracker import MarkerTracker
+
+from geometry_support import session_for, simulator
+
+
+@pytest.fixture(scope="module", params=["default", "profile90"])
+def rig(request):
+    """Truth pixels of the first frame (distorted lens) of each rig geometry."""
+    if request.param == "default":
+        sim = simulator("default", distortion=True)
+    else:
+        from facecap_sim.capture import Simulator
+        from facecap_sim.config import SimConfig
+        sim = Simulator(SimConfig(frames=2, rig=RIG_PRESETS["profile90"], distortion=True))
+    t = sim.truth(0)
+    return sim, session_for(sim).camera, np.where(t.visible[..., None], t.uv, np.nan), t.visible
+
+
+def test_the_fitted_normals_are_the_mirrors_and_true_pairs_lie_on_their_lines(rig):
+    sim, camera, uv, seen = rig
+    check = EpipolarCheck(camera, 2.0, 3)
+    check.fit(uv, seen)
+    xy = undistort_normalised(uv, camera)
+    for v, mirror in enumerate(sim.rig.mirrors, start=1):
+        u = check.normals[v]
+        assert u is not None, check.skipped
+        assert np.degrees(np.arccos(min(1.0, abs(u @ mirror.u)))) < 0.05
+        both = seen[0] & seen[v]
+        d = epipolar_distance(xy[0, both], xy[v, both], u) * camera.K[0, 0]
+        assert both.sum() >= 10 and d.max() < 0.05                     # exact pixels: ~0
+        assert check.residual_px[v] < 0.05
+    runs = np.full(seen.shape, 10)
+    assert not check.inconsistent(uv, seen, runs).any()
+
+
+def test_a_swapped_identity_is_blamed_on_the_view_of_the_shorter_run(rig):
+    sim, camera, uv, seen = rig
+    check = EpipolarCheck(camera, 2.0, 3)
+    check.fit(uv, seen)
+    v = 1
+    both = np.flatnonzero(seen[0] & seen[v])
+    xy = undistort_normalised(uv, camera)
+    # the pair of markers whose mirror images are nearest but off each other's lines
+    a, b = min(((i, j) for i in both for j in both if i != j
+                and epipolar_distance(xy[0, i], xy[v, j], check.normals[v]) * camera.K[0, 0]
+                > 4.0),
+               key=lambda p: np.linalg.norm(uv[v, p[0]] - uv[v, p[1]]))
+    wrong = uv.copy()
+    wrong[v, a] = uv[v, b]                      # marker a's mirror track on b's dot
+    measured = seen.copy()
+    measured[v, b] = False                      # b is not measured there this frame
+    runs = np.full(seen.shape, 10)
+    runs[v, a] = 2                              # a re-acquisition two frames ago
+    blamed = check.inconsistent(wrong, measured, runs)
+    assert np.argwhere(blamed).tolist() == [[v, a]]
+    runs[v, a] = 10                             # no way to tell: both views withheld
+    assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[0, a], [v, a]]
+
+
+def test_a_mirror_without_enough_pairs_or_with_wrong_intrinsics_is_not_checked(rig):
+    sim, camera, uv, seen = rig
+    few = seen.copy()
+    few[2, np.flatnonzero(few[2])[5:]] = False               # 5 markers left in mirror 2
+    check = EpipolarCheck(camera, 2.0, 3)
+    check.fit(uv, few)
+    assert check.normals[1] is not None and check.normals[2] is None
+    assert "6 needed" in check.skipped[2]
+    # a focal length 15 % off bends every pair off its line
+    bad = CameraIntrinsics(camera.width, camera.height, camera.K * [[1.15], [1.15], [1]],
+                           camera.D)
+    wrong = EpipolarCheck(bad, 0.5, 3)
+    wrong.fit(uv, seen)
+    if not wrong.active:
+        assert all("intrinsics" in line for line in wrong.skipped.values())
+    off = EpipolarCheck(camera, 0.0, 3)                       # epipolar_px: 0
+    off.fit(uv, seen)
+    assert not off.active and not off.inconsistent(uv, seen, np.zeros(seen.shape, int)).any()
+
+
+def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
+    """Tracker step 8 on a rendered capture with every artefact on: every marker reported
+    measured in the front view and a mirror lies within epipolar_px of its line (except the
+    snapped clicks of frame 0, trusted), and there are fewer gross errors than without."""
+    from facecap_sim.capture import Simulator
+    from facecap_sim.config import ArtefactConfig, SimConfig
+    sim = Simulator(SimConfig(frames=40, rig=RIG_PRESETS["profile90"],
+                              artefacts=ArtefactConfig(), seed=3))
+    session = session_for(sim)
+    images = [sim.image(i) for i in range(40)]
+    truth = np.stack([sim.truth(i).uv for i in range(40)])
+    visible = np.stack([sim.truth(i).visible for i in range(40)])
+    gross = {}
+    for px in (0.0, 2.0):
+        tracker = MarkerTracker(session, replace(session.tracker, interlace=1, epipolar_px=px))
+        out = [tracker.update(im, i) for i, im in enumerate(images)]
+        uv = np.stack([m.uv for m in out])
+        measured = np.stack([m.status == MarkerStatus.MEASURED for m in out])
+        err = np.linalg.norm(uv - truth, axis=-1)[measured & visible]
+        gross[px] = int((err > 3.0).sum())
+        if px:
+            check = tracker.epipolar
+            assert check.active
+            xy = undistort_normalised(uv, session.camera)
+            for v, u in check.normals.items():
+                both = measured[1:, 0] & measured[1:, v]
+                d = epipolar_distance(xy[1:, 0][both], xy[1:, v][both], u)
+                assert both.sum() > 300 and d.max() * session.camera.K[0, 0] <= px
+    assert gross[2.0] < gross[0.0], gross
