@@ -81,6 +81,9 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   neighbours: 6               # nearest markers of the view a predicted marker moves with
   reacquire_px: 4.0           # search window cap of a predicted or lost marker
   reacquire_cost: 0.4         # cost below which a predicted or lost marker is re-acquired
+  paired_lost_cost: 0.8       # lost_cost of a marker measured in the other view of a front/
+                              # mirror pair (the epipolar check catches a wrong match there)
+  paired_reacquire_cost: 0.5  # reacquire_cost of such a marker
   min_separation_px: 1.5      # two markers of a view never measure the same dot
   centroid_px: 2              # half-size of the centroid window (subpixel="centroid")
   snap_px: 4                  # the initial clicks are snapped to a dot within this radius

@@ -91,9 +91,12 @@ def test_a_mirror_without_enough_pairs_or_with_wrong_intrinsics_is_not_checked(r
 
 
 def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
-    """Tracker step 8 on a rendered capture with every artefact on: every marker reported
+    """Tracker step 11 on a rendered capture with every artefact on: every marker reported
     measured in the front view and a mirror lies within epipolar_px of its line (except the
-    snapped clicks of frame 0, trusted), and there are fewer gross errors than without."""
+    snapped clicks of frame 0, trusted), and there are fewer gross errors than without; the
+    looser costs of paired markers (paired_lost_cost, paired_reacquire_cost) then keep more
+    markers (measured: coverage 0.729 without the check, 0.718 with it and strict costs, 0.766
+    with the paired costs; gross errors 27, 2, 3)."""
     from facecap_sim.capture import Simulator
     from facecap_sim.config import ArtefactConfig, SimConfig
     sim = Simulator(SimConfig(frames=40, rig=RIG_PRESETS["profile90"],
@@ -102,14 +105,18 @@ def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
     images = [sim.image(i) for i in range(40)]
     truth = np.stack([sim.truth(i).uv for i in range(40)])
     visible = np.stack([sim.truth(i).visible for i in range(40)])
-    gross = {}
-    for px in (0.0, 2.0):
-        tracker = MarkerTracker(session, replace(session.tracker, interlace=1, epipolar_px=px))
+    gross, coverage = {}, {}
+    strict = {"paired_lost_cost": session.tracker.lost_cost,
+              "paired_reacquire_cost": session.tracker.reacquire_cost}
+    for name, px, costs in (("off", 0.0, {}), ("strict", 2.0, strict), ("paired", 2.0, {})):
+        tracker = MarkerTracker(session, replace(session.tracker, interlace=1, epipolar_px=px,
+                                                 **costs))
         out = [tracker.update(im, i) for i, im in enumerate(images)]
         uv = np.stack([m.uv for m in out])
         measured = np.stack([m.status == MarkerStatus.MEASURED for m in out])
         err = np.linalg.norm(uv - truth, axis=-1)[measured & visible]
-        gross[px] = int((err > 3.0).sum())
+        gross[name] = int((err > 3.0).sum())
+        coverage[name] = (measured & visible).sum() / visible.sum()
         if px:
             check = tracker.epipolar
             assert check.active
@@ -118,4 +125,5 @@ def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
                 both = measured[1:, 0] & measured[1:, v]
                 d = epipolar_distance(xy[1:, 0][both], xy[1:, v][both], u)
                 assert both.sum() > 300 and d.max() * session.camera.K[0, 0] <= px
-    assert gross[2.0] < gross[0.0], gross
+    assert 2 * max(gross["strict"], gross["paired"]) < gross["off"], gross
+    assert coverage["paired"] > coverage["strict"] + 0.02, coverage

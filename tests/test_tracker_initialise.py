@@ -38,12 +38,12 @@ SEEDS_SHARE_MAX = 0.45
 #: 0.25-0.87: the seeds work where the head is back near its first-frame pose).
 GAIN = 0.15
 #: Tracking on from a registered start against the tracker from frame 0 over the same frames:
-#: RMS (px) within this factor, coverage within this (measured in the bench's table). Since the
-#: epipolar check (tracker step 8) the frame-0 tracker's RMS fell more (sample, 15 frames from
-#: 40: 1.15 -> 0.79 px; from 60: 1.98 -> 1.17) than the registered start's (1.28 -> 1.12,
-#: 2.11 -> 1.45): what is left there is the registration's lip placements in the front view
-#: only, which no cross-view check sees; the ratio went from 1.1 to 1.2-1.4.
-RMS_FACTOR = 1.5
+#: RMS (px) within this factor, coverage within this (measured in the bench's table). Both
+#: run without the confirmation and the epipolar check (tracker steps 10, 11; tested in
+#: test_tracker.py, test_epipolar.py): the registration is what is compared here. With them,
+#: the frame-0 tracker's RMS falls more than the registered start's (bench/initialise.py;
+#: docs/tracking.md): what is left there is the registration's wrong placements in one view.
+RMS_FACTOR = 1.3
 COVERAGE_SLACK = 0.06
 
 
@@ -52,8 +52,10 @@ def sample():
     images, uv, visible, session = bench.sample_capture()
     # every measurement reported (no confirmation of re-acquired tracks, tested in
     # test_tracker.py): a registered start reports what it placed at once, so the run from
-    # frame 0 it is compared with must report its re-acquisitions at once too
-    session = replace(session, tracker=replace(session.tracker, confirm_frames=1))
+    # frame 0 it is compared with must report its re-acquisitions at once too; and no epipolar
+    # check (test_epipolar.py), which would withhold some of either's measurements
+    session = replace(session, tracker=replace(session.tracker, confirm_frames=1,
+                                               epipolar_px=0.0))
     ref, _ = bench.track(session, images[:max(STARTS) + TRACK_FRAMES], 0, "seeds")
     return images, uv, visible, session, ref
 
@@ -196,12 +198,26 @@ def test_auto_uses_the_seeds_at_the_reference_frame_and_registers_elsewhere(samp
     # positions the same within 0.5 px)
     reg0 = _first(session, images[0], "register")
     both = reg0.measured & ref[0].measured
-    # (0.94: the epipolar check starts the registration's pairs off their lines LOST, 6 of
-    # 121 placements, 5 of them wrong by more than 1.5 px)
-    assert both.sum() >= 0.93 * ref[0].measured.sum()
+    assert both.sum() >= 0.95 * ref[0].measured.sum()
     assert np.mean(np.linalg.norm(reg0.uv[both] - ref[0].uv[both], axis=1) < 0.5) > 0.85
     assert (_shares(reg0, uv[0], visible[0], session)
             >= _shares(ref[0], uv[0], visible[0], session) - 0.12).all()
+
+
+def test_a_registered_pair_off_its_epipolar_line_starts_lost(sample):
+    """Tracker step 11 at a registered start: the placements whose front/mirror pair is off
+    its epipolar line are guesses; they start LOST, and most of them were wrong."""
+    images, uv, visible, session, ref = sample
+    placed = {}
+    for px in (0.0, 2.0):
+        cfg = replace(session.tracker, epipolar_px=px, initialise="register")
+        placed[px] = MarkerTracker(session, cfg, at_reference=False).update(images[40], 40)
+    withdrawn = placed[0.0].measured & ~placed[2.0].measured
+    assert (placed[2.0].measured <= placed[0.0].measured).all()
+    assert (placed[2.0].status[withdrawn] == MarkerStatus.LOST).all()
+    wrong = np.linalg.norm(placed[0.0].uv - uv[40], axis=-1) > 1.5
+    assert withdrawn.sum() >= 2 and (withdrawn & wrong).sum() >= 0.6 * withdrawn.sum(), (
+        withdrawn.sum(), (withdrawn & wrong).sum())
 
 
 def test_initialise_key_is_read_and_checked(tmp_path):

@@ -62,6 +62,10 @@ class TrackerConfig:
     #:                                 marker follows
     reacquire_px: float = 4.0       #: search window cap of a predicted or lost marker
     reacquire_cost: float = 0.4     #: cost below which a predicted or lost marker is re-acquired
+    paired_lost_cost: float = 0.8   #: lost_cost of a marker measured in the other view of an
+    #:                                 epipolar pair (front and a mirror), whose wrong matches
+    #:                                 the epipolar check catches
+    paired_reacquire_cost: float = 0.5  #: reacquire_cost of such a marker
     min_separation_px: float = 1.5  #: two markers of a view never measure the same dot
     centroid_px: int = 2            #: half-size of the sub-pixel centroid window
     snap_px: int = 4                #: initial clicks are snapped to a dot within this radius

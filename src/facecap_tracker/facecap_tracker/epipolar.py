@@ -91,6 +91,16 @@ class EpipolarCheck:
                 continue
             self.normals[v] = u
 
+    def checked(self, measured: np.ndarray) -> np.ndarray:
+        """(V, N) True where a track ``measured`` (V, N) is in a pair :meth:`inconsistent`
+        checks: the marker measured in the front view and a checked mirror."""
+        out = np.zeros(measured.shape, bool)
+        for v, u in self.normals.items():
+            if u is not None:
+                out[0] |= measured[0] & measured[v]
+                out[v] |= measured[v] & measured[0]
+        return out
+
     def inconsistent(self, uv: np.ndarray, measured: np.ndarray,
                      runs: np.ndarray) -> np.ndarray:
         """(V, N) True where a measured track is blamed for an inconsistent pair: a marker

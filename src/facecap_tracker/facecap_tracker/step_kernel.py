@@ -109,7 +109,7 @@ def gate(act, s, cov, dt, q0, q1, q2, status, faint, noise_cost, view, edges, ha
     innovation sigmas clipped to [``min_search_px``, ``search_window_px``], a predicted track's
     capped at ``reacquire_px``; also written into ``gate_all`` (n,), NaN elsewhere), (k,) the
     prediction inside its view's polygon, the noise cost c0 (k,) of faint dots and the cost
-    limit c0 + (1 - c0) ``lost_cost`` (k,)."""
+    limit c0 + (1 - c0) ``lost_cost`` (k,) (``lost_cost`` (n,): each track's)."""
     predict(s, cov, dt, q0, q1, q2)
     k = act.shape[0]
     pred = np.empty((k, 2))
@@ -129,7 +129,7 @@ def gate(act, s, cov, dt, q0, q1, q2, status, faint, noise_cost, view, edges, ha
         g[i] = v if was[i] else _np_min(v, reacquire_px)
         gate_all[t] = g[i]
         c0[i] = noise_cost[t] if faint[t] else 0.0
-        limit[i] = c0[i] + (1.0 - c0[i]) * lost_cost
+        limit[i] = c0[i] + (1.0 - c0[i]) * lost_cost[t]
         views[i] = view[t]
     inside = inside_views(pred, views, edges, has_polygon)
     return pred, was, g, inside, c0, limit
@@ -174,8 +174,8 @@ def accept(views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was, pred, g,
            reacquire_cost, edges, has_polygon, min_separation_px):
     """The retry's matches ``z2, c2, r2, b2`` of tracks ``sel`` replace the first ones where
     they cost less (``z, cost, rim, best`` in place); then (k,) ``accept`` (inside, cost within
-    the limit of a measured track, else c0 + (1 - c0) ``reacquire_cost``, not on the rim, the
-    match inside the view), the limits used (k,), and the accepted tracks ``lose`` (l,) whose
+    the limit of a measured track, else c0 + (1 - c0) ``reacquire_cost`` (k,), not on the rim,
+    the match inside the view), the limits used (k,), and the accepted tracks ``lose`` (l,) whose
     dot a neighbour holds with priority (:func:`.search_kernel.exclusive`)."""
     for q in range(sel.shape[0]):
         i = sel[q]
@@ -187,7 +187,7 @@ def accept(views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was, pred, g,
     k = z.shape[0]
     lim = np.empty(k)
     for i in range(k):
-        lim[i] = limit[i] if was[i] else c0[i] + (1.0 - c0[i]) * reacquire_cost
+        lim[i] = limit[i] if was[i] else c0[i] + (1.0 - c0[i]) * reacquire_cost[i]
     there = inside_views(z, views, edges, has_polygon)
     acc = np.empty(k, np.bool_)
     for i in range(k):
@@ -460,11 +460,12 @@ def compile_now() -> None:
     update(s, cov, i1, p2, one)
     pred, was, g, inside, c0, limit = gate(i1, s, cov, 1.0, 1.0, 1.0, 1.0, status, yes, one,
                                            i1, edges, yes, one.copy(), 0.25, 3.0, 2.0, 15.0,
-                                           4.0, 0.6)
+                                           4.0, one * 0.6)
     retry_centres(i1, p2, pred, one, yes, inside, was, limit, nb, 1)
     best = np.zeros((1, 2), np.int64)
     acc, lim, lose = accept(i1, p2.copy(), one.copy(), yes.copy(), best, i1, p2, one, yes,
-                            best.copy(), inside, was, pred, g, c0, limit, 0.4, edges, yes, 1.5)
+                            best.copy(), inside, was, pred, g, c0, limit, one * 0.4, edges, yes,
+                            1.5)
     held_dots(i1, p2, acc, lose, 8)
     finish(i1, i1, p2, one, acc, was, pred, g, c0, s, cov, p2.copy(), status, missed,
            one.copy(), nb, 0.25, 0.25, 4.0, 1.5, 4.0, 10, 0.3, 4.0)

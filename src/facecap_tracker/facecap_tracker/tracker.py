@@ -30,7 +30,9 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
 8. a marker measured in the front view and a mirror must lie on its epipolar line (the
    mirror's normal u fitted on the first frame's tracks, paper eqs. 6-11) within
    ``epipolar_px``; otherwise the view of the shorter run of measurements is reported
-   PREDICTED and must be confirmed again (:mod:`.epipolar`). Report only, as step 7.
+   PREDICTED and must be confirmed again (:mod:`.epipolar`). Report only, as step 7. A marker
+   measured in the other view of such a pair is matched more loosely (``paired_lost_cost``,
+   ``paired_reacquire_cost`` in steps 2-6): the check catches a wrong match there.
 
 Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
 measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
@@ -192,19 +194,30 @@ class MarkerTracker:
             placed = np.zeros(self._n, bool)
             placed[list(self._pending)] = True      # a user's placement needs no confirmation
             self._apply_pending(image)
+            strict = self._strict_limits()
             out = self._confirm(self._result(self.frame, stamp_ns,
-                                             self._step(image, self._fields[0])), placed)
+                                             self._step(image, self._fields[0])), placed,
+                                strict)
         if int(self.config.interlace) == 2:   # the odd field, half a frame later
             self._step(image, 1)
         self.frame += 1
         return out
 
-    def _confirm(self, m: Markers2D, trusted: np.ndarray) -> Markers2D:
+    def _strict_limits(self) -> np.ndarray:
+        """(T,) the cost limit of each track's next match without the ``paired_`` costs."""
+        cfg = self.config
+        c0 = np.where(self._faint, self.templates.noise_cost(slice(None)), 0.0)
+        return c0 + (1.0 - c0) * np.where(self._status == MarkerStatus.MEASURED,
+                                          cfg.lost_cost, cfg.reacquire_cost)
+
+    def _confirm(self, m: Markers2D, trusted: np.ndarray,
+                 strict: np.ndarray | None = None) -> Markers2D:
         """Steps 7 and 8 (:mod:`.confirm`, :mod:`.epipolar`): the measured tracks of ``m`` not
         confirmed (``trusted`` (T,) bool: snapped or placed this frame, confirmed at once) or
         blamed for a pair off its epipolar line reported PREDICTED, with no cost or sigma, as a
-        predicted track is. Only the report changes: the filter has taken their
-        measurements."""
+        predicted track is; so is a match accepted only under a ``paired_`` cost (above
+        ``strict`` (T,)) whose pair could not be checked this frame. Only the report changes:
+        the filter has taken their measurements."""
         measured = m.status == MarkerStatus.MEASURED
         trusted = trusted.reshape(measured.shape)
         runs = self._confirmation.runs
@@ -213,6 +226,10 @@ class MarkerTracker:
         # step 8: a track blamed for a pair off its epipolar line counts as not measured (the
         # user's clicks and placements are exempt)
         consistent = measured & ~(self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted)
+        if strict is not None:
+            with np.errstate(invalid="ignore"):
+                loose = measured & (m.cost > strict.reshape(measured.shape))
+            consistent &= ~(loose & ~self.epipolar.checked(measured))
         tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
         if not tentative.any():
             return m
@@ -363,7 +380,8 @@ class MarkerTracker:
         # body costs ~0.5 at its true place) is judged beyond what the image noise explains:
         # threshold t becomes c0 + (1 - c0) t; faint slivers (edge-on) are not relaxed
         c0 = np.where(self._faint[act], self.templates.noise_cost(act), 0.0)
-        lost_cost = c0 + (1.0 - c0) * cfg.lost_cost
+        lost_all, reacquire_all = self._cost_limits()
+        lost_cost = c0 + (1.0 - c0) * lost_all[act]
 
         # pass 1: around the prediction
         z, cost, rim, best = self._search(image, act, pred, gate, field)
@@ -380,7 +398,7 @@ class MarkerTracker:
                 keep = c2 < cost[sel]
                 z[better], cost[better], rim[better], best[better] = \
                     z2[keep], c2[keep], r2[keep], b2[keep]
-        limit = np.where(was_measured, lost_cost, c0 + (1.0 - c0) * cfg.reacquire_cost)
+        limit = np.where(was_measured, lost_cost, c0 + (1.0 - c0) * reacquire_all[act])
         accept = inside & (cost <= limit) & ~rim & self._inside_views(act, z)
         # pass 3: a track whose dot a neighbour holds with priority looks again without it
         free = self._exclusive(act, z, cost, accept, was_measured, pred, gate)
@@ -469,12 +487,13 @@ class MarkerTracker:
         act = np.flatnonzero(self._active)
         views = self._view[act]
         q = kf._q
+        lost_all, reacquire_all = self._cost_limits()
         pred, was_measured, gate, inside, c0, lost_cost = step_kernel.gate(
             act, kf.s, kf.cov, kf.dt, q[0], q[1], q[2], self._status, self._faint,
             self.templates._noise_cost, self._view, self._edges, self._has_polygon,
             self._gate, float(cfg.sigma_base_px ** 2), float(cfg.gate_sigmas),
             float(cfg.min_search_px), float(cfg.search_window_px), float(cfg.reacquire_px),
-            float(cfg.lost_cost))
+            lost_all)
         # pass 1: around the prediction
         z, cost, rim, best = self._search(image, act, pred, gate, field)
         # pass 2: around the prediction moved by the measured neighbours' mean innovation
@@ -487,7 +506,7 @@ class MarkerTracker:
             z2, c2, r2, b2 = _NO_MATCHES
         accept, limit, lose = step_kernel.accept(
             views, z, cost, rim, best, sel, z2, c2, r2, b2, inside, was_measured, pred, gate,
-            c0, lost_cost, float(cfg.reacquire_cost), self._edges, self._has_polygon,
+            c0, lost_cost, reacquire_all[act], self._edges, self._has_polygon,
             float(cfg.min_separation_px))
         # pass 3: a track whose dot a neighbour holds with priority looks again without it
         if len(lose):
@@ -508,6 +527,22 @@ class MarkerTracker:
                                           else int(field), act[good], best[good],
                                           cfg.template_rate, cfg.template_anchor)
         return measured
+
+    def _cost_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T,) each track's ``lost_cost`` and ``reacquire_cost``: the ``paired_`` ones for a
+        track whose marker was measured in the other view of an epipolar pair (front and a
+        checked mirror) in the last step, where step 8 catches a wrong match."""
+        cfg = self.config
+        shape = (self.n_views, self.n_markers)
+        measured = (self._status == MarkerStatus.MEASURED).reshape(shape)
+        paired = np.zeros(shape, bool)
+        for v, u in self.epipolar.normals.items():
+            if u is not None:
+                paired[0] |= measured[v]
+                paired[v] |= measured[0]
+        paired = paired.reshape(-1)
+        return (np.where(paired, cfg.paired_lost_cost, cfg.lost_cost),
+                np.where(paired, cfg.paired_reacquire_cost, cfg.reacquire_cost))
 
     def _by_track(self, act, values) -> np.ndarray:
         """(T, ...) array holding ``values`` (k, ...) at tracks ``act``, NaN elsewhere."""
