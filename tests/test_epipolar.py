@@ -91,12 +91,12 @@ def test_a_mirror_without_enough_pairs_or_with_wrong_intrinsics_is_not_checked(r
 
 
 def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
-    """Tracker step 11 on a rendered capture with every artefact on: every marker reported
-    measured in the front view and a mirror lies within epipolar_px of its line (except the
-    snapped clicks of frame 0, trusted), and there are fewer gross errors than without; the
-    looser costs of paired markers (paired_lost_cost, paired_reacquire_cost) then keep more
-    markers (measured: coverage 0.729 without the check, 0.718 with it and strict costs, 0.766
-    with the paired costs; gross errors 27, 2, 3)."""
+    """Tracker step 8 (the epipolar check) on a rendered capture with every artefact on: every
+    marker reported measured in the front view and a mirror lies within epipolar_px of its line
+    (except the snapped clicks of frame 0, trusted), and there are fewer gross errors than without;
+    the looser costs of paired markers (paired_lost_cost, paired_reacquire_cost) then keep more
+    markers (measured: coverage 0.729 without the check, 0.718 with it and strict costs, 0.766 with
+    the paired costs; gross errors 27, 2, 3)."""
     from facecap_sim.capture import Simulator
     from facecap_sim.config import ArtefactConfig, SimConfig
     sim = Simulator(SimConfig(frames=40, rig=RIG_PRESETS["profile90"],

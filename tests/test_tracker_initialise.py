@@ -39,7 +39,7 @@ SEEDS_SHARE_MAX = 0.45
 GAIN = 0.15
 #: Tracking on from a registered start against the tracker from frame 0 over the same frames:
 #: RMS (px) within this factor, coverage within this (measured in the bench's table). Both
-#: run without the confirmation and the epipolar check (tracker steps 10, 11; tested in
+#: run without the confirmation and the epipolar check (tracker steps 7, 8; tested in
 #: test_tracker.py, test_epipolar.py): the registration is what is compared here. With them,
 #: the frame-0 tracker's RMS falls more than the registered start's (bench/initialise.py;
 #: docs/tracking.md): what is left there is the registration's wrong placements in one view.
@@ -205,8 +205,8 @@ def test_auto_uses_the_seeds_at_the_reference_frame_and_registers_elsewhere(samp
 
 
 def test_a_registered_pair_off_its_epipolar_line_starts_lost(sample):
-    """Tracker step 11 at a registered start: the placements whose front/mirror pair is off
-    its epipolar line are guesses; they start LOST, and most of them were wrong."""
+    """Tracker step 8 (the epipolar check) at a registered start: the placements whose front/mirror
+    pair is off its epipolar line are guesses; they start LOST, and most of them were wrong."""
     images, uv, visible, session, ref = sample
     placed = {}
     for px in (0.0, 2.0):

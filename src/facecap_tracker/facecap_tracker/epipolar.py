@@ -32,9 +32,12 @@ def epipolar_distance(front: np.ndarray, mirror: np.ndarray, u: np.ndarray) -> n
     """(...,) distance of the mirror points from the epipolar lines of the front points (both
     (..., 2) normalised undistorted coordinates) of a mirror with unit normal ``u`` (3,), in
     normalised units (times the focal length: pixels); NaN where either point is NaN."""
-    line = np.cross(rays(front), u)                       # through p and the epipole u
+    x, y = front[..., 0], front[..., 1]
+    # the line p x u through p = (x, y, 1) and the epipole u (np.cross, written out: ~10x
+    # faster on the few hundred points of a frame)
+    a, b, c = y * u[2] - u[1], u[0] - x * u[2], x * u[1] - y * u[0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.abs((line * rays(mirror)).sum(-1)) / np.linalg.norm(line[..., :2], axis=-1)
+        return np.abs(a * mirror[..., 0] + b * mirror[..., 1] + c) / np.sqrt(a * a + b * b)
 
 
 class EpipolarCheck:
@@ -49,6 +52,8 @@ class EpipolarCheck:
         self.max_px = float(max_px)
         self.n_views = int(n_views)
         self.focal = float(camera.K[0, 0])
+        self._distorted = bool(np.any(camera.D))
+        self._pairs: list[tuple[int, np.ndarray]] = []   # (mirror view, u) of checked mirrors
         #: unit normal (3,) of each mirror view (index 1..V-1), None where not checked
         self.normals: dict[int, np.ndarray | None] = {}
         #: median distance (px) of the fitted correspondences of each mirror from their lines
@@ -90,15 +95,32 @@ class EpipolarCheck:
                                    f"wrong?)")
                 continue
             self.normals[v] = u
+        self._pairs = [(v, u) for v, u in self.normals.items() if u is not None]
+
+    def _normalised(self, uv: np.ndarray) -> np.ndarray:
+        """Normalised undistorted coordinates of raw pixels (NaN stays NaN)."""
+        if self._distorted:
+            return undistort_normalised(uv, self.camera)
+        K = self.camera.K
+        return (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+
+    def partnered(self, measured: np.ndarray) -> np.ndarray:
+        """(V, N) True where a track's marker is ``measured`` (V, N) in the other view of a
+        pair :meth:`inconsistent` checks (a mirror's for the front view, the front view's for
+        a checked mirror), whether or not the track itself is measured."""
+        out = np.zeros(measured.shape, bool)
+        for v, _ in self._pairs:
+            out[0] |= measured[v]
+            out[v] |= measured[0]
+        return out
 
     def checked(self, measured: np.ndarray) -> np.ndarray:
         """(V, N) True where a track ``measured`` (V, N) is in a pair :meth:`inconsistent`
         checks: the marker measured in the front view and a checked mirror."""
         out = np.zeros(measured.shape, bool)
-        for v, u in self.normals.items():
-            if u is not None:
-                out[0] |= measured[0] & measured[v]
-                out[v] |= measured[v] & measured[0]
+        for v, _ in self._pairs:
+            out[0] |= measured[0] & measured[v]
+            out[v] |= measured[v] & measured[0]
         return out
 
     def inconsistent(self, uv: np.ndarray, measured: np.ndarray,
@@ -108,19 +130,13 @@ class EpipolarCheck:
         line; blamed is the view of the shorter run of measured frames (``runs`` (V, N)
         before this frame), both views on a tie."""
         out = np.zeros(measured.shape, bool)
-        pairs = [(v, u) for v, u in self.normals.items() if u is not None]
-        if not pairs or not measured[0].any():
+        if not self._pairs or not measured[0].any():
             return out
-        xy = np.full(uv.shape, np.nan)
-        seen = measured & np.isfinite(uv).all(axis=-1)
-        xy[seen] = undistort_normalised(uv[seen], self.camera)
-        for v, u in pairs:
-            both = seen[0] & seen[v]
-            if not both.any():
-                continue
-            d = np.zeros(both.shape)
-            d[both] = epipolar_distance(xy[0, both], xy[v, both], u) * self.focal
-            bad = both & (d > self.max_px)
+        xy = self._normalised(np.where(measured[..., None], uv, np.nan))
+        limit = self.max_px / self.focal
+        for v, u in self._pairs:
+            with np.errstate(invalid="ignore"):
+                bad = epipolar_distance(xy[0], xy[v], u) > limit          # NaN: not a pair
             out[0] |= bad & (runs[0] <= runs[v])
             out[v] |= bad & (runs[v] <= runs[0])
         return out

@@ -533,14 +533,9 @@ class MarkerTracker:
         track whose marker was measured in the other view of an epipolar pair (front and a
         checked mirror) in the last step, where step 8 catches a wrong match."""
         cfg = self.config
-        shape = (self.n_views, self.n_markers)
-        measured = (self._status == MarkerStatus.MEASURED).reshape(shape)
-        paired = np.zeros(shape, bool)
-        for v, u in self.epipolar.normals.items():
-            if u is not None:
-                paired[0] |= measured[v]
-                paired[v] |= measured[0]
-        paired = paired.reshape(-1)
+        measured = (self._status == MarkerStatus.MEASURED).reshape(self.n_views,
+                                                                   self.n_markers)
+        paired = self.epipolar.partnered(measured).reshape(-1)
         return (np.where(paired, cfg.paired_lost_cost, cfg.lost_cost),
                 np.where(paired, cfg.paired_reacquire_cost, cfg.reacquire_cost))
 
