@@ -8,6 +8,12 @@ camera (what an error of the ruler scale d explains) and after the mean offset; 
 
     .venv/bin/python bench/end_to_end.py                      # runs facecap process on the sample
     .venv/bin/python bench/end_to_end.py --out DIR            # reads an existing process output
+    .venv/bin/python bench/end_to_end.py --floor              # the best a 2D method could give
+
+``--floor``: instead of the tracker, the floor of bench/tracker.py (a colour-segmented centroid
+in a small window around each marker's TRUE position in each image: perfect identity, one
+frame) is written as markers_2d.csv and reconstructed by ``facecap reconstruct``: the share and
+RMS a tracker that never loses or swaps a dot would reach on the same images.
 """
 from __future__ import annotations
 
@@ -48,6 +54,9 @@ def main(argv=None) -> None:
     ap.add_argument("--bag", type=Path, default=REPO / "bags" / "sample.mcap")
     ap.add_argument("--session", type=Path, default=REPO / "bags" / "sample.session.yaml")
     ap.add_argument("--out", type=Path, default=None, help="an existing facecap process output")
+    ap.add_argument("--floor", action="store_true",
+                    help="reconstruct the floor's 2D (centroids at the true positions) instead "
+                         "of the tracker's")
     ap.add_argument("--sim-preset", default="sample",
                     help="the facecap_sim capture preset the bag was rendered from (its truth "
                          "viewing angles break the coverage down; '' to skip)")
@@ -56,7 +65,10 @@ def main(argv=None) -> None:
     from facecap_common.session import VIEWS, load_session
 
     out = args.out
-    if out is None:
+    if args.floor:
+        out = out or Path(tempfile.mkdtemp(prefix="facecap-e2e-floor-"))
+        floor_run(args.bag, args.session, out)
+    elif out is None:
         out = Path(tempfile.mkdtemp(prefix="facecap-e2e-"))
         subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "process", str(args.bag),
                         "--session", str(args.session), "--out", str(out), "--force",
@@ -105,6 +117,41 @@ def main(argv=None) -> None:
                 e = np.array(e)
                 print(f"| {name} | {view} | {len(e)} | {e[:, 0].mean():+.3f}, "
                       f"{e[:, 1].mean():+.3f} | {np.sqrt((e ** 2).sum(1).mean()):.3f} |")
+
+
+def floor_run(bag: Path, session_path: Path, out: Path) -> None:
+    """``out/markers_2d.csv`` of the floor (bench/tracker.py's ``run_floor``: the centroid of
+    each marker's colour around its true position in each image of ``bag``), then ``facecap
+    reconstruct`` of it into ``out``."""
+    import importlib.util
+
+    from facecap_common.csvfiles import Markers2DWriter
+    from facecap_common.session import load_session
+    from facecap_common.stages import Markers2D, MarkerStatus
+    from facecap_tracker.sources import open_source
+
+    spec = importlib.util.spec_from_file_location("bench_tracker", REPO / "bench" / "tracker.py")
+    bench_tracker = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_tracker)
+    session = load_session(session_path)
+    names = [m.name for m in session.markers]
+    colours = session.marker_colours()[:, ::-1].astype(np.float32)
+    _, _, truth = read_truth(bag, len(names))
+    out.mkdir(parents=True, exist_ok=True)
+    with Markers2DWriter(out / "markers_2d.csv", names) as writer, open_source(str(bag)) as src:
+        for frame in src:
+            t = truth.get(frame.stamp_ns)
+            if t is None:
+                continue
+            uv, found, _ = bench_tracker.run_floor([frame.image], t.uv[None], t.measured[None],
+                                                   colours)
+            status = np.where(found[0], MarkerStatus.MEASURED, MarkerStatus.LOST)
+            zero = np.where(found[0], 0.0, np.nan)
+            writer.write(Markers2D(frame.index, frame.stamp_ns, uv[0], status.astype(np.uint8),
+                                   zero, zero + session.tracker.sigma_base_px))
+    subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "reconstruct",
+                    str(out / "markers_2d.csv"), "--session", str(session_path), "--out",
+                    str(out), "--force"], check=True)
 
 
 #: viewing-angle bins (deg) of a marker-frame's second-best view (the one triangulation needs)
