@@ -70,7 +70,7 @@ def test_a_swapped_identity_is_blamed_on_the_view_of_the_shorter_run(rig):
     assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[0, a], [v, a]]
 
 
-def test_a_mirror_without_enough_pairs_or_with_wrong_intrinsics_is_not_checked(rig):
+def test_a_mirror_without_enough_pairs_or_with_scattered_clicks_is_not_checked(rig):
     sim, camera, uv, seen = rig
     few = seen.copy()
     few[2, np.flatnonzero(few[2])[5:]] = False               # 5 markers left in mirror 2
@@ -78,13 +78,18 @@ def test_a_mirror_without_enough_pairs_or_with_wrong_intrinsics_is_not_checked(r
     check.fit(uv, few)
     assert check.normals[1] is not None and check.normals[2] is None
     assert "6 needed" in check.skipped[2]
-    # a focal length 15 % off bends every pair off its line
-    bad = CameraIntrinsics(camera.width, camera.height, camera.K * [[1.15], [1.15], [1]],
-                           camera.D)
-    wrong = EpipolarCheck(bad, 0.5, 3)
-    wrong.fit(uv, seen)
-    if not wrong.active:
-        assert all("intrinsics" in line for line in wrong.skipped.values())
+    # the relation is projective: a focal length 15 % off and the principal point 40 px off
+    # change nothing (median 0.03 px from the lines)
+    K = camera.K * [[1.15], [1.15], [1]] + [[0, 0, 40], [0, 0, 30], [0, 0, 0]]
+    other = EpipolarCheck(CameraIntrinsics(camera.width, camera.height, K, camera.D), 2.0, 3)
+    other.fit(uv, seen)
+    assert other.active and max(other.residual_px.values()) < 0.1, other.residual_px
+    # clicks scattered by 3 px: no line to check against
+    scattered = uv + np.random.default_rng(0).normal(0.0, 3.0, uv.shape)
+    wrong = EpipolarCheck(camera, 2.0, 3)
+    wrong.fit(scattered, seen)
+    assert not wrong.active and len(wrong.skipped) == 2
+    assert all("from their epipolar lines" in line for line in wrong.skipped.values())
     off = EpipolarCheck(camera, 0.0, 3)                       # epipolar_px: 0
     off.fit(uv, seen)
     assert not off.active and not off.inconsistent(uv, seen, np.zeros(seen.shape, int)).any()

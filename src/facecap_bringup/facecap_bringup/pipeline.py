@@ -410,6 +410,7 @@ def _tracking_pass(src, session: Session, outputs: Outputs, max_frames: int,
     if not frames:
         raise FacecapError(f"{src.name}: no frames to process")
     report = tracking_report(frames, session, src.fps)
+    report["epipolar_not_checked"] = list(tracker.epipolar.skipped.values())
     report.update({"frames": len(frames), "elapsed_s": round(time.monotonic() - t_start, 2),
                    "core_ms_per_frame": round(1000 * t_core / len(frames), 3)})
     return report, frames

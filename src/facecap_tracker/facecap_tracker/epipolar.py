@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from facecap_common.camera import CameraIntrinsics
+from facecap_common.session import VIEWS
 from facecap_geometry.planes import MIN_PLANE_POINTS, plane_normal
 from facecap_geometry.projection import rays, undistort_normalised
 
@@ -24,7 +25,9 @@ from facecap_geometry.projection import rays, undistort_normalised
 REFITS = 3
 OUTLIER_SCALE = 1.5
 #: A mirror whose fitted correspondences are, in the median, further than this fraction of
-#: ``max_px`` from their lines is not checked (wrong intrinsics, a moving mirror).
+#: ``max_px`` from their lines is not checked (clicks off their dots, an uncalibrated lens
+#: distortion; K itself does not matter: p' on the line through p and the epipole is a
+#: projective relation, it holds in pixels as in normalised coordinates).
 MAX_MEDIAN_FRACTION = 0.5
 
 
@@ -83,16 +86,18 @@ class EpipolarCheck:
                 sel = ok & (epipolar_distance(xy[0], xy[v], u) <= limit)
             if u is None or sel.sum() < MIN_PLANE_POINTS:
                 self.normals[v] = None
-                self.skipped[v] = (f"view {v}: {int(ok.sum())} markers seen in the front view "
-                                   f"and this mirror at the start, {MIN_PLANE_POINTS} needed")
+                self.skipped[v] = (f"{VIEWS[v]}: not checked: {int(ok.sum())} markers measured "
+                                   f"in the front view and this mirror at the start, "
+                                   f"{MIN_PLANE_POINTS} needed")
                 continue
             med = float(np.median(epipolar_distance(xy[0, sel], xy[v, sel], u))) * self.focal
             self.residual_px[v] = med
             if med > MAX_MEDIAN_FRACTION * self.max_px:
                 self.normals[v] = None
-                self.skipped[v] = (f"view {v}: the start's correspondences lie {med:.2f} px "
-                                   f"(median) from their epipolar lines (camera intrinsics "
-                                   f"wrong?)")
+                self.skipped[v] = (f"{VIEWS[v]}: not checked: the start's front/mirror pairs "
+                                   f"lie {med:.2f} px (median) from their epipolar lines "
+                                   f"(clicks off their dots? lens distortion missing from "
+                                   f"the camera's calibration?)")
                 continue
             self.normals[v] = u
         self._pairs = [(v, u) for v, u in self.normals.items() if u is not None]

@@ -120,7 +120,11 @@ class TrackerNode(StageNode):
             if self.tracker.registers:
                 self.get_logger().info(f"first frame (stamp {stamp}) is not the session's "
                                        f"reference frame: registering its marker layout")
+        first = self.tracker.frame == 0
         markers = self.tracker.update(image, stamp)
+        if first:                   # step 8's mirror normals were fitted on this frame
+            for line in self.tracker.epipolar.skipped.values():
+                self.get_logger().warning(f"epipolar check: {line}")
         self.pub.publish(markers_2d_to_cdr(markers, msg.header.frame_id))
         if self._starting and self.worker.pending <= self.params.queue_depth:
             self._starting = False            # caught up: live from here on

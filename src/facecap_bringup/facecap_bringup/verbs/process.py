@@ -104,6 +104,8 @@ def _print_summary(report: dict, out: Path) -> None:
         rows.append((f"  {view}", f"{v['tracks']} tracks, {100 * v['measured_share']:.1f} % "
                                   f"measured, {100 * v['predicted_share']:.1f} % predicted, "
                                   f"{v['lost_at_end']} lost at the end"))
+    for line in report.get("epipolar_not_checked", []):
+        rows.append(("epipolar check", line))
     fixes = report.get("corrections")
     if fixes:
         rows.append(("corrections", f"{fixes['applied']} of {fixes['entries']} applied from "
