@@ -95,21 +95,63 @@ def test_a_mirror_without_enough_pairs_or_with_scattered_clicks_is_not_checked(r
     assert not off.active and not off.inconsistent(uv, seen, np.zeros(seen.shape, int)).any()
 
 
-def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line():
+@pytest.fixture(scope="module")
+def capture():
+    """40 frames of a profile90 capture with every artefact on, its session and truth."""
+    from facecap_sim.capture import Simulator
+    from facecap_sim.config import ArtefactConfig, SimConfig
+    sim = Simulator(SimConfig(frames=40, rig=RIG_PRESETS["profile90"],
+                              artefacts=ArtefactConfig(), seed=3))
+    return (sim, session_for(sim), [sim.image(i) for i in range(40)],
+            np.stack([sim.truth(i).uv for i in range(40)]),
+            np.stack([sim.truth(i).visible for i in range(40)]))
+
+
+def test_a_mirror_short_of_pairs_at_the_start_is_fitted_later(capture):
+    sim, session, images, truth, visible = capture
+    tracker = MarkerTracker(session, replace(session.tracker, interlace=1))
+    first = tracker.update(images[0], 0)
+    check = tracker.epipolar
+    fitted = check.normals[2].copy()
+    few = first.measured.copy()
+    few[2, np.flatnonzero(few[2])[5:]] = False          # as if mirror_right had 5 at the start
+    check.fit(first.uv, few, [2])
+    assert check.unfitted == [2] and "6 needed" in check.skipped[2]
+    for i in range(1, 11):
+        tracker.update(images[i], i)
+        assert (check.normals[2] is None) == (i < 10)    # refitted at frame 10, confirmed tracks
+    assert check.unfitted == [] and 2 not in check.skipped
+    assert np.degrees(np.arccos(min(1.0, abs(check.normals[2] @ fitted)))) < 0.2
+
+
+def test_the_normals_of_a_mirrors_file_are_used(capture, tmp_path):
+    from facecap_common.stages import Mirror
+    from facecap_geometry.mirrors_file import save_mirrors
+    from facecap_tracker.tracker import TrackerError
+    sim, session, images, truth, visible = capture
+    path = tmp_path / "mirrors.yaml"
+    save_mirrors(path, [Mirror(v, m.u, m.d / 1000.0) for v, m in
+                        zip(("mirror_left", "mirror_right"), sim.rig.mirrors)], "file", 0)
+    with_file = replace(session, reconstruction=replace(session.reconstruction,
+                                                        mirrors_file=str(path)))
+    tracker = MarkerTracker(with_file, replace(session.tracker, interlace=1))
+    for v, mirror in enumerate(sim.rig.mirrors, start=1):          # before any frame
+        np.testing.assert_allclose(tracker.epipolar.normals[v], mirror.u, atol=1e-8)
+    tracker.update(images[0], 0)
+    np.testing.assert_allclose(tracker.epipolar.normals[1], sim.rig.mirrors[0].u, atol=1e-8)
+    path.write_text("facecap_mirrors: 1\nmirrors: {mirror_left: {u: [1, 1, 1], d_mm: 3}}\n")
+    with pytest.raises(TrackerError, match=r"^tracker.epipolar_px: .*mirrors.mirror_left.u"):
+        MarkerTracker(with_file)
+
+
+def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line(capture):
     """Tracker step 8 (the epipolar check) on a rendered capture with every artefact on: every
     marker reported measured in the front view and a mirror lies within epipolar_px of its line
     (except the snapped clicks of frame 0, trusted), and there are fewer gross errors than without;
     the looser costs of paired markers (paired_lost_cost, paired_reacquire_cost) then keep more
     markers (measured: coverage 0.729 without the check, 0.718 with it and strict costs, 0.766 with
     the paired costs; gross errors 27, 2, 3)."""
-    from facecap_sim.capture import Simulator
-    from facecap_sim.config import ArtefactConfig, SimConfig
-    sim = Simulator(SimConfig(frames=40, rig=RIG_PRESETS["profile90"],
-                              artefacts=ArtefactConfig(), seed=3))
-    session = session_for(sim)
-    images = [sim.image(i) for i in range(40)]
-    truth = np.stack([sim.truth(i).uv for i in range(40)])
-    visible = np.stack([sim.truth(i).visible for i in range(40)])
+    sim, session, images, truth, visible = capture
     gross, coverage = {}, {}
     strict = {"paired_lost_cost": session.tracker.lost_cost,
               "paired_reacquire_cost": session.tracker.reacquire_cost}

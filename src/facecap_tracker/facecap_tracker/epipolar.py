@@ -6,7 +6,9 @@ coplanar, ``u . (p x p') = 0`` (paper section 4.1, eqs. 6-11, in normalised undi
 coordinates). In the image, p' lies on the line through p and the epipole u. The tracker
 estimates u per mirror from the first frame's tracks (the snapped clicks, or a registered
 start: :func:`facecap_geometry.planes.plane_normal`, refitted without outliers) and then checks
-every marker measured in the front view and a mirror each frame: a pair further than
+every marker measured in the front view and a mirror each frame (a mirror with too few pairs at
+the start is fitted later, on the confirmed tracks; a previous run's ``mirrors.yaml`` given as
+``reconstruction.mirrors_file`` supplies the normals instead): a pair further than
 ``max_px`` from its epipolar line holds a wrong identity in one of its two views. The view whose
 track has been measured for fewer frames in a row (the re-acquisition, or the slide onto a
 neighbour's dot) is blamed, both on a tie. Markers seen in one view only are not checked.
@@ -68,14 +70,31 @@ class EpipolarCheck:
     def active(self) -> bool:
         return any(u is not None for u in self.normals.values())
 
-    def fit(self, uv: np.ndarray, measured: np.ndarray) -> None:
-        """Estimate each mirror's normal from the markers ``measured`` (V, N) in the front view
-        and that mirror at raw pixels ``uv`` (V, N, 2)."""
+    @property
+    def unfitted(self) -> list[int]:
+        """The mirror views that are to be checked and have no normal yet."""
+        if self.max_px <= 0:
+            return []
+        return [v for v in range(1, self.n_views) if self.normals.get(v) is None]
+
+    def use_mirrors(self, mirrors) -> None:
+        """Take the normals of a previous run's planes (``mirrors.yaml``:
+        :func:`facecap_geometry.mirrors_file.load_mirrors`); views not among them are fitted
+        as usual."""
+        if self.max_px <= 0:
+            return
+        for m in mirrors:
+            self.normals[VIEWS.index(m.view)] = np.asarray(m.u, float)
+        self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
+
+    def fit(self, uv: np.ndarray, measured: np.ndarray, views=None) -> None:
+        """Estimate the normal of each mirror of ``views`` (default all) from the markers
+        ``measured`` (V, N) in the front view and that mirror at raw pixels ``uv`` (V, N, 2)."""
         if self.max_px <= 0:
             return
         xy = undistort_normalised(uv, self.camera)
         limit = OUTLIER_SCALE * self.max_px / self.focal
-        for v in range(1, self.n_views):
+        for v in range(1, self.n_views) if views is None else views:
             ok = measured[0] & measured[v]
             u = None
             sel = ok
@@ -100,7 +119,8 @@ class EpipolarCheck:
                                    f"the camera's calibration?)")
                 continue
             self.normals[v] = u
-        self._pairs = [(v, u) for v, u in self.normals.items() if u is not None]
+            self.skipped.pop(v, None)
+        self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
 
     def _normalised(self, uv: np.ndarray) -> np.ndarray:
         """Normalised undistorted coordinates of raw pixels (NaN stays NaN)."""

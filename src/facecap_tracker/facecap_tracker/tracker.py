@@ -47,6 +47,7 @@ import numpy as np
 from facecap_common.errors import FacecapError
 from facecap_common.session import VIEWS, Session, TrackerConfig
 from facecap_common.stages import Markers2D, MarkerStatus
+from facecap_geometry.mirrors_file import load_mirrors
 
 from .dots import detect_dots
 from .initialise import register_layout
@@ -94,6 +95,9 @@ SNAP_MIN_FRACTION = 1.0 / 9.0
 SNAP_MIN_ROUNDNESS = 0.6
 #: Floor of a dot's initial colour match (a dot seen edge-on is mostly skin).
 MIN_DOTNESS = 0.2
+#: A mirror without enough front/mirror pairs for its normal at the start is fitted again on
+#: the confirmed tracks every this many frames (step 8).
+EPIPOLAR_REFIT_FRAMES = 10
 #: The retry's matches when no track is retried (positions, costs, flags, best pixels).
 _NO_MATCHES = (np.empty((0, 2)), np.empty(0), np.empty(0, bool), np.empty((0, 2), np.int64))
 
@@ -157,8 +161,15 @@ class MarkerTracker:
         # step 7 (.confirm): its layout neighbours are fixed by the first output
         self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
                                                cfg.neighbours)
-        # step 8 (.epipolar): the mirror normals are fitted on the first output
+        # step 8 (.epipolar): the mirror normals of a previous run's mirrors.yaml, else fitted
+        # on the first output (and later, on confirmed tracks, where too few pairs were seen)
         self.epipolar = EpipolarCheck(session.camera, cfg.epipolar_px, self.n_views)
+        if session.reconstruction.mirrors_file and cfg.epipolar_px > 0:
+            try:
+                self.epipolar.use_mirrors(load_mirrors(
+                    session.resolve(session.reconstruction.mirrors_file)))
+            except FacecapError as e:
+                raise TrackerError(f"tracker.epipolar_px: {e}") from None
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -231,6 +242,8 @@ class MarkerTracker:
                 loose = measured & (m.cost > strict.reshape(measured.shape))
             consistent &= ~(loose & ~self.epipolar.checked(measured))
         tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
+        if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
+            self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
         if not tentative.any():
             return m
         return Markers2D(m.frame, m.stamp_ns, m.uv,
@@ -280,7 +293,8 @@ class MarkerTracker:
         # step 8's mirror normals, from the tracks as started
         shape = (self.n_views, self.n_markers)
         uv = self.kf.position.reshape(shape + (2,))
-        self.epipolar.fit(uv, (self._status == MarkerStatus.MEASURED).reshape(shape))
+        self.epipolar.fit(uv, (self._status == MarkerStatus.MEASURED).reshape(shape),
+                          self.epipolar.unfitted)
         if self.registers:        # a registered pair off its epipolar line is a guess: LOST
             bad = self.epipolar.inconsistent(uv, (self._status == MarkerStatus.MEASURED)
                                              .reshape(shape), np.zeros(shape, np.int64))
