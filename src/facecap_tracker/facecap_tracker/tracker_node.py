@@ -33,6 +33,7 @@ from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 from facecap_common import intra, qos, topics
 from facecap_common.node import param, run_node
 from facecap_common.stage_node import StageNode
+from facecap_common.session import VIEWS
 from facecap_common.stages import MarkerStatus
 from facecap_common.wire.header import stamp_ns
 from facecap_common.wire.image import compressed_from_msg, image_from_cdr, image_from_msg
@@ -121,10 +122,15 @@ class TrackerNode(StageNode):
                 self.get_logger().info(f"first frame (stamp {stamp}) is not the session's "
                                        f"reference frame: registering its marker layout")
         first = self.tracker.frame == 0
+        unchecked = self.tracker.epipolar.unfitted
         markers = self.tracker.update(image, stamp)
         if first:                   # step 8's mirror normals were fitted on this frame
             for line in self.tracker.epipolar.skipped.values():
                 self.get_logger().warning(f"epipolar check: {line}")
+        elif unchecked != self.tracker.epipolar.unfitted:     # fitted later (every 10 frames)
+            for v in set(unchecked) - set(self.tracker.epipolar.unfitted):
+                self.get_logger().info(f"epipolar check: {VIEWS[v]} checked from frame "
+                                       f"{self.tracker.frame - 1}")
         self.pub.publish(markers_2d_to_cdr(markers, msg.header.frame_id))
         if self._starting and self.worker.pending <= self.params.queue_depth:
             self._starting = False            # caught up: live from here on
