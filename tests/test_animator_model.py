@@ -179,3 +179,35 @@ def test_attachment_refuses_too_few_markers(model):
         X = model.vertices[[model.landmarks[n] for n in ("nose_tip", "chin", "brow_left",
                                                          "brow_right", "cheek_left")]] * 1000
         attach_markers(model, X, ["nose", "jaw", "left_eye", "right_eye", "left_cheek"])
+
+
+def test_the_generic_model_is_cached_on_disk_and_rebuilt_when_unreadable(tmp_path, monkeypatch):
+    """generic_model() reads the model a previous process built (FACECAP_CACHE) and builds it
+    again, equal, when the cached file is unreadable or the cache is off."""
+    import dataclasses
+
+    from facecap_animator import face_model as fm
+
+    def fresh():
+        fm._cached.cache_clear()
+        return fm.generic_model()
+
+    def same(a, b):
+        for f in dataclasses.fields(fm.FaceModel):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y, err_msg=f.name)
+
+    monkeypatch.setenv(fm.CACHE_ENV, str(tmp_path))
+    try:
+        built = fresh()
+        (path,) = tmp_path.glob("generic_model-*.pkl")
+        same(fresh(), built)                                     # read back
+        path.write_bytes(b"not a pickle")
+        same(fresh(), built)                                     # rebuilt, rewritten
+        assert path.read_bytes() != b"not a pickle"
+        monkeypatch.setenv(fm.CACHE_ENV, "off")
+        assert fm._cache_file() is None
+        same(fresh(), built)
+    finally:
+        fm._cached.cache_clear()

@@ -647,13 +647,56 @@ def build_generic_model() -> FaceModel:
         meta={"source": "facecap_animator.face_model.build_generic_model"})
 
 
+#: Folder of the built generic model (``FACECAP_CACHE``, else ``$XDG_CACHE_HOME/facecap``,
+#: else ``~/.cache/facecap``); ``FACECAP_CACHE=off`` builds it in every process.
+CACHE_ENV = "FACECAP_CACHE"
+
+
+def _cache_file() -> Path | None:
+    import hashlib
+    import os
+    where = os.environ.get(CACHE_ENV, "")
+    if where.lower() == "off":
+        return None
+    base = Path(where) if where else Path(os.environ.get("XDG_CACHE_HOME", "")
+                                           or Path.home() / ".cache") / "facecap"
+    # keyed by this module's source, the regions it indexes and numpy's version: a changed
+    # builder never reads an old model
+    key = hashlib.sha256(Path(__file__).read_bytes() + repr(FACE_REGIONS).encode()
+                         + np.__version__.encode()).hexdigest()
+    return base / f"generic_model-{key[:16]}.pkl"
+
+
 @lru_cache(maxsize=1)
 def _cached() -> FaceModel:
-    return build_generic_model()
+    """The generic model, built once per machine (~0.9 s) and then read from the cache (~20
+    ms); a cache that cannot be read or written is rebuilt or skipped, never an error."""
+    import os
+    import pickle
+    path = _cache_file()
+    if path is not None and path.exists():
+        try:
+            with open(path, "rb") as f:
+                model = pickle.load(f)
+            if isinstance(model, FaceModel):
+                return model
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+            pass
+    model = build_generic_model()
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                pickle.dump(model, f, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, path)          # atomic: a concurrent reader sees all or nothing
+        except OSError:
+            pass
+    return model
 
 
 def generic_model() -> FaceModel:
-    """The shipped generic face model (built once per process, ~0.3 s)."""
+    """The shipped generic face model (built once per machine: :func:`_cached`)."""
     return _cached()
 
 
