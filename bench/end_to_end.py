@@ -8,7 +8,7 @@ camera (what an error of the ruler scale d explains) and after the mean offset; 
 
     .venv/bin/python bench/end_to_end.py                      # runs facecap process on the sample
     .venv/bin/python bench/end_to_end.py --out DIR            # reads an existing process output
-    .venv/bin/python bench/end_to_end.py --floor              # the best a 2D method could give
+    .venv/bin/python bench/end_to_end.py --floor [--out NEW]  # the best a 2D method could give
 
 ``--floor``: instead of the tracker, the floor of bench/tracker.py (a colour-segmented centroid
 in a small window around each marker's TRUE position in each image: perfect identity, one
@@ -66,6 +66,9 @@ def main(argv=None) -> None:
 
     out = args.out
     if args.floor:
+        if out is not None and out.exists() and any(out.iterdir()):
+            ap.error(f"--floor --out {out}: the folder is not empty (the floor's run writes "
+                     f"markers_2d.csv and the reconstruction there)")
         out = out or Path(tempfile.mkdtemp(prefix="facecap-e2e-floor-"))
         floor_run(args.bag, args.session, out)
     elif out is None:

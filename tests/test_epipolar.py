@@ -46,28 +46,53 @@ def test_the_fitted_normals_are_the_mirrors_and_true_pairs_lie_on_their_lines(ri
     assert not check.inconsistent(uv, seen, runs).any()
 
 
+def _swap(check, camera, uv, seen, v, pool):
+    """Markers a, b of ``pool`` whose images in mirror ``v`` are nearest while b's is off a's
+    epipolar line; and the views with a's track in ``v`` on b's dot (b not measured there)."""
+    xy = undistort_normalised(uv, camera)
+    a, b = min(((i, j) for i in pool for j in np.flatnonzero(seen[0] & seen[v]) if i != j
+                and epipolar_distance(xy[0, i], xy[v, j], check.normals[v]) * camera.K[0, 0]
+                > 4.0),
+               key=lambda p: np.linalg.norm(uv[v, p[0]] - uv[v, p[1]]))
+    wrong = uv.copy()
+    wrong[v, a] = uv[v, b]
+    measured = seen.copy()
+    measured[v, b] = False
+    return a, wrong, measured
+
+
 def test_a_swapped_identity_is_blamed_on_the_view_of_the_shorter_run(rig):
     sim, camera, uv, seen = rig
     check = EpipolarCheck(camera, 2.0, 3)
     check.fit(uv, seen)
     v = 1
-    both = np.flatnonzero(seen[0] & seen[v])
-    xy = undistort_normalised(uv, camera)
-    # the pair of markers whose mirror images are nearest but off each other's lines
-    a, b = min(((i, j) for i in both for j in both if i != j
-                and epipolar_distance(xy[0, i], xy[v, j], check.normals[v]) * camera.K[0, 0]
-                > 4.0),
-               key=lambda p: np.linalg.norm(uv[v, p[0]] - uv[v, p[1]]))
-    wrong = uv.copy()
-    wrong[v, a] = uv[v, b]                      # marker a's mirror track on b's dot
-    measured = seen.copy()
-    measured[v, b] = False                      # b is not measured there this frame
+    # a marker seen in the front view and this mirror only: the runs decide
+    a, wrong, measured = _swap(check, camera, uv, seen, v,
+                               np.flatnonzero(seen[0] & seen[v] & ~seen[2]))
     runs = np.full(seen.shape, 10)
     runs[v, a] = 2                              # a re-acquisition two frames ago
-    blamed = check.inconsistent(wrong, measured, runs)
-    assert np.argwhere(blamed).tolist() == [[v, a]]
+    assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[v, a]]
     runs[v, a] = 10                             # no way to tell: both views withheld
     assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[0, a], [v, a]]
+    runs[v, a], runs[0, a] = 10, 2              # the front is newer: the front withheld
+    assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[0, a]]
+
+
+def test_a_front_view_on_its_other_mirror_s_line_is_not_blamed():
+    """A marker seen in all three views: the other mirror's pair corroborates the front
+    view, so the wrong mirror is blamed whatever the runs say."""
+    sim = simulator("default", distortion=True)
+    t = sim.truth(0)
+    camera = session_for(sim).camera
+    uv, seen = np.where(t.visible[..., None], t.uv, np.nan), t.visible
+    check = EpipolarCheck(camera, 2.0, 3)
+    check.fit(uv, seen)
+    all3 = np.flatnonzero(seen.all(axis=0))
+    assert len(all3) >= 3
+    a, wrong, measured = _swap(check, camera, uv, seen, 1, all3)
+    runs = np.full(seen.shape, 10)
+    runs[0, a] = 2                              # even with the front the newer track
+    assert np.argwhere(check.inconsistent(wrong, measured, runs)).tolist() == [[1, a]]
 
 
 def test_a_mirror_without_enough_pairs_or_with_scattered_clicks_is_not_checked(rig):
@@ -140,7 +165,7 @@ def test_the_normals_of_a_mirrors_file_are_used(capture, tmp_path):
     tracker.update(images[0], 0)
     np.testing.assert_allclose(tracker.epipolar.normals[1], sim.rig.mirrors[0].u, atol=1e-8)
     path.write_text("facecap_mirrors: 1\nmirrors: {mirror_left: {u: [1, 1, 1], d_mm: 3}}\n")
-    with pytest.raises(TrackerError, match=r"^tracker.epipolar_px: .*mirrors.mirror_left.u"):
+    with pytest.raises(TrackerError, match=r"^tracker: .*mirrors.mirror_left.u: expected a unit"):
         MarkerTracker(with_file)
 
 
@@ -174,3 +199,12 @@ def test_the_tracker_reports_no_measured_pair_off_its_epipolar_line(capture):
                 assert both.sum() > 300 and d.max() * session.camera.K[0, 0] <= px
     assert 2 * max(gross["strict"], gross["paired"]) < gross["off"], gross
     assert coverage["paired"] > coverage["strict"] + 0.02, coverage
+
+
+def test_a_session_with_one_mirror_checks_that_mirror_only(capture):
+    sim, session, images, truth, visible = capture
+    one = replace(session, views={k: p for k, p in session.views.items() if k != "mirror_right"})
+    tracker = MarkerTracker(one, replace(session.tracker, interlace=1))
+    tracker.update(images[0], 0)
+    assert tracker.epipolar.views == [1] and tracker.epipolar.unfitted == []
+    assert tracker.epipolar.skipped == {} and tracker.epipolar.normals[1] is not None

@@ -29,34 +29,27 @@ class TrackConfirmation:
         self._run = None            # (T,) consecutive measured frames
         self.confirmed = None       # (T,) confirmed in the last update
 
-    @property
-    def runs(self) -> np.ndarray | None:
-        """(T,) consecutive measured frames of each track up to the last update (None before
-        the first)."""
-        return self._run
-
     def update(self, uv: np.ndarray, measured: np.ndarray, trusted: np.ndarray) -> np.ndarray:
         """(V, N) True where a track is confirmed this frame: measured (``measured`` (V, N)
         bool) and confirmed last frame, ``trusted`` (V, N) (snapped or placed by a user), or
         newly confirmed by the rule of the module docstring; ``uv`` (V, N, 2) pixels. The first
         call fixes the layout neighbours from ``uv``. ``frames`` 0 or 1: every measurement is
         confirmed (no layout check either)."""
+        if self.frames <= 1:
+            return measured.copy()
         shape = measured.shape
         measured, trusted = measured.reshape(-1), trusted.reshape(-1)
-        if self._run is None:
-            self._run = np.zeros(len(measured), np.int64)
-        self._run = np.where(measured, self._run + 1, 0)
-        if self.frames <= 1:
-            return measured.reshape(shape).copy()
         flat = uv.reshape(-1, 2)
         if self._nb is None:
             nb = layout_neighbours(uv, self.neighbours)                    # (V, N, K)
             self._nb = (nb + np.arange(shape[0])[:, None, None] * shape[1]).reshape(
                 -1, nb.shape[2])
             self._offset = np.full(self._nb.shape + (2,), np.nan)
+            self._run = np.zeros(len(measured), np.int64)
             self.confirmed = np.zeros(len(measured), bool)
         nb, was = self._nb, self.confirmed
         offset = flat[:, None, :] - flat[nb]                                # (T, K, 2)
+        self._run = np.where(measured, self._run + 1, 0)
         new = measured & ~was & ~trusted & (self._run >= self.frames)
         if self.layout_px > 0 and new.any():
             k = np.flatnonzero(new)

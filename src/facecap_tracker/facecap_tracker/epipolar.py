@@ -6,12 +6,13 @@ coplanar, ``u . (p x p') = 0`` (paper section 4.1, eqs. 6-11, in normalised undi
 coordinates). In the image, p' lies on the line through p and the epipole u. The tracker
 estimates u per mirror from the first frame's tracks (the snapped clicks, or a registered
 start: :func:`facecap_geometry.planes.plane_normal`, refitted without outliers) and then checks
-every marker measured in the front view and a mirror each frame (a mirror with too few pairs at
-the start is fitted later, on the confirmed tracks; a previous run's ``mirrors.yaml`` given as
-``reconstruction.mirrors_file`` supplies the normals instead): a pair further than
-``max_px`` from its epipolar line holds a wrong identity in one of its two views. The view whose
-track has been measured for fewer frames in a row (the re-acquisition, or the slide onto a
-neighbour's dot) is blamed, both on a tie. Markers seen in one view only are not checked.
+every marker measured in the front view and a mirror each frame (a mirror with too few pairs, or
+pairs off their lines, at the start is fitted later on the confirmed tracks; a previous run's
+``mirrors.yaml`` given as ``reconstruction.mirrors_file`` supplies the normals instead): a pair
+further than ``max_px`` from its epipolar line holds a wrong identity in one of its two views.
+Blamed is the mirror when the front view is on its line with the other mirror; else the view
+whose track has been measured for fewer frames in a row (the re-acquisition, or the slide onto a
+neighbour's dot), both on a tie. Markers seen in one view only are not checked.
 """
 from __future__ import annotations
 
@@ -52,12 +53,13 @@ class EpipolarCheck:
     mirrors (:data:`facecap_common.session.VIEWS`). :meth:`fit` once on the first frame's
     tracks, then :meth:`inconsistent` each frame. ``max_px`` 0 disables the check."""
 
-    def __init__(self, camera: CameraIntrinsics, max_px: float, n_views: int):
+    def __init__(self, camera: CameraIntrinsics, max_px: float, n_views: int, views=None):
         self.camera = camera
         self.max_px = float(max_px)
         self.n_views = int(n_views)
+        #: the mirror views to check (the session's; default every mirror view)
+        self.views = list(range(1, self.n_views)) if views is None else list(views)
         self.focal = float(camera.K[0, 0])
-        self._distorted = bool(np.any(camera.D))
         self._pairs: list[tuple[int, np.ndarray]] = []   # (mirror view, u) of checked mirrors
         #: unit normal (3,) of each mirror view (index 1..V-1), None where not checked
         self.normals: dict[int, np.ndarray | None] = {}
@@ -72,10 +74,11 @@ class EpipolarCheck:
 
     @property
     def unfitted(self) -> list[int]:
-        """The mirror views that are to be checked and have no normal yet."""
+        """The mirror views that are to be checked and have no normal yet (too few pairs, or
+        pairs off their lines, when last fitted)."""
         if self.max_px <= 0:
             return []
-        return [v for v in range(1, self.n_views) if self.normals.get(v) is None]
+        return [v for v in self.views if self.normals.get(v) is None]
 
     def use_mirrors(self, mirrors) -> None:
         """Take the normals of a previous run's planes (``mirrors.yaml``:
@@ -84,17 +87,19 @@ class EpipolarCheck:
         if self.max_px <= 0:
             return
         for m in mirrors:
-            self.normals[VIEWS.index(m.view)] = np.asarray(m.u, float)
+            if VIEWS.index(m.view) in self.views:
+                self.normals[VIEWS.index(m.view)] = np.asarray(m.u, float)
         self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
 
     def fit(self, uv: np.ndarray, measured: np.ndarray, views=None) -> None:
-        """Estimate the normal of each mirror of ``views`` (default all) from the markers
-        ``measured`` (V, N) in the front view and that mirror at raw pixels ``uv`` (V, N, 2)."""
+        """Estimate the normal of each mirror of ``views`` (default all checked) from the
+        markers ``measured`` (V, N) in the front view and that mirror at raw pixels ``uv``
+        (V, N, 2)."""
         if self.max_px <= 0:
             return
         xy = undistort_normalised(uv, self.camera)
         limit = OUTLIER_SCALE * self.max_px / self.focal
-        for v in range(1, self.n_views) if views is None else views:
+        for v in self.views if views is None else views:
             ok = measured[0] & measured[v]
             u = None
             sel = ok
@@ -105,15 +110,15 @@ class EpipolarCheck:
                 sel = ok & (epipolar_distance(xy[0], xy[v], u) <= limit)
             if u is None or sel.sum() < MIN_PLANE_POINTS:
                 self.normals[v] = None
-                self.skipped[v] = (f"{VIEWS[v]}: not checked: {int(ok.sum())} markers measured "
-                                   f"in the front view and this mirror at the start, "
-                                   f"{MIN_PLANE_POINTS} needed")
+                self.skipped[v] = (f"{VIEWS[v]}: not checked yet: {int(sel.sum())} markers "
+                                   f"measured in the front view and this mirror on their "
+                                   f"epipolar lines, {MIN_PLANE_POINTS} needed")
                 continue
             med = float(np.median(epipolar_distance(xy[0, sel], xy[v, sel], u))) * self.focal
             self.residual_px[v] = med
             if med > MAX_MEDIAN_FRACTION * self.max_px:
                 self.normals[v] = None
-                self.skipped[v] = (f"{VIEWS[v]}: not checked: the start's front/mirror pairs "
+                self.skipped[v] = (f"{VIEWS[v]}: not checked yet: the front/mirror pairs "
                                    f"lie {med:.2f} px (median) from their epipolar lines "
                                    f"(clicks off their dots? lens distortion missing from "
                                    f"the camera's calibration?)")
@@ -121,13 +126,6 @@ class EpipolarCheck:
             self.normals[v] = u
             self.skipped.pop(v, None)
         self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
-
-    def _normalised(self, uv: np.ndarray) -> np.ndarray:
-        """Normalised undistorted coordinates of raw pixels (NaN stays NaN)."""
-        if self._distorted:
-            return undistort_normalised(uv, self.camera)
-        K = self.camera.K
-        return (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
 
     def partnered(self, measured: np.ndarray) -> np.ndarray:
         """(V, N) True where a track's marker is ``measured`` (V, N) in the other view of a
@@ -142,26 +140,27 @@ class EpipolarCheck:
     def checked(self, measured: np.ndarray) -> np.ndarray:
         """(V, N) True where a track ``measured`` (V, N) is in a pair :meth:`inconsistent`
         checks: the marker measured in the front view and a checked mirror."""
-        out = np.zeros(measured.shape, bool)
-        for v, _ in self._pairs:
-            out[0] |= measured[0] & measured[v]
-            out[v] |= measured[v] & measured[0]
-        return out
+        return self.partnered(measured) & measured
 
     def inconsistent(self, uv: np.ndarray, measured: np.ndarray,
                      runs: np.ndarray) -> np.ndarray:
         """(V, N) True where a measured track is blamed for an inconsistent pair: a marker
         measured in the front view and a mirror further than ``max_px`` from its epipolar
-        line; blamed is the view of the shorter run of measured frames (``runs`` (V, N)
-        before this frame), both views on a tie."""
+        line. Blamed is the mirror view when the front view's other pair (the other mirror)
+        is on its line (it corroborates the front); else the view of the shorter run of
+        measured frames (``runs`` (V, N) before this frame), both views on a tie."""
         out = np.zeros(measured.shape, bool)
         if not self._pairs or not measured[0].any():
             return out
-        xy = self._normalised(np.where(measured[..., None], uv, np.nan))
+        xy = undistort_normalised(np.where(measured[..., None], uv, np.nan), self.camera)
         limit = self.max_px / self.focal
+        bad, good = {}, np.zeros(measured.shape[1], bool)
         for v, u in self._pairs:
             with np.errstate(invalid="ignore"):
-                bad = epipolar_distance(xy[0], xy[v], u) > limit          # NaN: not a pair
-            out[0] |= bad & (runs[0] <= runs[v])
-            out[v] |= bad & (runs[v] <= runs[0])
+                d = epipolar_distance(xy[0], xy[v], u)                    # NaN: not a pair
+            bad[v], good = d > limit, good | (d <= limit)
+        for v, b in bad.items():
+            front = b & ~good & (runs[0] <= runs[v])     # a front on another line is right
+            out[0] |= front
+            out[v] |= b & (good | (runs[v] <= runs[0]))
         return out

@@ -163,13 +163,16 @@ class MarkerTracker:
                                                cfg.neighbours)
         # step 8 (.epipolar): the mirror normals of a previous run's mirrors.yaml, else fitted
         # on the first output (and later, on confirmed tracks, where too few pairs were seen)
-        self.epipolar = EpipolarCheck(session.camera, cfg.epipolar_px, self.n_views)
+        self.epipolar = EpipolarCheck(session.camera, cfg.epipolar_px, self.n_views,
+                                      [v for v in range(1, self.n_views)
+                                       if self._has_polygon[v]])
         if session.reconstruction.mirrors_file and cfg.epipolar_px > 0:
             try:
                 self.epipolar.use_mirrors(load_mirrors(
                     session.resolve(session.reconstruction.mirrors_file)))
             except FacecapError as e:
-                raise TrackerError(f"tracker.epipolar_px: {e}") from None
+                raise TrackerError(f"tracker: {e}") from None
+        self._runs = np.zeros(n, np.int64)        # consecutive measured frames (step 8's blame)
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -231,12 +234,13 @@ class MarkerTracker:
         the filter has taken their measurements."""
         measured = m.status == MarkerStatus.MEASURED
         trusted = trusted.reshape(measured.shape)
-        runs = self._confirmation.runs
-        runs = np.zeros(measured.shape, np.int64) if runs is None else runs.reshape(
-            measured.shape)
         # step 8: a track blamed for a pair off its epipolar line counts as not measured (the
-        # user's clicks and placements are exempt)
+        # user's clicks and placements are exempt, and then count as the longest measured)
+        runs = self._runs.reshape(measured.shape)
         consistent = measured & ~(self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted)
+        self._runs = np.where(measured.reshape(-1), self._runs + 1, 0)
+        if trusted.any() and self.frame:
+            self._runs[trusted.reshape(-1)] = self._runs.max() + 1
         if strict is not None:
             with np.errstate(invalid="ignore"):
                 loose = measured & (m.cost > strict.reshape(measured.shape))
@@ -550,8 +554,8 @@ class MarkerTracker:
         measured = (self._status == MarkerStatus.MEASURED).reshape(self.n_views,
                                                                    self.n_markers)
         paired = self.epipolar.partnered(measured).reshape(-1)
-        return (np.where(paired, cfg.paired_lost_cost, cfg.lost_cost),
-                np.where(paired, cfg.paired_reacquire_cost, cfg.reacquire_cost))
+        return (np.where(paired, float(cfg.paired_lost_cost), float(cfg.lost_cost)),
+                np.where(paired, float(cfg.paired_reacquire_cost), float(cfg.reacquire_cost)))
 
     def _by_track(self, act, values) -> np.ndarray:
         """(T, ...) array holding ``values`` (k, ...) at tracks ``act``, NaN elsewhere."""
