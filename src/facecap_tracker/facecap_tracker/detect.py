@@ -43,6 +43,7 @@ from scipy.sparse.csgraph import connected_components
 from facecap_common.session import VIEWS, Session
 
 from .dots import Dots
+from .epipolar import epipolar_distance
 
 # ------------------------------------------------------------------------------- labelling
 #: A clicked position is 1-2 px off its dot (issue 5); a dot further than this from it is
@@ -313,10 +314,8 @@ def _line_geometry(e: np.ndarray, p: np.ndarray, m: np.ndarray):
     """Perpendicular distance of m from the line through e and p, and k with m - e = k (p - e)
     along it. e (..., 3) homogeneous, p (..., 2), m (..., 2), broadcast. An epipole at infinity
     (e[2] = 0) gives parallel lines and k = 1 + offset (no scaling)."""
-    line = np.cross(e, _h(p))
-    norm = np.hypot(line[..., 0], line[..., 1])
+    perp = epipolar_distance(p, m, e)
     with np.errstate(divide="ignore", invalid="ignore"):
-        perp = np.abs(np.einsum("...i,...i->...", line, _h(m))) / norm
         w = e[..., 2]
         finite = np.abs(w) > 1e-12
         ef = e[..., :2] / np.where(finite, w, 1.0)[..., None]

@@ -36,12 +36,14 @@ MAX_MEDIAN_FRACTION = 0.5
 
 def epipolar_distance(front: np.ndarray, mirror: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(...,) distance of the mirror points from the epipolar lines of the front points (both
-    (..., 2) normalised undistorted coordinates) of a mirror with unit normal ``u`` (3,), in
-    normalised units (times the focal length: pixels); NaN where either point is NaN."""
+    (..., 2) normalised undistorted coordinates) of a mirror with unit normal ``u`` (3,) or
+    (..., 3), the epipole, in normalised units (times the focal length: pixels); NaN where
+    either point is NaN. (The same holds in pixels with the epipole in pixels.)"""
     x, y = front[..., 0], front[..., 1]
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
     # the line p x u through p = (x, y, 1) and the epipole u (np.cross, written out: ~10x
     # faster on the few hundred points of a frame)
-    a, b, c = y * u[2] - u[1], u[0] - x * u[2], x * u[1] - y * u[0]
+    a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.abs(a * mirror[..., 0] + b * mirror[..., 1] + c) / np.sqrt(a * a + b * b)
 
