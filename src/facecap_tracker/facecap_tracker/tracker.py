@@ -235,8 +235,12 @@ class MarkerTracker:
         measured = m.status == MarkerStatus.MEASURED
         trusted = trusted.reshape(measured.shape)
         # step 8: a track blamed for a pair off its epipolar line counts as not measured (the
-        # user's clicks and placements are exempt, and then count as the longest measured)
+        # user's clicks and placements are exempt, and then count as the longest measured).
+        # The blame goes to a track not confirmed last frame before a confirmed one (both on a
+        # tie), then to the shorter run of measurements
         runs = self._runs.reshape(measured.shape)
+        if self._confirmation.confirmed is not None:
+            runs = np.where(self._confirmation.confirmed.reshape(measured.shape), runs + 1, 0)
         consistent = measured & ~(self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted)
         self._runs = np.where(measured.reshape(-1), self._runs + 1, 0)
         if trusted.any() and self.frame:
