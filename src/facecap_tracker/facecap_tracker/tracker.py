@@ -29,8 +29,10 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    placed are confirmed at once;
 8. a marker measured in the front view and a mirror must lie on its epipolar line (the
    mirror's normal u fitted on the first frame's tracks, paper eqs. 6-11) within
-   ``epipolar_px``; otherwise the view of the shorter run of measurements is reported
-   PREDICTED and must be confirmed again (:mod:`.epipolar`). Report only, as step 7. A marker
+   ``epipolar_px``; otherwise one view is blamed (the mirror where the front view agrees with
+   the other mirror; else a track not confirmed before a confirmed one; else the shorter run
+   of measurements; both on a tie), reported PREDICTED and confirmed again
+   (:mod:`.epipolar`). Report only, as step 7. A marker
    measured in the other view of such a pair is matched more loosely (``paired_lost_cost``,
    ``paired_reacquire_cost`` in steps 2-6): the check catches a wrong match there.
 
