@@ -159,3 +159,45 @@ def test_tracker_without_session_is_one_line(processes):
     assert p.returncode == 2
     assert err.strip().splitlines() == ["tracker: error: parameter 'session': a session file "
                                         "is required (-p session:=session.yaml)"]
+
+
+def test_a_mirror_the_epipolar_check_cannot_fit_is_one_warning(processes, ros_node, tmp_path):
+    """A session whose mirror_right has 5 clicked markers: the tracker node says in one line
+    that this mirror is not checked, and tracks on."""
+    import yaml
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from facecap_common.session import load_session
+    from facecap_tracker.sources import open_source
+
+    d = load_session(SAMPLE_SESSION).to_dict()
+    kept = 0
+    for m in d["markers"]:
+        if "mirror_right" in m["initial"]:
+            kept += 1
+            if kept > 5:
+                del m["initial"]["mirror_right"]
+    d["source"]["uri"] = str(SAMPLE)
+    session = tmp_path / "five.session.yaml"
+    session.write_text(yaml.safe_dump(d, sort_keys=False))
+    n = len(d["markers"])
+    got: list = []
+    sub = _subscribe_markers(ros_node, n, got)
+    pub = ros_node.create_publisher(Image, f"{NAMESPACE}/image_raw",
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
+                              f"session:={session}")
+    assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0
+                               and sub.get_publisher_count() > 0, timeout=30)
+    with open_source(SAMPLE) as src:
+        frames = [src.read() for _ in range(3)]
+    for i, f in enumerate(frames):
+        pub.publish(_image_msg(f.image, f.stamp_ns))
+        assert ros_node.spin_until(lambda: len(got) > i, timeout=20)
+    rc, out, err = processes.stop(tracker)
+    assert rc == 0
+    log = out + err
+    warned = [line for line in log.splitlines() if "epipolar check" in line]
+    assert len(warned) == 1 and "mirror_right: not checked yet" in warned[0], log
+    assert "6 needed" in warned[0] and "Traceback" not in log
