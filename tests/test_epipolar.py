@@ -208,3 +208,39 @@ def test_a_session_with_one_mirror_checks_that_mirror_only(capture):
     tracker.update(images[0], 0)
     assert tracker.epipolar.views == [1] and tracker.epipolar.unfitted == []
     assert tracker.epipolar.skipped == {} and tracker.epipolar.normals[1] is not None
+
+
+def test_a_blamed_track_stays_withheld_until_a_pair_or_a_loss_clears_it(capture):
+    """Step 8's doubt: a mirror track blamed once is not reported when its front partner then
+    goes (no pair to check it), however long it holds; LOST clears the doubt, and a new run on
+    its own dot is confirmed as any re-acquisition is (without the doubt the wrong track was
+    reported from its third frame alone)."""
+    from facecap_common.stages import Markers2D
+    sim, session, images, truth, visible = capture
+    # without the layout check of step 7, which would withhold a's wrong dot by itself
+    tracker = MarkerTracker(session, replace(session.tracker, interlace=1,
+                                             confirm_layout_px=0.0))
+    first = tracker.update(images[0], 0)
+    check = tracker.epipolar
+    v = 1
+    a, wrong, measured = _swap(check, session.camera, first.uv, first.measured, v,
+                               np.flatnonzero(first.measured[0] & first.measured[v]))
+    none = np.zeros(tracker._n, bool)
+
+    def report(uv, meas, frame):
+        status = np.where(meas, MarkerStatus.MEASURED, MarkerStatus.LOST).astype(np.uint8)
+        cost = np.where(meas, 0.1, np.nan)
+        tracker.frame = frame
+        return tracker._confirm(Markers2D(frame, frame, uv, status, cost, cost), none).status
+
+    mirror_only = measured.copy()
+    mirror_only[0, a] = False                          # the front partner goes
+    got = [report(wrong, measured, 1)[v, a]]           # blamed: a front-view run is older
+    got += [report(wrong, mirror_only, f)[v, a] for f in range(2, 8)]
+    assert got == [MarkerStatus.PREDICTED] * 7         # no pair, still doubted
+    gone = mirror_only.copy()
+    gone[v, a] = False
+    assert report(wrong, gone, 8)[v, a] == MarkerStatus.LOST
+    # re-acquired on its own dot: confirmed after confirm_frames, as any re-acquisition
+    back = [report(first.uv, mirror_only, f)[v, a] for f in range(9, 12)]
+    assert back == [MarkerStatus.PREDICTED] * 2 + [MarkerStatus.MEASURED]

@@ -31,8 +31,8 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    mirror's normal u fitted on the first frame's tracks, paper eqs. 6-11) within
    ``epipolar_px``; otherwise one view is blamed (the mirror where the front view agrees with
    the other mirror; else a track not confirmed before a confirmed one; else the shorter run
-   of measurements; both on a tie), reported PREDICTED and confirmed again
-   (:mod:`.epipolar`). Report only, as step 7. A marker
+   of measurements; both on a tie), reported PREDICTED and confirmed again once a checked
+   pair clears its doubt or it was LOST (:mod:`.epipolar`). Report only, as step 7. A marker
    measured in the other view of such a pair is matched more loosely (``paired_lost_cost``,
    ``paired_reacquire_cost`` in steps 2-6): the check catches a wrong match there.
 
@@ -175,6 +175,7 @@ class MarkerTracker:
             except FacecapError as e:
                 raise TrackerError(f"tracker: {e}") from None
         self._runs = np.zeros(n, np.int64)        # consecutive measured frames (step 8's blame)
+        self._doubted = np.zeros(n, bool)         # blamed by step 8 and not cleared since
         self._last = np.full((n, 2), np.nan)      # position after the previous step
         self._cost = np.full(n, np.nan)
         self._offset = np.zeros((n, 2))           # dot centre minus template centre (px)
@@ -243,7 +244,13 @@ class MarkerTracker:
         runs = self._runs.reshape(measured.shape)
         if self._confirmation.confirmed is not None:
             runs = np.where(self._confirmation.confirmed.reshape(measured.shape), runs + 1, 0)
-        consistent = measured & ~(self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted)
+        blamed = self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted
+        # a blamed track stays doubted (withheld) until a checked pair is on its line again,
+        # it is LOST (a later re-acquisition is a new claim) or a user places it
+        doubted = ~trusted & (m.status != MarkerStatus.LOST) & (
+            blamed | (self._doubted.reshape(measured.shape) & ~self.epipolar.checked(measured)))
+        self._doubted = doubted.reshape(-1)
+        consistent = measured & ~doubted
         self._runs = np.where(measured.reshape(-1), self._runs + 1, 0)
         if trusted.any() and self.frame:
             self._runs[trusted.reshape(-1)] = self._runs.max() + 1
