@@ -51,9 +51,10 @@ def epipolar_distance(front: np.ndarray, mirror: np.ndarray, u: np.ndarray) -> n
 class EpipolarCheck:
     """Per mirror view, the epipolar consistency of the tracks with the front view's.
 
-    ``views``: the session's view names, the first being the front view and the others
-    mirrors (:data:`facecap_common.session.VIEWS`). :meth:`fit` once on the first frame's
-    tracks, then :meth:`inconsistent` each frame. ``max_px`` 0 disables the check."""
+    Views are indices into :data:`facecap_common.session.VIEWS` (0 the front view, 1 ..
+    ``n_views`` - 1 the mirrors); ``views``: the mirror views to check (default all, the
+    tracker passes the session's). :meth:`fit` once on the first frame's tracks, then
+    :meth:`inconsistent` each frame. ``max_px`` 0 disables the check."""
 
     def __init__(self, camera: CameraIntrinsics, max_px: float, n_views: int, views=None):
         self.camera = camera
@@ -72,7 +73,12 @@ class EpipolarCheck:
 
     @property
     def active(self) -> bool:
-        return any(u is not None for u in self.normals.values())
+        """At least one mirror is checked."""
+        return bool(self._pairs)
+
+    def _set_normal(self, v: int, u: np.ndarray | None) -> None:
+        self.normals[v] = u
+        self._pairs = [(w, n) for w, n in sorted(self.normals.items()) if n is not None]
 
     @property
     def unfitted(self) -> list[int]:
@@ -90,8 +96,7 @@ class EpipolarCheck:
             return
         for m in mirrors:
             if VIEWS.index(m.view) in self.views:
-                self.normals[VIEWS.index(m.view)] = np.asarray(m.u, float)
-        self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
+                self._set_normal(VIEWS.index(m.view), np.asarray(m.u, float))
 
     def fit(self, uv: np.ndarray, measured: np.ndarray, views=None) -> None:
         """Estimate the normal of each mirror of ``views`` (default all checked) from the
@@ -111,7 +116,7 @@ class EpipolarCheck:
                 u, _ = plane_normal(rays(xy[0, sel]), rays(xy[v, sel]))
                 sel = ok & (epipolar_distance(xy[0], xy[v], u) <= limit)
             if u is None or sel.sum() < MIN_PLANE_POINTS:
-                self.normals[v] = None
+                self._set_normal(v, None)
                 self.skipped[v] = (f"{VIEWS[v]}: not checked yet: {int(sel.sum())} markers "
                                    f"measured in the front view and this mirror on their "
                                    f"epipolar lines, {MIN_PLANE_POINTS} needed")
@@ -119,15 +124,14 @@ class EpipolarCheck:
             med = float(np.median(epipolar_distance(xy[0, sel], xy[v, sel], u))) * self.focal
             self.residual_px[v] = med
             if med > MAX_MEDIAN_FRACTION * self.max_px:
-                self.normals[v] = None
+                self._set_normal(v, None)
                 self.skipped[v] = (f"{VIEWS[v]}: not checked yet: the front/mirror pairs "
                                    f"lie {med:.2f} px (median) from their epipolar lines "
                                    f"(clicks off their dots? lens distortion missing from "
                                    f"the camera's calibration?)")
                 continue
-            self.normals[v] = u
+            self._set_normal(v, u)
             self.skipped.pop(v, None)
-        self._pairs = [(v, u) for v, u in sorted(self.normals.items()) if u is not None]
 
     def partnered(self, measured: np.ndarray) -> np.ndarray:
         """(V, N) True where a track's marker is ``measured`` (V, N) in the other view of a

@@ -231,7 +231,8 @@ class MarkerTracker:
                  strict: np.ndarray | None = None) -> Markers2D:
         """Steps 7 and 8 (:mod:`.confirm`, :mod:`.epipolar`): the measured tracks of ``m`` not
         confirmed (``trusted`` (T,) bool: snapped or placed this frame, confirmed at once) or
-        blamed for a pair off its epipolar line reported PREDICTED, with no cost or sigma, as a
+        doubted (blamed for a pair off its epipolar line, and not cleared since) reported
+        PREDICTED, with no cost or sigma, as a
         predicted track is; so is a match accepted only under a ``paired_`` cost (above
         ``strict`` (T,)) whose pair could not be checked this frame. Only the report changes:
         the filter has taken their measurements."""
@@ -245,10 +246,11 @@ class MarkerTracker:
         if self._confirmation.confirmed is not None:
             runs = np.where(self._confirmation.confirmed.reshape(measured.shape), runs + 1, 0)
         blamed = self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted
+        checked = self.epipolar.checked(measured)
         # a blamed track stays doubted (withheld) until a checked pair is on its line again,
         # it is LOST (a later re-acquisition is a new claim) or a user places it
         doubted = ~trusted & (m.status != MarkerStatus.LOST) & (
-            blamed | (self._doubted.reshape(measured.shape) & ~self.epipolar.checked(measured)))
+            blamed | (self._doubted.reshape(measured.shape) & ~checked))
         self._doubted = doubted.reshape(-1)
         consistent = measured & ~doubted
         self._runs = np.where(measured.reshape(-1), self._runs + 1, 0)
@@ -257,7 +259,7 @@ class MarkerTracker:
         if strict is not None:
             with np.errstate(invalid="ignore"):
                 loose = measured & (m.cost > strict.reshape(measured.shape))
-            consistent &= ~(loose & ~self.epipolar.checked(measured))
+            consistent &= ~(loose & ~checked)
         tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
         if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
             self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
