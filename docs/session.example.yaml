@@ -105,7 +105,10 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
                               # implementation), auto: compiled when numba is installed
 
 reconstruction:               # paper sections 4.1-4.2 (defaults shown)
-  plane_frames: 30            # frames at the start used to estimate the mirror planes
+  plane_frames: 450           # the calibration window: frames the mirror planes come from
+                              # (15 s at 30 fps: one frame's ruler fixes the scale to ~1 %)
+  first_plane_frames: 30      # live: first planes from this many frames, again at 2x, 4x ...
+                              # up to plane_frames (offline: the whole window at once)
   max_residual_px: 3.0        # reprojection residual above which a 3D point is dropped
   method: refined             # linear (the paper's eqs. 4-15) | refined (bundle adjustment)
   mirrors_file: ""            # a previous run's mirrors.yaml: reuse its planes (rig not moved)

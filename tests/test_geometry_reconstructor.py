@@ -90,6 +90,50 @@ def test_frames_wait_for_a_neutral_frame_and_say_how_many(sim):
     assert [r.frame for r in rec.drain()] == list(range(7)) and rec.waiting_for_neutral == 0
 
 
+def test_progressive_planes_start_early_and_end_as_the_whole_window(sim):
+    """Live (``progressive``): the first planes after ``first_plane_frames``, again at twice as
+    many up to the window; the last estimate is the offline one of the same frames, and the
+    head frame is re-referenced on it (the neutral frame's rigid centroid on the new planes)."""
+    session = session_for(sim, plane_frames=20, first_plane_frames=5)
+    frames = markers_2d(sim, range(26), sigma_px=0.5, seed=4)
+    live = Reconstructor(session, progressive=True)
+    sizes, outputs = [], []
+    for m in frames:
+        r = live.update(m)
+        outputs += ([] if r.pending else [r]) + live.drain()
+        sizes.append(live.report.frames if live.planes is not None else 0)
+    assert sizes[3] == 0 and sizes[4] == 5 and sizes[9] == 10 and sizes[19] == 20
+    assert sizes[8] == 5 and sizes[18] == 10 and sizes[25] == 20 and not live.calibrating
+    outputs.sort(key=lambda r: r.frame)
+    assert [r.frame for r in outputs] == list(range(26))
+    offline = Reconstructor(session)                     # holds every frame for the window
+    assert all(offline.update(m).pending for m in frames[:19])
+    assert not offline.update(frames[19]).pending and offline.report.frames == 20
+    for a, b in zip(live.mirrors, offline.mirrors):
+        assert a.view == b.view and np.allclose(a.u, b.u, atol=1e-12)
+        assert a.d_m == pytest.approx(b.d_m, abs=1e-12)
+    assert np.allclose(live.head.origin, offline.head.origin, atol=1e-12)
+    after = [offline.update(m) for m in frames[20:]]
+    for r, o in zip(outputs[20:], after):
+        assert np.allclose(r.markers_3d.xyz_m, o.markers_3d.xyz_m, equal_nan=True)
+        assert np.degrees(Rotation.from_matrix(r.head_pose.R.T @ o.head_pose.R)
+                          .magnitude()) < 0.05
+        assert np.abs(r.head_pose.t_m - o.head_pose.t_m).max() < 5e-5
+
+
+def test_progressive_planes_with_exact_correspondences_stay_exact(sim):
+    session = session_for(sim, plane_frames=12, first_plane_frames=3)
+    live = Reconstructor(session, progressive=True)
+    Rs, ts = _truth_pose(sim, FRAMES)
+    for m, R, t in zip(markers_2d(sim, FRAMES), Rs, ts):
+        r = live.update(m)
+        for out in ([] if r.pending else [r]) + live.drain():
+            R, t = Rs[out.frame], ts[out.frame]
+            assert np.degrees(Rotation.from_matrix(out.head_pose.R.T @ R).magnitude()) < 1e-5
+            assert np.abs(out.head_pose.t_m - t).max() < 1e-7
+    assert live.report.frames == 12 and not live.calibrating
+
+
 def test_finish_estimates_from_a_short_capture(sim):
     session = session_for(sim, plane_frames=50)
     rec = Reconstructor(session)

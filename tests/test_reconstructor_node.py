@@ -15,7 +15,8 @@ from facecap_sim.capture import session_dict
 from geometry_support import bag_truth_3d, markers_2d, observations, simulator
 
 N_FRAMES = 16
-PLANE_FRAMES = 8
+PLANE_FRAMES = 12          # the calibration window: live, first planes after 6 frames, again at 12
+FIRST_PLANE_FRAMES = 6
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def capture(tmp_path_factory):
     d = tmp_path_factory.mktemp("rig")
     sim.rig.camera.save(d / "camera_info.yaml")
     s = session_dict(sim, sim.truth(0), "camera_info.yaml")
-    s["reconstruction"] = {"plane_frames": PLANE_FRAMES}
+    s["reconstruction"] = {"plane_frames": PLANE_FRAMES, "first_plane_frames": FIRST_PLANE_FRAMES}
     (d / "session.yaml").write_text(yaml.safe_dump(s, sort_keys=False))
     return sim, d / "session.yaml"
 
@@ -127,6 +128,9 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     assert ok, err[-2000:]
     assert "field 'marker' is missing" in err and "some_other_camera" in err
     assert diag["frames_refused"] == "2" and diag["planes"] == "refined"
+    # progressive: planes after 6 frames (published at once), again on all 12 of the window
+    assert "mirror planes (refined, 6 of 12 frames)" in err, err[-2000:]
+    assert "mirror planes (refined, 12 frames)" in err
     assert diag["frames_received"] == str(N_FRAMES)
     _, truth = observations(sim, range(N_FRAMES))
     errs = []

@@ -11,7 +11,7 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 # Per-frame stage data that may come in bursts: the reconstructor hands over the frames it kept
-# for the plane estimate at once (plane_frames, 30 by default, up to a few seconds' worth), a
+# for the first plane estimate at once (first_plane_frames, 30 by default, a second's worth), a
 # stage catching up on its queue publishes back to back. A reliable writer keeping fewer than a
 # burst overwrites samples a slower reader has not acknowledged yet: they are lost for it.
 # Readers need the depth (DDS does not tell a subscriber a publisher's depth, so a recorder

@@ -101,7 +101,13 @@ class TrackerConfig:
 class ReconstructionConfig:
     """Mirror reconstruction and head-motion removal (paper sections 4.1, 4.2)."""
 
-    plane_frames: int = 30          #: frames at the start used to estimate the mirror planes
+    plane_frames: int = 450         #: the calibration window: frames at the start the mirror
+    #:                                 planes are estimated from (15 s at 30 fps; the ruler's
+    #:                                 scale needs them, docs/geometry.md). Offline every frame of
+    #:                                 a take gets the planes of the whole window (or take)
+    first_plane_frames: int = 30    #: live (the reconstructor node): first planes from this many
+    #:                                 frames, estimated again on every frame kept at twice as
+    #:                                 many, and so on, until plane_frames (0: wait for all)
     max_residual_px: float = 3.0    #: reprojection residual above which a 3D point is dropped
     method: str = "refined"         #: linear (the paper's eqs. 4-15) | refined (bundle adjustment)
     mirrors_file: str = ""          #: a previous run's mirrors.yaml: its planes, not re-estimated

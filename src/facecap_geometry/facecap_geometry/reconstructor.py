@@ -15,14 +15,21 @@ marker seen in one view only gets no point (``single_view``). Then the head pose
 used: a PREDICTED one is the tracker's guess during an occlusion.
 
 Mirror planes: loaded from ``mirrors_file`` when the session names one, otherwise estimated from
-the first ``plane_frames`` frames (the linear estimate, then for ``refined`` the bundle
-adjustment of :mod:`.bundle`). Streaming and offline, one design: until the planes (and the
-neutral frame) are known, ``update`` returns a ``pending`` :class:`Reconstruction` and keeps the
-frame; when they become known the kept frames are reconstructed and handed out by
-:meth:`Reconstructor.drain` (in frame order, with their own stamps). :meth:`finish` ends a run:
-it estimates the planes from the frames seen if fewer than ``plane_frames`` came, and returns
-what was still kept. A node publishes ``drain()`` after each ``update``; the offline driver
-:func:`reconstruct_frames` collects everything in frame order.
+the calibration window, the first ``plane_frames`` frames (the linear estimate, then for
+``refined`` the bundle adjustment of :mod:`.bundle`). Streaming and offline, one design: until
+the planes (and the neutral frame) are known, ``update`` returns a ``pending``
+:class:`Reconstruction` and keeps the frame; when they become known the kept frames are
+reconstructed and handed out by :meth:`Reconstructor.drain` (in frame order, with their own
+stamps). :meth:`finish` ends a run: it estimates the planes from the frames seen if fewer than
+``plane_frames`` came, and returns what was still kept. A node publishes ``drain()`` after each
+``update``; the offline driver :func:`reconstruct_frames` collects everything in frame order.
+
+``progressive`` (the node: live output cannot wait for the whole window): the first planes come
+from ``first_plane_frames`` frames, and are estimated again on every frame kept so far at twice
+as many, and so on, until the window is full; each new estimate re-references the head frame
+on the neutral frame's 2D (:meth:`_rebase_head`). Offline every frame of a take gets the
+window's planes. The window is long because the ruler fixes the scale d, and one frame's
+ruler is measured to ~1 %: docs/geometry.md, "The calibration window".
 """
 from __future__ import annotations
 
@@ -67,8 +74,9 @@ class Reconstructor:
     """One capture's reconstruction; ``update(markers_2d) -> Reconstruction`` per frame."""
 
     def __init__(self, session: Session, camera: CameraIntrinsics | None = None,
-                 config: ReconstructionConfig | None = None):
+                 config: ReconstructionConfig | None = None, *, progressive: bool = False):
         self.session = session
+        self.progressive = progressive
         self.camera = camera or session.camera
         self.cfg = config or session.reconstruction
         self.n_markers = len(session.markers)
@@ -76,9 +84,7 @@ class Reconstructor:
         self.rulers = [Ruler3D(session.marker_index(r.markers[0]),
                                session.marker_index(r.markers[1]), r.length_mm / 1000.0)
                        for r in session.rulers]
-        self.head = HeadMotion(session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
-                               self.cfg.rigid_weights, refine=self.cfg.refine_reference,
-                               outlier_m=self.cfg.rigid_outlier_mm / 1000.0)
+        self.head = self._head_motion()
         self._view_mask = np.array([v in session.views for v in VIEWS])[:, None]   # (V, 1)
         self.planes: tuple | None = None          # MirrorPlane per mirror view (None: absent)
         self.mirrors: tuple = ()                  # stages.Mirror of the planes in use
@@ -87,6 +93,8 @@ class Reconstructor:
         self._pending: list[Markers2D] = []
         self._waiting_head: list[Reconstruction] = []
         self._late: list[Reconstruction] = []
+        self._next_estimate = 0                   # progressive: window size of the next one
+        self._neutral_2d: Markers2D | None = None  # the neutral frame's input (re-referencing)
         if self.cfg.mirrors_file:
             self._use_mirrors(load_mirrors(session.resolve(self.cfg.mirrors_file)), "file")
 
@@ -99,7 +107,7 @@ class Reconstructor:
             self._pending.append(m)
             if len(self._calib) < self.cfg.plane_frames:
                 self._calib.append(m)
-            if len(self._calib) >= max(1, self.cfg.plane_frames):
+            if len(self._calib) >= self.first_window:
                 try:
                     self.estimate_planes()
                 except PlaneEstimationError:
@@ -107,7 +115,11 @@ class Reconstructor:
                     raise
                 done = self._flush_pending()
         else:
-            done = self._head_stage(self._reconstruct_3d(m))
+            if self.calibrating:
+                self._calib.append(m)
+                if len(self._calib) >= self._next_estimate:
+                    self._reestimate()
+            done = self._head_stage(self._reconstruct_3d(m), m)
         mine = [r for r in done if r.frame == m.frame and r.stamp_ns == m.stamp_ns]
         self._late.extend(r for r in done if not (r.frame == m.frame
                                                    and r.stamp_ns == m.stamp_ns))
@@ -137,6 +149,42 @@ class Reconstructor:
         return out
 
     # -- planes ------------------------------------------------------------------------------
+    @property
+    def calibrating(self) -> bool:
+        """Progressive: planes in use, estimated on fewer frames than the window holds."""
+        return self._next_estimate > 0
+
+    @property
+    def first_window(self) -> int:
+        """Frames the first plane estimate waits for."""
+        window = max(1, self.cfg.plane_frames)
+        first = self.cfg.first_plane_frames
+        return max(1, min(first, window)) if self.progressive and first > 0 else window
+
+    def _reestimate(self) -> None:
+        """Progressive: the planes again, on every frame kept so far; the head frame
+        re-referenced on them. A failed estimate keeps the planes in use."""
+        try:
+            self.estimate_planes()
+        except PlaneEstimationError:
+            self._next_estimate = min(2 * len(self._calib), max(1, self.cfg.plane_frames))
+            return
+        self._rebase_head()
+
+    def _rebase_head(self) -> None:
+        """The head frame on new planes: a new :class:`HeadMotion` referenced on the neutral
+        frame reconstructed with them (section 4.2: the head frame is the neutral frame's rigid
+        centroid, which moves with the planes' scale). Markers hidden in the neutral frame join
+        again at their next sighting."""
+        self.head = self._head_motion()
+        if self._neutral_2d is not None:
+            self.head.try_reference(self._reconstruct_3d(self._neutral_2d).markers_3d)
+
+    def _head_motion(self) -> HeadMotion:
+        return HeadMotion(self.session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
+                          self.cfg.rigid_weights, refine=self.cfg.refine_reference,
+                          outlier_m=self.cfg.rigid_outlier_mm / 1000.0)
+
     def estimate_planes(self) -> None:
         """Estimate the planes from the kept plane frames (linear, then refined if asked)."""
         t0 = time.perf_counter()
@@ -162,7 +210,11 @@ class Reconstructor:
         report.elapsed_s = time.perf_counter() - t0
         self.report = report
         self._use_mirrors(mirrors, report.method)
-        self._calib = []
+        window = max(1, self.cfg.plane_frames)
+        if self.progressive and len(frames) < window:
+            self._next_estimate = min(2 * len(frames), window)   # and keep the frames
+        else:
+            self._next_estimate, self._calib = 0, []
 
     def _use_mirrors(self, mirrors, method: str) -> None:
         planes = [None] * (len(VIEWS) - 1)
@@ -218,11 +270,14 @@ class Reconstructor:
         return Reconstruction(m3, None, None, self.mirrors, rejected, n_views == 1,
                               pending=True)
 
-    def _head_stage(self, r: Reconstruction) -> list[Reconstruction]:
-        """Head pose and facial motion of r, and of frames kept for the neutral frame."""
-        if not self.head.try_reference(r.markers_3d):
-            self._waiting_head.append(r)
-            return []
+    def _head_stage(self, r: Reconstruction, m: Markers2D) -> list[Reconstruction]:
+        """Head pose and facial motion of r (reconstructed from ``m``), and of frames kept for
+        the neutral frame."""
+        if not self.head.referenced:
+            if not self.head.try_reference(r.markers_3d):
+                self._waiting_head.append(r)
+                return []
+            self._neutral_2d = m
         out = []
         for w in self._waiting_head + [r]:
             pose, motion = self.head.update(w.markers_3d)
@@ -233,7 +288,7 @@ class Reconstructor:
     def _flush_pending(self) -> list[Reconstruction]:
         out = []
         for m in self._pending:
-            out += self._head_stage(self._reconstruct_3d(m))
+            out += self._head_stage(self._reconstruct_3d(m), m)
         self._pending = []
         return out
 

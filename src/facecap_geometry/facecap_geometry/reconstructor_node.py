@@ -13,10 +13,13 @@ The node only converts messages (markers_2d taken and the point clouds published
 :mod:`facecap_common.wire`: docs/performance.md, "Node overhead"):
 :class:`~facecap_geometry.reconstructor.Reconstructor` (the object ``facecap reconstruct`` /
 ``facecap process`` run) does the work, on a worker thread
-(well under a millisecond per frame). The one-off plane estimate after the first
-``plane_frames`` frames takes one to several seconds: the executor keeps taking messages
-meanwhile and the worker's queue (``queue_depth``) holds them, and the frames received before
-the planes are published once they are known (``publish_backfill``), with their own stamps. A
+(well under a millisecond per frame). The first plane estimate comes after
+``first_plane_frames`` frames, then again at twice as many, and so on, until ``plane_frames``
+(the core's ``progressive`` mode: output starts after ~1 s, the planes reach the accuracy of
+the whole calibration window after it); each estimate takes up to a few seconds: the executor
+keeps taking messages meanwhile and the worker's queue (``queue_depth``) holds them, and the
+frames received before the first planes are published once they are known
+(``publish_backfill``), with their own stamps. A
 malformed or inconsistent message is refused with one logged error per cause (counted in
 /diagnostics) and the node keeps running.
 
@@ -85,7 +88,7 @@ class ReconstructorNode(StageNode):
         self.config = self.session.reconstruction
         if p.mirrors_file:
             self.config = replace(self.config, mirrors_file=p.mirrors_file)
-        self.rec = Reconstructor(self.session, config=self.config)
+        self.rec = Reconstructor(self.session, config=self.config, progressive=True)
         self.frame_id = self.session.camera_frame_id
         self.pub_3d = intra.create_publisher(self, PointCloud2, topics.MARKERS_3D,
                                              qos.BURST_QOS)
@@ -115,8 +118,11 @@ class ReconstructorNode(StageNode):
         self._camera_checked = False
         if self.rec.planes is not None:
             self._publish_mirrors()
-        planes = (f"from {self.config.mirrors_file}" if self.config.mirrors_file else
-                  f"estimated from the first {self.config.plane_frames} frames")
+        c = self.config
+        planes = (f"from {c.mirrors_file}" if c.mirrors_file else
+                  f"estimated from the first {self.rec.first_window} frames, again at twice "
+                  f"as many up to {c.plane_frames}" if self.rec.first_window < c.plane_frames
+                  else f"estimated from the first {c.plane_frames} frames")
         self.get_logger().info(
             f"{self.session.name}: reconstructing {len(self.session.markers)} markers from "
             f"{self.sub.topic_name} ({self.config.method}; planes {planes})")
@@ -147,7 +153,8 @@ class ReconstructorNode(StageNode):
         if self.params.use_camera_info and self.frames == 0:
             self.get_logger().info(f"{self.sub_info.topic_name}: using its intrinsics "
                                    f"(fx {cam.K[0, 0]:.1f}) instead of the session's")
-            self.rec = Reconstructor(self.session, camera=cam, config=self.config)
+            self.rec = Reconstructor(self.session, camera=cam, config=self.config,
+                                     progressive=True)
         elif not same:
             self.get_logger().warning(f"{self.sub_info.topic_name}: differs from the session's "
                                       f"camera; keeping the session's")
@@ -227,7 +234,10 @@ class ReconstructorNode(StageNode):
         planes = "; ".join(f"{m.view} u=({m.u[0]:.4f}, {m.u[1]:.4f}, {m.u[2]:.4f}) "
                            f"d={1000 * m.d_m:.1f} mm, {m.residual_px:.2f} px"
                            for m in self.rec.mirrors)
-        self.get_logger().info(f"mirror planes ({self.rec.report.method}): {planes}")
+        r = self.rec.report
+        frames = (f", {r.frames} of {self.config.plane_frames} frames" if self.rec.calibrating
+                  else f", {r.frames} frames" if r.frames else "")
+        self.get_logger().info(f"mirror planes ({r.method}{frames}): {planes}")
 
     def status(self, frames: int):
         s, self._sums = self._sums, dict.fromkeys(self._sums, 0)
@@ -235,6 +245,8 @@ class ReconstructorNode(StageNode):
         per = max(s["frames"], 1)
         median = f"{np.median(res):.3f}" if res else "nan"
         planes = "pending" if self.rec.planes is None else self.rec.report.method
+        if self.rec.calibrating:
+            planes += f" ({self.rec.report.frames} of {self.config.plane_frames} frames)"
         values = {"frames_received": self.frames, "points_per_frame": f"{s['points'] / per:.1f}",
                   "dropped_residual_per_frame": f"{s['rejected'] / per:.2f}",
                   "single_view_per_frame": f"{s['single_view'] / per:.2f}",
