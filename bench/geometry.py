@@ -36,7 +36,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from facecap_common.session import parse_session
+from facecap_common.session import ReconstructionConfig, parse_session
 from facecap_common.stages import Markers2D
 from facecap_geometry.baseline_rt import RtRig
 from facecap_geometry.head_pose import HeadMotion
@@ -46,12 +46,15 @@ from facecap_geometry.reconstructor import Reconstructor, reconstruct_frames
 from facecap_sim.capture import Simulator, session_dict
 from facecap_sim.config import RIG_PRESETS, SimConfig
 
-CAL_FRAMES = 30
+CAL_FRAMES = ReconstructionConfig().plane_frames   # the calibration window (450: the ruler's scale)
 EVAL_FRAMES = 30
+POSE_FRAMES = 60            # (c') the pose errors of the take's first 60 frames, and of all
 SIGMAS = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0)
 POINTS = (6, 8, 10, 15, 20, 30, 57)
-PLANE_FRAMES = (10, 30, 60, 150)   # (a') the ruler scale converges with the plane frames
+PLANE_FRAMES = (10, 30, 60, 150, 300, 450)   # (a') the ruler scale converges with them
 POINTS_SIGMA = 1.0
+POINTS_EVAL_FIRST = 30      # (b) planes from frame 0 alone; errors over frames 30-59 (the ears
+#                             seen: later in the take the head turns them away, no neutral frame)
 POSE_SIGMA = 0.5
 STATIC_FRAMES = 20
 DOT_WINDOW_PX = 4           # half-size of the window a dot is measured in (dots are ~4 px wide)
@@ -217,7 +220,8 @@ def fig6b(sim, session, truth, seeds):
             keep = ruler.copy()
             keep[others] = True
             cal = truth.markers([0], POINTS_SIGMA, rng, keep=keep)
-            ev = truth.markers(range(CAL_FRAMES, CAL_FRAMES + EVAL_FRAMES), POINTS_SIGMA, rng)
+            ev = truth.markers(range(POINTS_EVAL_FIRST, POINTS_EVAL_FIRST + EVAL_FRAMES),
+                               POINTS_SIGMA, rng)
             acc.append(errors(sim, session, truth, cal, ev))
         rows[min(k, n)] = {m: float(np.nanmean([a[m] for a in acc])) if any(
             np.isfinite(a[m]) for a in acc) else math.nan for m in METHODS}
@@ -286,7 +290,7 @@ def pose_errors(poses, truth, rigid, xyz0) -> tuple[np.ndarray, np.ndarray, np.n
     return np.array(ang), np.array(tr), np.array(rel), held
 
 
-def head_pose_table(rig_name: str, seeds: int) -> dict:
+def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRAMES) -> dict:
     """(c') {row label: rot RMS / max (deg), trans RMS / max (mm), relative-translation RMS,
     held frames, frames}: per capture (with or without the headband) and noise draw, the 3D
     points are reconstructed once (sigma POSE_SIGMA, refined planes) and each head-pose variant
@@ -305,12 +309,12 @@ def head_pose_table(rig_name: str, seeds: int) -> dict:
                 session.reconstruction, plane_frames=CAL_FRAMES))
             runs.append([r.markers_3d for r in res])
         points[headband] = (session, truth, runs)
-    return _pose_rows(POSE_ROWS, points)
+    return {n: _pose_rows(POSE_ROWS, points, n) for n in (last_frame, None)}
 
 
-def _pose_rows(rows, points) -> dict:
+def _pose_rows(rows, points, last_frame=None) -> dict:
     """Each row's HeadMotion over the Markers3D runs of ``points[headband]`` = (session, truth,
-    runs), errors summed over the runs."""
+    runs), errors summed over the runs (over the frames before ``last_frame``; None: all)."""
     out = {}
     for label, headband, kw in rows:
         session, truth, runs = points[headband]
@@ -321,6 +325,7 @@ def _pose_rows(rows, points) -> dict:
             poses = [hm.update(m) for m in m3]
             first = next(i for i, p in enumerate(poses) if p is not None)   # the neutral frame
             poses = [p[0] for p in poses[first:]]
+            poses = [p for p in poses if last_frame is None or p.frame < last_frame]
             a, t, r, h = pose_errors(poses, truth, rigid, m3[first].xyz_m)
             acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + h, acc[4] + len(poses))
         a, t, r = (np.concatenate(x) for x in acc[:3])
@@ -366,6 +371,12 @@ def tracked_pose_table(rig_name: str) -> dict:
                      for f in range(cfg.frames)]]
             points[headband] = (session, truth, runs)
     return _pose_rows(TRACKED_ROWS, points)
+
+
+def _pose_tables(tables: dict) -> str:
+    """The head-pose tables of :func:`head_pose_table`: frames before N, and the whole take."""
+    return "\n\n".join((f"frames 0-{n - 1}:" if n else f"all {CAL_FRAMES + EVAL_FRAMES} frames:")
+                       + "\n\n" + _pose_table(rows) for n, rows in tables.items())
 
 
 def _pose_table(rows: dict) -> str:
@@ -534,9 +545,9 @@ def main(argv=None) -> int:
     if args.only == "pose":
         for rig in args.rigs.split(","):
             t0 = time.perf_counter()
-            rows = head_pose_table(rig, args.seeds)
+            tables = head_pose_table(rig, args.seeds)
             print(f"\n## rig {rig}: head pose (sigma {POSE_SIGMA:g} px, {args.seeds} seeds, "
-                  f"{time.perf_counter() - t0:.0f} s)\n\n" + _pose_table(rows))
+                  f"{time.perf_counter() - t0:.0f} s)\n\n" + _pose_tables(tables))
         return 0
     if args.only == "pose-tracked":
         for rig in args.rigs.split(","):
@@ -584,7 +595,7 @@ def main(argv=None) -> int:
               f"max {p['rot_max_deg']:.3f} deg; translation RMS {p['t_rms_mm']:.3f} mm, max "
               f"{p['t_max_mm']:.3f} mm; exact correspondences: max {res['exact_pose'][0]:.2e} "
               f"deg, {res['exact_pose'][1]:.2e} mm")
-        print("\n" + _pose_table(res["pose_table"]) + "\n")
+        print("\n" + _pose_tables(res["pose_table"]) + "\n")
         print(f"per-frame path (planes fixed, {p['markers']} markers): "
               f"{p['ms_per_frame']:.3f} ms/frame CPU ({p['wall_ms']:.3f} ms wall on a shared "
               f"machine)")

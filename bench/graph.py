@@ -10,8 +10,10 @@ stage topic raw (only the header stamp is read) and notes its receive time; per 
 is receive time - stamp (from the frame's publication), per hop the difference of the receive
 times of the same stamp on a topic and on the one before it. Drops: the stamps a topic lacks of
 those its input had (frames in vs messages out). The first ``warm-up`` seconds of frames (the
-reconstructor holds its first ``plane_frames`` frames for the mirror-plane estimate, then
-answers them in a burst) count for drops but not for latency.
+reconstructor's calibration window, ``plane_frames``: it holds its first ``first_plane_frames``
+frames for the mirror-plane estimate and answers them in a burst, then estimates the planes
+again at twice as many frames up to the window, each time a pause of up to a few seconds)
+count for drops but not for latency.
 
 Captures: 720x480 is ``bags/sample.mcap``'s 75 frames played forward and back (no jump at a
 loop) as long as the cell needs; 1920x1080 is the same frames upscaled 2.25x (to 1620x1080,
@@ -65,9 +67,10 @@ END_TOPIC = topics.FACE_MESH_VERTICES
 CONSUMERS = {f"{NS}/{topics.IMAGE_RAW}": 2, f"{NS}/{topics.MARKERS_2D}": 2,
              f"{NS}/{topics.FACIAL_MOTION}": 2, f"{NS}/{topics.MARKERS_3D}": 1,
              f"{NS}/{topics.FACE_MESH_VERTICES}": 1}
-# Frames not counted for latency: at least this long, and the plane estimate's frames + 1 s.
+# Frames not counted for latency: at least this long, and the calibration window's frames plus
+# its last plane estimate (~4 s for 450 frames on this machine).
 MIN_WARM_UP_S = 3.0
-PLANE_WARM_UP_EXTRA_S = 1.0
+PLANE_WARM_UP_EXTRA_S = 5.0
 # ... and not before this long after the first face_mesh/vertices arrived: the reconstructor
 # answers the frames it held for the plane estimate in a burst that the animator works off.
 AFTER_FIRST_OUTPUT_S = 1.0
