@@ -134,6 +134,25 @@ def test_progressive_planes_with_exact_correspondences_stay_exact(sim):
     assert live.report.frames == 12 and not live.calibrating
 
 
+def test_a_failed_re_estimate_keeps_the_planes_and_ends_with_the_window(sim, monkeypatch):
+    from facecap_geometry.planes import PlaneEstimationError
+
+    session = session_for(sim, plane_frames=8, first_plane_frames=4)
+    live = Reconstructor(session, progressive=True)
+    frames = markers_2d(sim, range(12))
+    for m in frames[:4]:
+        live.update(m)
+    mirrors, calls = live.mirrors, []
+
+    def fail():
+        calls.append(len(live._calib))
+        raise PlaneEstimationError("no ruler")
+
+    monkeypatch.setattr(live, "estimate_planes", fail)
+    assert not any(live.update(m).pending for m in frames[4:])
+    assert calls == [8] and not live.calibrating and live.mirrors is mirrors
+
+
 def test_finish_estimates_from_a_short_capture(sim):
     session = session_for(sim, plane_frames=50)
     rec = Reconstructor(session)

@@ -167,9 +167,18 @@ class Reconstructor:
         try:
             self.estimate_planes()
         except PlaneEstimationError:
-            self._next_estimate = min(2 * len(self._calib), max(1, self.cfg.plane_frames))
+            self._schedule(len(self._calib))
             return
         self._rebase_head()
+
+    def _schedule(self, frames: int) -> None:
+        """After an estimate on ``frames`` frames: progressive, keep the frames and estimate
+        again at twice as many (at most the window); otherwise, or with the window full, done."""
+        window = max(1, self.cfg.plane_frames)
+        if self.progressive and frames < window:
+            self._next_estimate = min(2 * frames, window)
+        else:
+            self._next_estimate, self._calib = 0, []
 
     def _rebase_head(self) -> None:
         """The head frame on new planes: a new :class:`HeadMotion` referenced on the neutral
@@ -210,11 +219,7 @@ class Reconstructor:
         report.elapsed_s = time.perf_counter() - t0
         self.report = report
         self._use_mirrors(mirrors, report.method)
-        window = max(1, self.cfg.plane_frames)
-        if self.progressive and len(frames) < window:
-            self._next_estimate = min(2 * len(frames), window)   # and keep the frames
-        else:
-            self._next_estimate, self._calib = 0, []
+        self._schedule(len(frames))
 
     def _use_mirrors(self, mirrors, method: str) -> None:
         planes = [None] * (len(VIEWS) - 1)

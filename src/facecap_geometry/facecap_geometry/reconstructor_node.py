@@ -118,11 +118,12 @@ class ReconstructorNode(StageNode):
         self._camera_checked = False
         if self.rec.planes is not None:
             self._publish_mirrors()
-        c = self.config
-        planes = (f"from {c.mirrors_file}" if c.mirrors_file else
-                  f"estimated from the first {self.rec.first_window} frames, again at twice "
-                  f"as many up to {c.plane_frames}" if self.rec.first_window < c.plane_frames
-                  else f"estimated from the first {c.plane_frames} frames")
+        c, first = self.config, self.rec.first_window
+        planes = f"estimated from the first {first} frames"
+        if c.mirrors_file:
+            planes = f"from {c.mirrors_file}"
+        elif first < c.plane_frames:
+            planes += f", again at twice as many up to {c.plane_frames}"
         self.get_logger().info(
             f"{self.session.name}: reconstructing {len(self.session.markers)} markers from "
             f"{self.sub.topic_name} ({self.config.method}; planes {planes})")
