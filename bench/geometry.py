@@ -73,7 +73,11 @@ POSE_ROWS = (("ears only (paper)", False, {}),
              ("headband", True, {}),
              ("headband + refined reference", True, {"refine": True}),
              ("headband + refined + outliers out (2 mm)", True,
-              {"refine": True, "outlier_m": RIGID_OUTLIER_M}))
+              {"refine": True, "outlier_m": RIGID_OUTLIER_M}),
+             # None: the reconstructor's own poses (the session's defaults: refined reference,
+             # outliers out, and the pose refined on the rigid markers' images)
+             ("ears: the reconstructor (+ refined on the images)", False, None),
+             ("headband: the reconstructor (+ refined on the images)", True, None))
 #: (c'') the same variants on the tracker's points: `facecap process` on a rendered capture
 TRACKED_PRESET = "sample"    # 75 frames, every artefact on (facecap_sim.config.PRESETS)
 TRACKED_ROWS = (("ears only (paper)", False, {}),
@@ -307,24 +311,29 @@ def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRA
             frames = truth.markers(range(n), POSE_SIGMA, rng)
             res, _ = reconstruct_frames(session, frames, config=replace(
                 session.reconstruction, plane_frames=CAL_FRAMES))
-            runs.append([r.markers_3d for r in res])
+            runs.append(([r.markers_3d for r in res], [r.head_pose for r in res]))
         points[headband] = (session, truth, runs)
     return {n: _pose_rows(POSE_ROWS, points, n) for n in (last_frame, None)}
 
 
 def _pose_rows(rows, points, last_frame=None) -> dict:
-    """Each row's HeadMotion over the Markers3D runs of ``points[headband]`` = (session, truth,
-    runs), errors summed over the runs (over the frames before ``last_frame``; None: all)."""
+    """Each row's HeadMotion over the runs of ``points[headband]`` = (session, truth, runs),
+    a run = (Markers3D list, the reconstructor's HeadPose list or None), errors summed over the
+    runs (over the frames before ``last_frame``; None: all). A row without keywords takes the
+    reconstructor's poses."""
     out = {}
     for label, headband, kw in rows:
         session, truth, runs = points[headband]
         rigid = session.rigid_indices()
         acc = ([], [], [], 0, 0)
-        for m3 in runs:
-            hm = HeadMotion(rigid, len(session.markers), **kw)
-            poses = [hm.update(m) for m in m3]
+        for m3, own in runs:
+            if kw is None:
+                poses = own
+            else:
+                hm = HeadMotion(rigid, len(session.markers), **kw)
+                poses = [p if p is None else p[0] for p in (hm.update(m) for m in m3)]
             first = next(i for i, p in enumerate(poses) if p is not None)   # the neutral frame
-            poses = [p[0] for p in poses[first:]]
+            poses = poses[first:]
             poses = [p for p in poses if last_frame is None or p.frame < last_frame]
             a, t, r, h = pose_errors(poses, truth, rigid, m3[first].xyz_m)
             acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + h, acc[4] + len(poses))
@@ -367,8 +376,8 @@ def tracked_pose_table(rig_name: str) -> dict:
             _, X = read_points_3d(d / "out" / "markers_3d.csv", session.marker_names)
             n = len(session.markers)
             X = np.concatenate([X, np.full((cfg.frames - len(X), n, 3), np.nan)])
-            runs = [[Markers3D(f, truth.stamps[f], X[f], np.zeros(n), np.zeros(n, np.uint8))
-                     for f in range(cfg.frames)]]
+            runs = [([Markers3D(f, truth.stamps[f], X[f], np.zeros(n), np.zeros(n, np.uint8))
+                      for f in range(cfg.frames)], None)]
             points[headband] = (session, truth, runs)
     return _pose_rows(TRACKED_ROWS, points)
 

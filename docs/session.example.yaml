@@ -117,6 +117,8 @@ reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   rigid_weights: false        # weight rigid markers by 1 / residual^2 in the head pose
   refine_reference: true      # average the rigid set's shape over the take (head pose)
   rigid_outlier_mm: 2.0       # leave out a rigid marker this far from that shape (0: never)
+  rigid_reprojection: true    # refine the pose on the rigid markers' images in every view
+                              # (those seen in one view too)
 
 animation:                    # paper section 5 (defaults shown)
   rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0), r in millimetres (eq. 17)

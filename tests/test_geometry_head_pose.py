@@ -250,3 +250,79 @@ def test_outlier_rejection_leaves_out_a_mistracked_rigid_marker():
                                       frames[1].views_used))
         assert pose.n_rigid == 3 and pose.held == held
         assert _rot_deg(pose.R, first.R if held else motions[1][0]) < 1e-9
+
+
+# -- the pose refined on the rigid markers' images (refine_pose) --------------------------------
+def _two_view_rig():
+    """A camera and one mirror's virtual camera (x_view = A x + b), 8 rigid points 0.6 m away."""
+    from facecap_geometry.mirror import MirrorPlane
+    from facecap_geometry.projection import view_transforms
+
+    u = np.array([0.9135, 0.0, -0.4067])
+    A, b = view_transforms((MirrorPlane(u / np.linalg.norm(u), -0.3228), None))
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-0.06, 0.06, (8, 3))
+    R = Rotation.from_euler("xyz", [4, -12, 2], degrees=True).as_matrix()
+    t = np.array([0.005, -0.01, 0.6])
+    return A[:2], b[:2], P, R, t
+
+
+def _images(A, b, X):
+    from facecap_geometry.projection import project_views
+    return project_views(X, A, b)                      # (V, R, 2)
+
+
+def test_refine_pose_converges_to_the_exact_pose_from_a_rough_start():
+    from facecap_geometry.head_pose import RigidViews, refine_pose
+
+    A, b, P, R, t = _two_view_rig()
+    xy = _images(A, b, P @ R.T + t)
+    xy[1, :3] = np.nan                                # three markers seen in the front view only
+    R0 = Rotation.from_rotvec([0.01, -0.02, 0.015]).as_matrix() @ R
+    R1, t1 = refine_pose(R0, t + [0.002, -0.001, 0.003], P, RigidViews(xy, A, b, 0.01),
+                         np.ones(len(P), bool))
+    assert _rot_deg(R1, R) < 1e-8 and np.abs(t1 - t).max() < 1e-10
+    assert np.isclose(np.linalg.det(R1), 1.0) and np.allclose(R1 @ R1.T, np.eye(3), atol=1e-12)
+
+
+def test_refine_pose_leaves_out_an_image_off_the_pose_and_unused_markers():
+    from facecap_geometry.head_pose import RigidViews, refine_pose
+
+    A, b, P, R, t = _two_view_rig()
+    xy = _images(A, b, P @ R.T + t)
+    xy[0, 2] += 0.02                                  # ~16 px off at f 800: a wrong dot
+    xy[1, 5] -= 0.02
+    use = np.ones(len(P), bool)
+    use[5] = False                                    # e.g. a 3D outlier: its images not used
+    R1, t1 = refine_pose(R, t, P, RigidViews(xy, A, b, 3.0 / 800), use)
+    assert _rot_deg(R1, R) < 1e-8 and np.abs(t1 - t).max() < 1e-10
+    # fewer than three markers imaged: the given pose comes back
+    few = np.zeros(len(P), bool)
+    few[:2] = True
+    R2, t2 = refine_pose(R, t + 0.001, P, RigidViews(xy, A, b, 3.0 / 800), few)
+    assert np.array_equal(R2, R) and np.array_equal(t2, t + 0.001)
+
+
+def test_the_pose_refined_on_the_images_beats_arun_on_the_triangulated_points():
+    """Gaussian image noise (0.5 px at f 800), the exact reference shape: Arun on the
+    triangulated points against the pose refined on the images, over 200 draws; then the same
+    with two markers seen in the front view only, which Arun cannot use."""
+    from facecap_geometry.head_pose import RigidViews, refine_pose
+    from facecap_geometry.triangulate import triangulate
+
+    A, b, P, R, t = _two_view_rig()
+    clean = _images(A, b, P @ R.T + t)
+    rng = np.random.default_rng(11)
+    for single in (0, 2):
+        errs = {"arun": [], "images": []}
+        for _ in range(200):
+            xy = clean + rng.normal(0.0, 0.5 / 800, clean.shape)
+            xy[1, :single] = np.nan
+            X = triangulate(xy, A, b, 800.0).X
+            ok = np.isfinite(X).all(1)
+            Ra, ta = arun(P[ok], X[ok])
+            Rr, _ = refine_pose(Ra, ta, P, RigidViews(xy, A, b, 3.0 / 800), np.ones(len(P), bool))
+            errs["arun"].append(_rot_deg(Ra, R))
+            errs["images"].append(_rot_deg(Rr, R))
+        rms = {k: np.sqrt(np.mean(np.square(v))) for k, v in errs.items()}
+        assert rms["images"] < 0.9 * rms["arun"], (single, rms)

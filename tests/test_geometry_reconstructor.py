@@ -93,7 +93,7 @@ def test_frames_wait_for_a_neutral_frame_and_say_how_many(sim):
 def test_progressive_planes_start_early_and_end_as_the_whole_window(sim):
     """Live (``progressive``): the first planes after ``first_plane_frames``, again at twice as
     many up to the window; the last estimate is the offline one of the same frames, and the
-    head frame is re-referenced on it (the neutral frame's rigid centroid on the new planes)."""
+    head stage is given the earlier frames again on it: from then on the output is offline's."""
     session = session_for(sim, plane_frames=20, first_plane_frames=5)
     frames = markers_2d(sim, range(26), sigma_px=0.5, seed=4)
     live = Reconstructor(session, progressive=True)
@@ -114,11 +114,14 @@ def test_progressive_planes_start_early_and_end_as_the_whole_window(sim):
         assert a.d_m == pytest.approx(b.d_m, abs=1e-12)
     assert np.allclose(live.head.origin, offline.head.origin, atol=1e-12)
     after = [offline.update(m) for m in frames[20:]]
+    # from the full window on, the head stage has seen every frame on the final planes, as the
+    # offline run's has: the same poses and facial motion
     for r, o in zip(outputs[20:], after):
         assert np.allclose(r.markers_3d.xyz_m, o.markers_3d.xyz_m, equal_nan=True)
-        assert np.degrees(Rotation.from_matrix(r.head_pose.R.T @ o.head_pose.R)
-                          .magnitude()) < 0.05
-        assert np.abs(r.head_pose.t_m - o.head_pose.t_m).max() < 5e-5
+        assert np.allclose(r.head_pose.R, o.head_pose.R, atol=1e-12)
+        assert np.allclose(r.head_pose.t_m, o.head_pose.t_m, atol=1e-12)
+        assert np.allclose(r.facial_motion.xyz_m, o.facial_motion.xyz_m, atol=1e-12,
+                           equal_nan=True)
 
 
 def test_progressive_planes_with_exact_correspondences_stay_exact(sim):

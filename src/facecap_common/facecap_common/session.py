@@ -118,6 +118,8 @@ class ReconstructionConfig:
     #:                                 the neutral frame (head_pose.HeadMotion refine)
     rigid_outlier_mm: float = 2.0   #: a rigid marker this far from the fitted shape is left out
     #:                                 of the pose (0: never)
+    rigid_reprojection: bool = True  #: the pose refined on the rigid markers' images in every
+    #:                                 view, those seen in one view too (head_pose.refine_pose)
 
     #: allowed values of the string fields
     CHOICES: ClassVar[dict] = {"method": ("linear", "refined")}

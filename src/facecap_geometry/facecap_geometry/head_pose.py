@@ -9,6 +9,8 @@ marker is ``R^-1 (v - t)`` compared with its neutral position (the paper's
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from facecap_common.stages import FacialMotion, HeadPose, Markers3D
@@ -24,6 +26,79 @@ WEIGHT_FLOOR_PX = 0.1
 #: A rigid marker further than this (metres) from the fitted reference is not averaged into the
 #: refined reference shape (a mistracked dot; the 3D noise of a good one is ~0.5 mm).
 REFINE_MAX_RESIDUAL_M = 0.002
+#: Gauss-Newton steps of :func:`refine_pose` from Arun's fit (which is a fraction of a pixel
+#: off: two steps converge, the third changes < 1e-4 deg), before and after leaving out images.
+POSE_ITERATIONS = 3
+
+
+@dataclass(frozen=True)
+class RigidViews:
+    """The rigid markers' images in one frame, for :func:`refine_pose`: ``xy`` (V, R, 2)
+    normalised undistorted coordinates of each rigid marker in each view (NaN: not measured),
+    the views' transforms ``A`` (V, 3, 3), ``b`` (V, 3) (``x_view = A x + b``: the camera and
+    the mirrors' virtual cameras, :func:`.projection.view_transforms`) and ``limit`` (normalised
+    units): an image further than this from the fitted pose is left out."""
+
+    xy: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    limit: float
+
+
+def refine_pose(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
+                use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Beyond the paper: the pose ``x_cam = R P + t`` that best reprojects the rigid reference
+    shape P (R, 3) onto the images of its markers ``use`` (R,) bool in every view, from Arun's
+    ``R, t`` (Gauss-Newton on the reprojection error, rotation updated as exp(w) R). Arun fits
+    the triangulated points, whose depth is ~2x noisier than their lateral position, and only
+    markers seen in two views; the images weigh every direction as measured and add the rigid
+    markers seen in one view (docs/geometry.md, "Head pose"). Images off by more than
+    ``views.limit`` are left out and the pose refitted; with fewer than :data:`MIN_RIGID`
+    markers imaged, Arun's pose is returned."""
+    seen = np.isfinite(views.xy).all(-1) & use[None, :]                  # (V, R)
+    for _ in range(2):
+        if seen.any(0).sum() < MIN_RIGID:          # markers imaged in some view
+            return R, t
+        v, k = np.nonzero(seen)
+        R1, t1, r = _gauss_newton(R, t, P[k], views.xy[v, k], views.A[v], views.b[v])
+        off = np.hypot(r[:, 0], r[:, 1]) > views.limit
+        if not off.any():
+            break
+        seen[v[off], k[off]] = False
+    else:
+        return R, t                      # still off after leaving them out: not a pose
+    return R1, t1
+
+
+def _gauss_newton(R, t, P, obs, A, b):
+    """POSE_ITERATIONS steps of :func:`refine_pose` on O images ``obs`` (O, 2) of points P
+    (O, 3) through view transforms A (O, 3, 3), b (O, 3); returns R, t and the residuals (O, 2)
+    of the result."""
+    J = np.empty((len(P), 2, 6))
+    for step in range(POSE_ITERATIONS + 1):
+        RP = P @ R.T
+        Xv = np.einsum("oij,oj->oi", A, RP + t) + b
+        z = Xv[:, 2:3]
+        r = Xv[:, :2] / z - obs
+        if step == POSE_ITERATIONS:
+            return R, t, r
+        # d(x/z, y/z)/dXv, times A: the image's derivative by the camera-frame point (O, 2, 3)
+        dp = (A[:, :2, :] - (Xv[:, :2, None] / z[:, :, None]) * A[:, 2:3, :]) / z[:, :, None]
+        J[:, :, 3:] = dp
+        # exp(w) R P moves R P by w x RP: the image by dp . (w x RP) = w . (RP x dp)
+        J[:, :, :3] = np.cross(RP[:, None, :], dp)
+        dx = np.linalg.lstsq(J.reshape(-1, 6), -r.reshape(-1), rcond=None)[0]
+        R = _exp_so3(dx[:3]) @ R
+        t = t + dx[3:]
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector w (Rodrigues)."""
+    theta = float(np.sqrt(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta ** 2 * K @ K
 
 
 def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None, *,
@@ -115,7 +190,9 @@ class HeadMotion:
         self._count = np.zeros(len(self.rigid))
         return True
 
-    def update(self, m: Markers3D):
+    def update(self, m: Markers3D, views: RigidViews | None = None):
+        """The pose and facial motion of ``m``; with ``views`` (the rigid markers' images in
+        this frame) Arun's pose is refined on them (:func:`refine_pose`)."""
         if not self.try_reference(m):
             return None
         X = m.xyz_m[self.rigid]
@@ -132,6 +209,10 @@ class HeadMotion:
                 R, t, spread, ok, consistent = self._reject(X, ok, R, t, spread, weights)
             held = spread < MIN_RIGID_SPREAD_M or not consistent
             if not held:
+                if views is not None:   # the 3D outliers' images are left out as well
+                    known = np.isfinite(self.rigid_head).all(1)
+                    R, t = refine_pose(R, t, self.rigid_head, views,
+                                       known & ~(np.isfinite(X).all(1) & ~ok))
                 self.last = (R, t)
                 if self.refine:
                     self._refine(X, R, t)

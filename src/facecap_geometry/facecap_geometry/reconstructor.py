@@ -26,8 +26,9 @@ stamps). :meth:`finish` ends a run: it estimates the planes from the frames seen
 
 ``progressive`` (the node: live output cannot wait for the whole window): the first planes come
 from ``first_plane_frames`` frames, and are estimated again on every frame kept so far at twice
-as many, and so on, until the window is full; each new estimate re-references the head frame
-on the neutral frame's 2D (:meth:`_rebase_head`). Offline every frame of a take gets the
+as many, and so on, until the window is full; after each new estimate the head stage is given
+the earlier frames again on the new planes (:meth:`_rebase_head`), so that from the full window
+on the output is the offline run's. Offline every frame of a take gets the
 window's planes. The window is long because the ruler fixes the scale d, and one frame's
 ruler is measured to ~1 %: docs/geometry.md, "The calibration window".
 """
@@ -44,7 +45,7 @@ from facecap_common.session import VIEWS, ReconstructionConfig, Session
 from facecap_common.stages import Markers2D, Markers3D, MarkerStatus, Mirror, Reconstruction
 
 from .bundle import bundle_adjust
-from .head_pose import HeadMotion
+from .head_pose import HeadMotion, RigidViews
 from .mirror import MirrorPlane
 from .mirrors_file import load_mirrors
 from .planes import PlaneEstimationError, Ruler3D, estimate_planes_linear, linear_frame
@@ -91,10 +92,9 @@ class Reconstructor:
         self.report: PlaneReport | None = None
         self._calib: list[Markers2D] = []
         self._pending: list[Markers2D] = []
-        self._waiting_head: list[Reconstruction] = []
+        self._waiting_head: list[tuple[Reconstruction, Markers2D]] = []   # and their input
         self._late: list[Reconstruction] = []
         self._next_estimate = 0                   # progressive: window size of the next one
-        self._neutral_2d: Markers2D | None = None  # the neutral frame's input (re-referencing)
         if self.cfg.mirrors_file:
             self._use_mirrors(load_mirrors(session.resolve(self.cfg.mirrors_file)), "file")
 
@@ -144,7 +144,7 @@ class Reconstructor:
         out = self.drain()
         if self.planes is not None:
             out += self._flush_pending()
-        out += [replace(r, pending=False) for r in self._waiting_head]
+        out += [replace(r, pending=False) for r, _ in self._waiting_head]
         self._waiting_head = []
         return out
 
@@ -162,14 +162,15 @@ class Reconstructor:
         return max(1, min(first, window)) if self.progressive and first > 0 else window
 
     def _reestimate(self) -> None:
-        """Progressive: the planes again, on every frame kept so far; the head frame
-        re-referenced on them. A failed estimate keeps the planes in use."""
+        """Progressive: the planes again, on every frame kept so far (this one the last); the
+        head frame re-referenced on them. A failed estimate keeps the planes in use."""
+        earlier = self._calib[:-1]
         try:
             self.estimate_planes()
         except PlaneEstimationError:
             self._schedule(len(self._calib))
             return
-        self._rebase_head()
+        self._rebase_head(earlier)
 
     def _schedule(self, frames: int) -> None:
         """After an estimate on ``frames`` frames: progressive, keep the frames and estimate
@@ -180,14 +181,19 @@ class Reconstructor:
         else:
             self._next_estimate, self._calib = 0, []
 
-    def _rebase_head(self) -> None:
-        """The head frame on new planes: a new :class:`HeadMotion` referenced on the neutral
-        frame reconstructed with them (section 4.2: the head frame is the neutral frame's rigid
-        centroid, which moves with the planes' scale). Markers hidden in the neutral frame join
-        again at their next sighting."""
+    def _rebase_head(self, earlier: list[Markers2D]) -> None:
+        """The head frame on new planes: a new :class:`HeadMotion` given the ``earlier`` frames
+        (every frame so far: the plane frames) again, reconstructed with them, so that its
+        neutral frame, reference shape and markers that joined later are what an offline run
+        with these planes has (section 4.2: the head frame is the neutral frame's rigid
+        centroid, which moves with the planes' scale). Only the state: those frames were handed
+        out already. Frames still waiting for a neutral frame are reconstructed again."""
         self.head = self._head_motion()
-        if self._neutral_2d is not None:
-            self.head.try_reference(self._reconstruct_3d(self._neutral_2d).markers_3d)
+        if self._waiting_head:             # no neutral frame yet: nothing to replay
+            self._waiting_head = [(self._reconstruct_3d(m), m) for _, m in self._waiting_head]
+            return
+        for m in earlier:
+            self.head.update(self._reconstruct_3d(m).markers_3d, self._rigid_views(m))
 
     def _head_motion(self) -> HeadMotion:
         return HeadMotion(self.session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
@@ -278,14 +284,12 @@ class Reconstructor:
     def _head_stage(self, r: Reconstruction, m: Markers2D) -> list[Reconstruction]:
         """Head pose and facial motion of r (reconstructed from ``m``), and of frames kept for
         the neutral frame."""
-        if not self.head.referenced:
-            if not self.head.try_reference(r.markers_3d):
-                self._waiting_head.append(r)
-                return []
-            self._neutral_2d = m
+        if not self.head.try_reference(r.markers_3d):
+            self._waiting_head.append((r, m))
+            return []
         out = []
-        for w in self._waiting_head + [r]:
-            pose, motion = self.head.update(w.markers_3d)
+        for w, wm in self._waiting_head + [(r, m)]:
+            pose, motion = self.head.update(w.markers_3d, self._rigid_views(wm))
             out.append(replace(w, head_pose=pose, facial_motion=motion, pending=False))
         self._waiting_head = []
         return out
@@ -296,6 +300,15 @@ class Reconstructor:
             out += self._head_stage(self._reconstruct_3d(m), m)
         self._pending = []
         return out
+
+    def _rigid_views(self, m: Markers2D) -> RigidViews | None:
+        """The rigid markers' images in ``m`` for the head pose's refinement on them
+        (``rigid_reprojection``; the residual limit is ``max_residual_px``)."""
+        if not self.cfg.rigid_reprojection:
+            return None
+        rigid = self.head.rigid
+        xy = undistort_normalised(self._measured_uv(m)[:, rigid], self.camera)
+        return RigidViews(xy, self._A, self._b, self.cfg.max_residual_px / self._focal())
 
     def _pending_result(self, m: Markers2D) -> Reconstruction:
         nan = np.full((self.n_markers, 3), np.nan)
