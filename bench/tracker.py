@@ -66,6 +66,7 @@ LK_WINDOW = (9, 9)
 #: The tracker runs of the table: label, MarkerTracker keyword / TrackerConfig overrides.
 TRACKER_VARIANTS = (
     ("tracker/frames", {"interlace": 1}),
+    ("tracker/frames, no line search", {"interlace": 1, "line_search_px": 0.0}),
     ("tracker/frames (numpy search)", {"interlace": 1, "kernel": "numpy"}),
     ("tracker/fields", {"interlace": 2}),
     ("tracker/frames, exhaustive", {"interlace": 1, "search_candidates": 0}),

@@ -84,6 +84,10 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   paired_lost_cost: 0.8       # lost_cost of a marker measured in the other view of a front/
                               # mirror pair (the epipolar check catches a wrong match there)
   paired_reacquire_cost: 0.5  # reacquire_cost of such a marker
+  line_search_px: 4.0         # a marker not measured in a view but measured in the other
+                              # view of a front/mirror pair is sought this far from its
+                              # prediction along that pair's epipolar line (0: no line search)
+  line_min_coverage: 0.5      # ... and reported measured where its dot covers this many px
   min_separation_px: 1.5      # two markers of a view never measure the same dot
   centroid_px: 2              # half-size of the centroid window (subpixel="centroid")
   snap_px: 4                  # the initial clicks are snapped to a dot within this radius

@@ -70,6 +70,9 @@ def bad_seed(rig, tmp_path_factory):
     data["camera"]["camera_info"] = str(sim / "camera_info.yaml")
     seed = truth["uv"][0, 0, marker] + SEED_ERROR_PX * away
     data["markers"][marker]["initial"]["front"] = [round(float(c), 2) for c in seed]
+    # without the line search (tracker step 9), which finds this dot on its mirror image's
+    # epipolar line: the track must stay wrong for a correction to have something to fix
+    data["tracker"] = {**(data.get("tracker") or {}), "line_search_px": 0.0}
     tmp = tmp_path_factory.mktemp("bad_seed")
     path = tmp / "session.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -55,6 +55,9 @@ def take(tmp_path_factory):
     data["camera"]["camera_info"] = str(sim / "camera_info.yaml")
     seed = uv0[marker] + SEED_ERROR_PX * away / np.linalg.norm(away)
     data["markers"][marker]["initial"]["front"] = [round(float(c), 2) for c in seed]
+    # without the line search (tracker step 9), which finds this dot on its mirror image's
+    # epipolar line: the track must stay wrong for a correction to have something to fix
+    data["tracker"] = {**(data.get("tracker") or {}), "line_search_px": 0.0}
     # and another marker left out of the left mirror (as if hidden there at the first frame)
     left = truth["visible"][:, 1].all(axis=0) & np.isfinite(session.initial_positions()[1, :, 0])
     left[marker] = False

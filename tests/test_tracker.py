@@ -377,6 +377,86 @@ def test_a_reacquired_track_is_reported_measured_once_confirmed(rig_capture, rig
     assert tr.update(rig_capture["images"][4], 4).status[v, n] == MarkerStatus.MEASURED
 
 
+def test_the_line_search_adds_dots_on_their_epipolar_lines_and_changes_nothing_else(
+        rig_capture, rig_tracks):
+    """Step 9 (facecap_tracker.line_search): with it (the default) every track the tracker
+    reports measured without it is reported the same, bit for bit (report only), and some
+    more are measured, each where its marker is measured in the other view of a front/mirror
+    pair, near its true position."""
+    session = rig_capture["session"]
+    cfg = replace(session.tracker, interlace=1)
+    assert cfg.line_search_px > 0                                       # the default
+    _, res = _run(session, rig_capture["images"], config=replace(cfg, line_search_px=0.0))
+    off_uv, off = np.stack([m.uv for m in res]), np.stack([m.status for m in res])
+    tr = MarkerTracker(session, cfg)
+    on, counts = [], []
+    for i, image in enumerate(rig_capture["images"]):
+        on.append(tr.update(image, i))
+        counts.append(tr.line_measured)
+    uv, status = np.stack([m.uv for m in on]), np.stack([m.status for m in on])
+    np.testing.assert_array_equal(uv, rig_tracks[1][0])
+    before = off == MarkerStatus.MEASURED
+    after = status == MarkerStatus.MEASURED
+    np.testing.assert_array_equal(uv[before], off_uv[before])
+    assert (after >= before).all()
+    added = after & ~before
+    assert added.sum(axis=(1, 2)).tolist() == counts
+    vis = rig_capture["visible"]
+    assert added.sum() >= 0.02 * vis.sum()          # 3.6 % of the marker-views (0.54 px median)
+    partner = np.zeros_like(added)
+    partner[:, 0] = after[:, 1] | after[:, 2]
+    partner[:, 1:] = after[:, :1]
+    assert partner[added].all()
+    err = np.linalg.norm(uv - rig_capture["uv"], axis=-1)[added & vis]
+    assert np.median(err) < 1.0 and (err > 3.0).mean() < 0.05
+    # no eq. 3 match: no cost; the sigma of the loosest match a search accepts
+    assert np.isnan(np.stack([m.cost for m in on])[added]).all()
+    np.testing.assert_allclose(np.stack([m.sigma_px for m in on])[added], np.sqrt(
+        cfg.sigma_base_px ** 2 + cfg.alpha * cfg.paired_lost_cost))
+
+
+@pytest.mark.parametrize("mode", [1, 2])
+def test_the_compiled_line_search_finds_what_the_numpy_line_search_finds(rig_capture, mode):
+    """Step 9 compiled (facecap_tracker.line_kernel.search_tracks) against its NumPy path on
+    the reports of a tracking run: the same tracks found, at the same places, and the same
+    schedule of retries after misses."""
+    from facecap_tracker import search_kernel
+    if not search_kernel.available():
+        pytest.skip("numba is not installed")
+    session = rig_capture["session"]
+    tr = MarkerTracker(session, replace(session.tracker, interlace=mode))
+    checked = found = 0
+    original = tr._search_lines
+
+    def both(image, m):
+        nonlocal checked, found
+        before = tr._line_misses.copy(), tr._line_retry.copy()
+        tr.compiled = False
+        want = original(image, m)
+        after = tr._line_misses.copy(), tr._line_retry.copy()
+        tr._line_misses[:], tr._line_retry[:] = before
+        tr.compiled = True
+        got = original(image, m)
+        np.testing.assert_array_equal(tr._line_misses, after[0])      # the retry schedule
+        np.testing.assert_array_equal(tr._line_retry, after[1])
+        np.testing.assert_array_equal(got.status, want.status)
+        np.testing.assert_allclose(got.uv, want.uv, atol=1e-6)
+        np.testing.assert_array_equal(np.isnan(got.cost), np.isnan(want.cost))
+        checked += 1
+        found += tr.line_measured
+        return got
+
+    tr._search_lines = both
+    for i, image in enumerate(rig_capture["images"]):
+        tr.update(image, i)
+    assert checked == len(rig_capture["images"]) - 1 and found > 50
+    # markers that keep missing (hidden in that view) are searched again at most
+    # RETRY_MAX_FRAMES frames later
+    from facecap_tracker.line_search import RETRY_MAX_FRAMES
+    assert tr._line_misses.max() >= 3
+    assert (tr._line_retry - (tr.frame - 1)).max() <= RETRY_MAX_FRAMES
+
+
 def test_interlace_is_neither_derailing_nor_biased(rig_capture, rig_tracks):
     """On interlaced frames, the measured positions carry no motion bias along the velocity
     in per-frame mode (1) or per-field mode (2), while the uncorrected mode (0) lags a quarter

@@ -66,6 +66,12 @@ class TrackerConfig:
     #:                                 epipolar pair (front and a mirror), whose wrong matches
     #:                                 the epipolar check catches
     paired_reacquire_cost: float = 0.5  #: reacquire_cost of such a marker
+    line_search_px: float = 4.0     #: a marker not measured in a view but measured in the
+    #:                                 other view of an epipolar pair is sought this far from the
+    #:                                 foot of its prediction on that pair's epipolar line (0: no
+    #:                                 line search)
+    line_min_coverage: float = 0.5  #: ... and reported measured where the dot found there
+    #:                                 covers at least this many pixels
     min_separation_px: float = 1.5  #: two markers of a view never measure the same dot
     centroid_px: int = 2            #: half-size of the sub-pixel centroid window
     snap_px: int = 4                #: initial clicks are snapped to a dot within this radius

@@ -44,7 +44,9 @@ def undistort_normalised(uv: np.ndarray, camera: CameraIntrinsics) -> np.ndarray
 
 def distort_normalised(xy: np.ndarray, D: np.ndarray) -> np.ndarray:
     """The plumb_bob model (k1, k2, p1, p2, k3) applied to normalised coordinates (..., 2)."""
-    D = np.zeros(5) if D is None else np.asarray(D, float)
+    if D is None or not np.any(D):
+        return np.array(xy, float)             # the same values as the model's with zeros
+    D = np.asarray(D, float)
     k1, k2, p1, p2, k3 = (list(D[:5]) + [0.0] * 5)[:5]
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y

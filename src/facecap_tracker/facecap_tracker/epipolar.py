@@ -34,18 +34,32 @@ OUTLIER_SCALE = 1.5
 MAX_MEDIAN_FRACTION = 0.5
 
 
+def epipolar_lines(points: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(..., 3) the epipolar lines (a, b, c), a x + b y + c = 0 with a^2 + b^2 = 1, on which
+    the other view's images of ``points`` (..., 2) (normalised undistorted coordinates, a front
+    view's or a mirror's: the relation is symmetric) lie, for a mirror with unit normal ``u``
+    (3,) or (..., 3): the line p x u through p = (x, y, 1) and the epipole u. NaN where a point
+    is NaN."""
+    x, y = points[..., 0], points[..., 1]
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    # np.cross, written out: ~10x faster on the few hundred points of a frame
+    a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norm = 1.0 / np.sqrt(a * a + b * b)
+    return np.stack([a * norm, b * norm, c * norm], axis=-1)
+
+
+def line_distance(lines: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(...,) signed distance of ``points`` (..., 2) from ``lines`` (..., 3) (unit normals)."""
+    return lines[..., 0] * points[..., 0] + lines[..., 1] * points[..., 1] + lines[..., 2]
+
+
 def epipolar_distance(front: np.ndarray, mirror: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(...,) distance of the mirror points from the epipolar lines of the front points (both
     (..., 2) normalised undistorted coordinates) of a mirror with unit normal ``u`` (3,) or
     (..., 3), the epipole, in normalised units (times the focal length: pixels); NaN where
     either point is NaN. (The same holds in pixels with the epipole in pixels.)"""
-    x, y = front[..., 0], front[..., 1]
-    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
-    # the line p x u through p = (x, y, 1) and the epipole u (np.cross, written out: ~10x
-    # faster on the few hundred points of a frame)
-    a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.abs(a * mirror[..., 0] + b * mirror[..., 1] + c) / np.sqrt(a * a + b * b)
+    return np.abs(line_distance(epipolar_lines(front, u), mirror))
 
 
 class EpipolarCheck:
@@ -70,6 +84,9 @@ class EpipolarCheck:
         self.residual_px: dict[int, float] = {}
         #: why a mirror is not checked, one line each
         self.skipped: dict[int, str] = {}
+        #: (V, 3) the unit normal of each checked mirror view, NaN elsewhere (and in row 0,
+        #: the front view)
+        self.normal_rows = np.full((self.n_views, 3), np.nan)
 
     @property
     def active(self) -> bool:
@@ -79,6 +96,9 @@ class EpipolarCheck:
     def _set_normal(self, v: int, u: np.ndarray | None) -> None:
         self.normals[v] = u
         self._pairs = [(w, n) for w, n in sorted(self.normals.items()) if n is not None]
+        self.normal_rows[:] = np.nan
+        for w, n in self._pairs:
+            self.normal_rows[w] = n
 
     @property
     def unfitted(self) -> list[int]:
@@ -142,6 +162,21 @@ class EpipolarCheck:
             out[0] |= measured[v]
             out[v] |= measured[0]
         return out
+
+    def partners(self, measured: np.ndarray) -> tuple:
+        """For each track, its marker's image in the other view of a checked pair, where that
+        image is ``measured`` (V, N): (V, N) the view of that image (a mirror track's: the
+        front view; a front track's: the first checked mirror that measured the marker; -1:
+        none) and (V, N, 3) the pair's mirror normal (NaN: none), for
+        :func:`epipolar_lines`."""
+        view = np.full(measured.shape, -1, np.int64)
+        normal = np.full(measured.shape + (3,), np.nan)
+        for v, u in reversed(self._pairs):          # the first mirror's pair last: it wins
+            view[v, measured[0]] = 0
+            normal[v, measured[0]] = u
+            view[0, measured[v]] = v
+            normal[0, measured[v]] = u
+        return view, normal
 
     def checked(self, measured: np.ndarray) -> np.ndarray:
         """(V, N) True where a track ``measured`` (V, N) is in a pair :meth:`inconsistent`

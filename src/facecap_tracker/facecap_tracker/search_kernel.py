@@ -763,9 +763,10 @@ def compile_now() -> None:
     taken_elsewhere(np.zeros(1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)), yes,
                     np.zeros(1, np.int64))
     inside_views(np.zeros((1, 2)), np.zeros(1, np.int64), np.zeros((1, 3, 4)), yes)
-    from . import step_kernel          # the rest of a step (imports this module)
+    from . import line_kernel, step_kernel     # the rest of a step (they import this module)
 
     step_kernel.compile_now()
+    line_kernel.compile_now()
 
 
 if __name__ == "__main__":

@@ -12,6 +12,9 @@ with known sub-pixel centres and on the rig, and the tracker uses the colour cov
   covered fraction. Its centroid is the disc's centre, and a neighbour of another colour, whose
   colour difference is not along (dot - bg), contributes little (its off-axis residual is
   used to reject it).
+
+And the colour tests that find a dot before it is refined: :func:`chroma_shift`,
+:func:`colour_match`, :func:`locate_dot` (the snap's search, and the line search's).
 """
 from __future__ import annotations
 
@@ -121,6 +124,37 @@ def colour_match(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -
     return box / 9.0
 
 
+def locate_dot(image, points: np.ndarray, nominal_bgr: np.ndarray, radius: int,
+               field=None) -> tuple:
+    """The most dot-coloured pixel within ``radius`` px of each of ``points`` (M, 2): the one
+    whose 3x3 neighbourhood is most shifted toward the chromaticity of the nominal colour
+    ``nominal_bgr`` (M, 3) (:func:`chroma_shift` against the surrounding skin),
+    discounted by its distance to the point (a Gaussian of sigma ``radius``). Returns the
+    pixels (M, 2) int, the 3x3 mean shift there (M,), the printed colour's shift (M,), and the
+    shift map (M, S, S) with the pixels' rows and columns (M,) in it (for the snap's
+    roundness test).
+    """
+    c = np.rint(points).astype(np.int64)
+    half = radius + 1
+    p = extract(image, c, half + 2, field)                      # (M, S, S, 3)
+    bg = np.median(p.reshape(len(p), -1, 3), axis=1)            # the skin dominates
+    f, dn = chroma_shift(p, nominal_bgr, bg)
+    f = np.maximum(f, 0.0)                           # dot-coloured, not merely darker than skin
+    s = p.shape[1]
+    box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
+    box = box[:, 1:-1, 1:-1]                                     # (M, 2h+1, 2h+1) around c
+    off = np.arange(-half, half + 1)
+    dx = c[:, 0, None] + off - points[:, 0, None]
+    dy = c[:, 1, None] + off - points[:, 1, None]
+    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    score = np.where(d2 <= radius ** 2, box * np.exp(-d2 / (2.0 * radius ** 2)), -np.inf)
+    flat = score.reshape(len(c), -1).argmax(axis=1)
+    i, j = np.divmod(flat, 2 * half + 1)
+    best = c + np.stack([off[j], off[i]], axis=1)
+    shift = box.reshape(len(c), -1)[np.arange(len(c)), flat]
+    return best, shift, dn, f, i + 2, j + 2
+
+
 def coverage(patches: np.ndarray, dot: np.ndarray, background: np.ndarray) -> np.ndarray:
     """Coverage fraction (M, S, S) in [0, 1] of each pixel by the dot (see module doc)."""
     d = (dot - background).astype(np.float32)
@@ -140,12 +174,19 @@ def coverage_centroid(image: np.ndarray, centres: np.ndarray, half: int, dot: np
     return _centroid(centres, half, coverage(patches, dot, background))
 
 
-def intensity_centroid(image: np.ndarray, centres: np.ndarray, half: int,
-                       field: int | None = None) -> tuple:
-    """Centroid (M, 2) of the contrast |patch - background| in the (2h+1)^2 window around the
-    integer ``centres`` (M, 2), the background being the median of the ring just outside the
-    window (local, so shading and glare nearby do not bias it), and the summed weight (M,)."""
+def dot_centroid(image: np.ndarray, centres: np.ndarray, half: int, dot: np.ndarray,
+                 field: int | None = None) -> tuple:
+    """:func:`coverage_centroid` of a dot of colour ``dot`` (M, 3) against the skin right
+    around it (the median of the ring just outside the window, :func:`ring_background`), not
+    a background known beforehand: dot centres (M, 2) and covered areas (M,) in pixels."""
     ring = extract(image, centres, half + BACKGROUND_RING_PX, field)
+    r = BACKGROUND_RING_PX
+    return _centroid(centres, half, coverage(ring[:, r:-r, r:-r], dot, ring_background(ring)))
+
+
+def ring_background(ring: np.ndarray) -> np.ndarray:
+    """(M, 3) the median colour of the outer ``BACKGROUND_RING_PX`` pixels of ``ring`` (M, S,
+    S, 3): the local background of the window inside it."""
     r = BACKGROUND_RING_PX
     border = np.concatenate([ring[:, :r].reshape(len(ring), -1, 3),
                              ring[:, -r:].reshape(len(ring), -1, 3),
@@ -154,10 +195,19 @@ def intensity_centroid(image: np.ndarray, centres: np.ndarray, half: int,
     # the median by one partition (np.median's own, without its generic checks)
     mid = border.shape[1] // 2
     if border.shape[1] % 2:
-        background = np.partition(border, mid, axis=1)[:, mid]
-    else:
-        part = np.partition(border, (mid - 1, mid), axis=1)
-        background = (part[:, mid - 1] + part[:, mid]) / 2
+        return np.partition(border, mid, axis=1)[:, mid]
+    part = np.partition(border, (mid - 1, mid), axis=1)
+    return (part[:, mid - 1] + part[:, mid]) / 2
+
+
+def intensity_centroid(image: np.ndarray, centres: np.ndarray, half: int,
+                       field: int | None = None) -> tuple:
+    """Centroid (M, 2) of the contrast |patch - background| in the (2h+1)^2 window around the
+    integer ``centres`` (M, 2), the background being the median of the ring just outside the
+    window (local, so shading and glare nearby do not bias it), and the summed weight (M,)."""
+    ring = extract(image, centres, half + BACKGROUND_RING_PX, field)
+    r = BACKGROUND_RING_PX
+    background = ring_background(ring)
     patches = ring[:, r:-r, r:-r]
     w = np.linalg.norm(patches - background[:, None, None], axis=-1)
     w = np.maximum(w - COVERAGE_FLOOR * w.max(axis=(1, 2), keepdims=True), 0.0)

@@ -35,6 +35,13 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    pair clears its doubt or it was LOST (:mod:`.epipolar`). Report only, as step 7. A marker
    measured in the other view of such a pair is matched more loosely (``paired_lost_cost``,
    ``paired_reacquire_cost`` in steps 2-6): the check catches a wrong match there.
+9. a track still not reported measured whose marker is reported measured in the other view of
+   a checked pair is sought on that measurement's epipolar line, within ``line_search_px`` of
+   the foot of its prediction (:mod:`.line_search`): the dot found there (``line_min_coverage``
+   px of the nominal colour, within ``epipolar_px`` of the line, inside the view's polygon,
+   clear of the view's measured dots) is reported MEASURED, with no eq. 3 cost.
+   It finds the dots seen past ~60 deg whose eq. 3 cost against the frame-0 template is too
+   high for step 5. Report only: the track's filter and state are not changed.
 
 Interlace (``interlace``): 0 progressive input; 1 interlaced frames tracked as frames, each
 measurement is taken at the mean instant of its two fields (a quarter frame after the frame's
@@ -53,11 +60,13 @@ from facecap_geometry.mirrors_file import load_mirrors
 
 from .dots import detect_dots
 from .initialise import register_layout
-from . import search_kernel, step_kernel
+from . import line_kernel, search_kernel, step_kernel
 from .confirm import TrackConfirmation
 from .epipolar import EpipolarCheck
 from .kalman import BatchedKalman
-from .subpixel import (chroma_shift, colour_match, dot_and_background, intensity_centroid,
+from .line_search import CENTROID_STEPS, RETRY_MAX_FRAMES, search_along_lines
+from .search_kernel import NO_FIELD
+from .subpixel import (colour_match, dot_and_background, intensity_centroid, locate_dot,
                        quadratic_vertex)
 from .templates import PackedImage, Templates, extract
 
@@ -189,6 +198,11 @@ class MarkerTracker:
         self.templates = Templates(n, int(cfg.template_px))
         self.kf = BatchedKalman(n, cfg.velocity_sigma_px, dt=self._dt)
         self.frame = 0
+        #: tracks the line search (step 9) reported measured in the last update
+        self.line_measured = 0
+        self._lens_D = line_kernel.lens_coefficients(session.camera)   # (5,) plumb_bob
+        self._line_misses = np.zeros(n, np.int64)   # step 9: searches in a row that missed
+        self._line_retry = np.zeros(n, np.int64)    # ... and the frame of the next one
 
     # ---- public API ----------------------------------------------------------------------
     @property
@@ -215,6 +229,7 @@ class MarkerTracker:
             out = self._confirm(self._result(self.frame, stamp_ns,
                                              self._step(image, self._fields[0])), placed,
                                 strict)
+            out = self._search_lines(image, out)
         if int(self.config.interlace) == 2:   # the odd field, half a frame later
             self._step(image, 1)
         self.frame += 1
@@ -269,6 +284,73 @@ class MarkerTracker:
                          np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
                          np.where(tentative, np.nan, m.cost),
                          np.where(tentative, np.nan, m.sigma_px))
+
+    def _search_lines(self, image, m: Markers2D) -> Markers2D:
+        """Step 9 (:mod:`.line_search`): the tracks of ``m`` not reported measured whose marker
+        is reported measured in the other view of a checked epipolar pair, sought near their
+        prediction on that measurement's epipolar line. A dot found there inside the view's
+        polygon and clear of the dots the view's measured tracks hold is reported MEASURED at
+        its centroid, with no eq. 3 cost and the sigma of the loosest match a search
+        accepts (``paired_lost_cost``). Report only: the tracks' filters, templates and states
+        are not changed. ``line_measured`` counts them."""
+        cfg = self.config
+        self.line_measured = 0
+        if cfg.line_search_px <= 0 or not self.epipolar.active:
+            return m
+        measured = m.status == MarkerStatus.MEASURED
+        delay = FIELD_MEAN_DELAY_FRAMES if int(cfg.interlace) == 1 else 0.0
+        sigma = float(np.sqrt(cfg.sigma_base_px ** 2 + cfg.alpha * cfg.paired_lost_cost))
+        shape = measured.shape
+        uv, status = m.uv.reshape(-1, 2).copy(), m.status.reshape(-1).copy()
+        cost, sig = m.cost.reshape(-1).copy(), m.sigma_px.reshape(-1).copy()
+        if self.compiled:
+            self.line_measured = line_kernel.search_tracks(
+                image.bgr, NO_FIELD if self._fields[0] is None else self._fields[0],
+                np.ascontiguousarray(m.uv), measured, self.epipolar.normal_rows, self._active,
+                self._last, self._nominal, self.kf.s, delay, self.session.camera.K,
+                self._lens_D, max(int(round(cfg.line_search_px)), 1), int(cfg.centroid_px),
+                CENTROID_STEPS, float(cfg.line_min_coverage), float(cfg.epipolar_px),
+                EXCLUSION_SCALE * cfg.min_separation_px, self._edges, self._has_polygon, sigma,
+                self.frame, RETRY_MAX_FRAMES, self._line_misses, self._line_retry, uv, status,
+                cost, sig)
+        else:
+            t, found_uv = self._search_lines_numpy(image, m, measured, delay)
+            uv[t], status[t], cost[t], sig[t] = found_uv, MarkerStatus.MEASURED, np.nan, sigma
+            self.line_measured = len(t)
+        if not self.line_measured:
+            return m
+        return Markers2D(m.frame, m.stamp_ns, uv.reshape(shape + (2,)), status.reshape(shape),
+                         cost.reshape(shape), sig.reshape(shape))
+
+    def _search_lines_numpy(self, image, m: Markers2D, measured: np.ndarray,
+                            delay: float) -> tuple:
+        """Step 9 in NumPy (the reference of :func:`.line_kernel.search_tracks`): the flat
+        indices (k,) of the tracks found and their positions (k, 2); the misses in a row and
+        the retry frames updated as the kernel does."""
+        cfg = self.config
+        flat = measured.reshape(-1)
+        self._line_misses[flat], self._line_retry[flat] = 0, 0
+        view, normal = self.epipolar.partners(measured)
+        view, normal = view.reshape(-1), normal.reshape(-1, 3)
+        t = np.flatnonzero((view >= 0) & ~flat & self._active & np.isfinite(self._last[:, 0])
+                           & (self.frame >= self._line_retry))
+        partners = m.uv.reshape(-1, 2)[view[t] * self.n_markers + self._marker[t]]
+        uv, found = search_along_lines(image, self.session.camera, partners, normal[t],
+                                       self._last[t], self._nominal[t], cfg.line_search_px,
+                                       cfg.line_min_coverage, cfg.epipolar_px,
+                                       int(cfg.centroid_px), self._fields[0])
+        uv = uv - delay * self.kf.s[t, :, 1]
+        held = np.where(measured[..., None], m.uv, np.nan)[self._view[t]]      # (k, N, 2)
+        with np.errstate(invalid="ignore"):
+            near = np.linalg.norm(held - uv[:, None], axis=-1) <= (
+                EXCLUSION_SCALE * cfg.min_separation_px)
+        keep = found & self._inside_views(t, uv) & ~near.any(axis=1)
+        missed = t[~keep]
+        self._line_misses[missed] += 1
+        self._line_retry[missed] = self.frame + np.minimum(
+            2 ** np.minimum(self._line_misses[missed] - 1, 30), RETRY_MAX_FRAMES)
+        self._line_misses[t[keep]], self._line_retry[t[keep]] = 0, 0
+        return t[keep], uv[keep]
 
     @property
     def search_window_px(self) -> np.ndarray:
@@ -857,29 +939,12 @@ def snap(image: np.ndarray, clicks: np.ndarray, nominal_bgr: np.ndarray, radius:
     ``SNAP_MIN_ROUNDNESS``). Returns the positions (M, 2) and (M,) True where a dot was
     found; a click with no dot near it stays where it is. ``with_faint``: also (M,) True where
     the dot was found only as a faint round blob (a dim mirror image of a full dot)."""
-    c = np.rint(clicks).astype(np.int64)
-    half = radius + 1
-    p = extract(image, c, half + 2, field)                      # (M, S, S, 3)
-    bg = np.median(p.reshape(len(p), -1, 3), axis=1)            # the skin dominates
-    f, dn = chroma_shift(p, nominal_bgr, bg)
-    f = np.maximum(f, 0.0)                           # dot-coloured, not merely darker than skin
-    s = p.shape[1]
-    box = sum(f[:, a:s - 2 + a, b:s - 2 + b] for a in range(3) for b in range(3)) / 9.0
-    box = box[:, 1:-1, 1:-1]                                     # (M, 2h+1, 2h+1) around c
-    off = np.arange(-half, half + 1)
-    dx = c[:, 0, None] + off - clicks[:, 0, None]
-    dy = c[:, 1, None] + off - clicks[:, 1, None]
-    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
-    score = np.where(d2 <= radius ** 2, box * np.exp(-d2 / (2.0 * radius ** 2)), -np.inf)
-    flat = score.reshape(len(c), -1).argmax(axis=1)
-    i, j = np.divmod(flat, 2 * half + 1)
-    best = c + np.stack([off[j], off[i]], axis=1)
-    shift = box.reshape(len(c), -1)[np.arange(len(c)), flat]
+    best, shift, dn, f, i, j = locate_dot(image, clicks, nominal_bgr, radius, field)
     fraction = shift / dn
     # a dot whose colour stands out, or a faint (dim mirror) image that is a round blob of the
     # dot's chromaticity, clear of the noise; not a faint sliver seen edge-on
     faint = (fraction < SNAP_MIN_FRACTION) & (shift >= SNAP_MIN_CHROMA) & (
-        _roundness(f, i + 2, j + 2) >= SNAP_MIN_ROUNDNESS)
+        _roundness(f, i, j) >= SNAP_MIN_ROUNDNESS)
     found = (fraction >= SNAP_MIN_FRACTION) | faint
     pos, _ = intensity_centroid(image, best, centroid_px, field)
     ok = found & np.isfinite(pos).all(axis=1)

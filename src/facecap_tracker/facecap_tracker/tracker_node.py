@@ -3,7 +3,8 @@
 Subscribes ``image_raw`` (sensor_msgs/Image) or, with ``compressed:=true``,
 ``image_raw/compressed``; publishes ``markers_2d`` (the layout of
 :mod:`facecap_common.wire.markers`, the image's stamp and frame_id) and a ``/diagnostics``
-status (rate, measured/predicted/lost marker-views, dropped and refused frames).
+status (rate, measured/predicted/lost marker-views and the measured ones found on epipolar
+lines, dropped and refused frames).
 
 The node only converts messages: :class:`~facecap_tracker.tracker.MarkerTracker` (the same
 object ``facecap process`` runs) does the tracking, on a worker thread with a short queue
@@ -74,7 +75,8 @@ class TrackerNode(StageNode):
         self._decode = compressed_from_msg if compressed else image_from_msg
         self.pub = intra.create_publisher(self, PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
-        self._status_sum = [0, 0, 0]            # measured, predicted, lost since the last status
+        self._status_sum = [0, 0, 0, 0]     # measured, predicted, lost, of them measured on
+        #                                     epipolar lines (step 9), since the last status
         # the core (imported and its compiled search loaded by warm_up, before rclpy started)
         # before the image subscription: a frame source that waits for its subscribers must
         # not start while this node cannot take frames (the reader keeps only IMAGE_QOS.depth)
@@ -136,17 +138,19 @@ class TrackerNode(StageNode):
             self._starting = False            # caught up: live from here on
             self.worker.set_depth(self.params.queue_depth)
         counts = [int((markers.status == s).sum()) for s in MarkerStatus]
+        counts.append(self.tracker.line_measured)
         with self._status_lock:
             self._status_sum = [a + b for a, b in zip(self._status_sum, counts)]
         self.published()
 
     def status(self, frames: int):
         with self._status_lock:
-            measured, predicted, lost = (v / max(frames, 1) for v in self._status_sum)
-            self._status_sum = [0, 0, 0]
+            measured, predicted, lost, on_lines = (v / max(frames, 1) for v in self._status_sum)
+            self._status_sum = [0, 0, 0, 0]
         return (f"{measured:.0f} measured / {predicted:.0f} predicted / {lost:.0f} lost per "
                 f"frame", {"measured": f"{measured:.1f}", "predicted": f"{predicted:.1f}",
-                           "lost": f"{lost:.1f}"}, bool(frames) and predicted + lost > measured)
+                           "lost": f"{lost:.1f}", "measured_on_epipolar_lines": f"{on_lines:.1f}"},
+                bool(frames) and predicted + lost > measured)
 
 
 def reference_stamp_ns(session) -> int | None:
