@@ -58,6 +58,42 @@ def test_noisy_correspondences_stay_within_a_millimetre_and_residuals_are_report
     assert 0.1 < np.nanmedian(resid) < 0.8
 
 
+def test_positions_measured_without_a_cost_are_left_out_of_the_planes(sim):
+    """The tracker's line search reports dots with no eq. 3 cost, accepted for lying on its own
+    epipolar lines: the plane estimate leaves them out (it is the estimate without them) but
+    still triangulates them; a capture whose positions all lack a cost is used whole."""
+    session = session_for(sim, plane_frames=16)
+    exact = markers_2d(sim, FRAMES, sigma_px=0.3, seed=4)
+    rng = np.random.default_rng(5)
+
+    def changed(m, cost, status=MarkerStatus.MEASURED):
+        pick = (m.status == MarkerStatus.MEASURED) & (rng.random(m.status.shape) < 0.15)
+        pick[0] = False                                   # mirror positions only
+        uv = np.where(pick[..., None], m.uv + 3.0, m.uv)     # 3 px off
+        return Markers2D(m.frame, m.stamp_ns, uv, np.where(pick, status, m.status),
+                         np.where(pick, cost, m.cost), m.sigma_px), pick
+
+    def planes(frames):
+        _, rec = reconstruct_frames(session, frames)
+        return np.array([np.r_[p.u, p.d_m] for p in rec.mirrors])
+
+    rng = np.random.default_rng(5)
+    no_cost = [changed(m, np.nan) for m in exact]
+    rng = np.random.default_rng(5)
+    dropped = [changed(m, np.nan, MarkerStatus.PREDICTED)[0] for m in exact]
+    rng = np.random.default_rng(5)
+    with_cost = [changed(m, 0.1)[0] for m in exact]
+    np.testing.assert_allclose(planes([m for m, _ in no_cost]), planes(dropped), atol=1e-12)
+    assert np.abs(planes(with_cost) - planes(dropped)).max() > 1e-6
+    res, _ = reconstruct_frames(session, [m for m, _ in no_cost])
+    assert any(np.isfinite(r.markers_3d.xyz_m[p.any(axis=0)]).any()
+               for r, (_, p) in zip(res, no_cost))
+    # no position with a cost anywhere (2D tracks from another tool): all of them count
+    bare = [Markers2D(m.frame, m.stamp_ns, m.uv, m.status, np.full(m.cost.shape, np.nan),
+                      m.sigma_px) for m in with_cost]
+    np.testing.assert_allclose(planes(bare), planes(with_cost), atol=1e-12)
+
+
 def test_frames_before_the_planes_are_pending_then_drained_in_order(sim):
     session = session_for(sim, plane_frames=5)
     rec = Reconstructor(session)

@@ -37,9 +37,10 @@ class Markers2D:
     """2D marker positions of one frame in every view (the tracker's output, paper section 3).
 
     uv (V, N, 2) raw pixels, NaN where LOST; status (V, N) uint8 :class:`MarkerStatus`;
-    cost (V, N) the RGB correlation cost of the measurement (eq. 3, NaN unless MEASURED);
-    sigma_px (V, N) the measurement standard deviation sqrt(sigma_base^2 + alpha * cost)
-    (NaN unless MEASURED).
+    cost (V, N) the RGB correlation cost of the measurement (eq. 3, NaN unless MEASURED, and
+    NaN on a MEASURED marker found with no template match: the tracker's line search, whose
+    dots the mirror-plane estimate leaves out); sigma_px (V, N) the measurement standard
+    deviation sqrt(sigma_base^2 + alpha * cost) (NaN unless MEASURED).
     """
 
     frame: int

@@ -204,7 +204,7 @@ class Reconstructor:
         """Estimate the planes from the kept plane frames (linear, then refined if asked)."""
         t0 = time.perf_counter()
         frames = self._calib
-        uv = np.stack([self._measured_uv(m) for m in frames])        # (F, V, N, 2)
+        uv = np.stack([self._plane_uv(m) for m in frames])           # (F, V, N, 2)
         xy = undistort_normalised(uv, self.camera)
         est = estimate_planes_linear(xy, self.rulers, self.view_names)
         planes = est.planes
@@ -328,6 +328,18 @@ class Reconstructor:
         """(V, N, 2) raw pixels of MEASURED positions in views the session has, NaN elsewhere."""
         keep = (m.status == MarkerStatus.MEASURED) & self._view_mask
         return np.where(keep[..., None], m.uv, np.nan)
+
+    def _plane_uv(self, m: Markers2D) -> np.ndarray:
+        """:meth:`_measured_uv` for the plane estimate: without the positions measured with no
+        eq. 3 cost (NaN), which the tracker's line search reports (docs/tracking.md): it
+        accepted them for lying on the epipolar lines of its own mirror normals, so they are
+        no evidence of the planes (with them the sample's 3D RMS is 0.57 mm, without 0.46).
+        A frame in which no position has a cost (2D tracks from another tool) is used whole."""
+        uv = self._measured_uv(m)
+        has_cost = np.isfinite(np.asarray(m.cost, float))
+        if not (has_cost & np.isfinite(uv[..., 0])).any():
+            return uv
+        return np.where(has_cost[..., None], uv, np.nan)
 
     def _focal(self) -> float:
         return float(0.5 * (self.camera.K[0, 0] + self.camera.K[1, 1]))
