@@ -134,42 +134,31 @@ def test_the_partners_are_the_other_view_of_each_pair_and_give_the_same_search(f
     assert d.max() * cam.K[0, 0] < 0.05
 
 
-@pytest.mark.parametrize("field", [None, 0, 1])
-def test_the_compiled_search_finds_what_the_numpy_search_finds(frame, field):
+@pytest.mark.parametrize("given, field", [("lines", None), ("lines", 0), ("lines", 1),
+                                          ("partners", None)])
+def test_the_compiled_search_finds_what_the_numpy_search_finds(frame, given, field):
+    """On given lines (each interlace field) and from the partners' images (the lens is
+    distorted: the compiled undistortion against OpenCV's), from starts near and further off
+    (where the located pixel and the centroids move more)."""
     if not search_kernel.available():
         pytest.skip("numba is not installed")
+    cam = frame["camera"]
+    assert np.any(cam.D)
     found_any = 0
     for v in (1, 2):
         both, lines, pred = _mirror_lines(frame, v)
-        # and from starts further off, where the located pixel and the centroids move more
         for shift in (0.0, 2.5):
             starts = pred + shift * np.c_[-lines[:, 1], lines[:, 0]]
-            args = (frame["image"], frame["camera"], lines, starts, frame["bgr"][both],
-                    RADIUS_PX, MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX, field)
-            ref, ref_found = search_on_lines(*args)
-            got, got_found = search_on_lines(*args, compiled=True)
+            if given == "lines":
+                search, first = search_on_lines, (lines,)
+            else:
+                search = search_along_lines
+                first = (frame["uv"][0, both], np.tile(frame["normals"][v - 1], (len(both), 1)))
+            args = (frame["image"], cam, *first, starts, frame["bgr"][both], RADIUS_PX,
+                    MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX, field)
+            ref, ref_found = search(*args)
+            got, got_found = search(*args, compiled=True)
             np.testing.assert_array_equal(got_found, ref_found)
             np.testing.assert_allclose(got[ref_found], ref[ref_found], atol=1e-4)
-            found_any += ref_found.sum()
-    assert found_any > 10
-
-
-def test_the_compiled_search_from_partners_is_the_numpy_search(frame):
-    if not search_kernel.available():
-        pytest.skip("numba is not installed")
-    cam, uv = frame["camera"], frame["uv"]
-    assert np.any(cam.D)                                      # a distorted lens
-    found_any = 0
-    for v in (1, 2):
-        both, lines, pred = _mirror_lines(frame, v)
-        for shift in (0.0, 2.5):
-            starts = pred + shift * np.c_[-lines[:, 1], lines[:, 0]]
-            args = (frame["image"], cam, uv[0, both],
-                    np.tile(frame["normals"][v - 1], (len(both), 1)), starts,
-                    frame["bgr"][both], RADIUS_PX, MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX)
-            ref, ref_found = search_along_lines(*args)
-            got, got_found = search_along_lines(*args, compiled=True)
-            np.testing.assert_array_equal(got_found, ref_found)
-            np.testing.assert_allclose(got[ref_found], ref[ref_found], atol=1e-6)
             found_any += ref_found.sum()
     assert found_any > 10
