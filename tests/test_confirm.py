@@ -61,3 +61,27 @@ def test_confirm_frames_0_or_1_reports_every_measurement(frames):
     trusted = np.zeros(LAYOUT.shape[:2], bool)
     for uv, measured in _frames(6.0):                 # even 6 px off the layout
         np.testing.assert_array_equal(c.update(uv, measured, trusted), measured)
+
+
+def test_a_world_fixed_marker_is_judged_by_its_own_group_only():
+    """Markers of another motion group (a ruler fixed to the world beside a moving face) are
+    no layout neighbours: a re-acquired ruler dot that kept its place while the face moved is
+    confirmed against the other ruler dots, and the face's markers are not judged by it."""
+    ruler = np.array([[[60.0, 100.0], [60.0, 120.0], [60.0, 140.0]]])
+    groups = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    nb = layout_neighbours(np.concatenate([LAYOUT, ruler], axis=1), 4, groups)
+    assert set(nb[0, 5, :2]) == {6, 7} and set(nb[0, 0]) == {1, 2, 3, 4}
+    got = {}
+    for grouped in (False, True):
+        c = TrackConfirmation(frames=3, layout_px=4.0, neighbours=4,
+                              groups=groups if grouped else None)
+        trusted = np.zeros((1, 8), bool)
+        states = []
+        for f, (uv, measured) in enumerate(_frames(0.0)):
+            uv = np.concatenate([uv, ruler], axis=1)                # the ruler stays
+            measured = np.concatenate([np.ones((1, 5), bool), measured[:, :3]], axis=1)
+            measured[0, 5] = f not in (1, 2)                          # ruler dot 5 re-acquired
+            states.append(bool(c.update(uv, measured, trusted | (f == 0))[0, 5]))
+        got[grouped] = states
+    assert got[True] == [True, False, False, False, False] + [True] * 7
+    assert got[False] == [True] + [False] * 11     # judged against the moving face: never

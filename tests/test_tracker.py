@@ -457,6 +457,23 @@ def test_the_compiled_line_search_finds_what_the_numpy_line_search_finds(rig_cap
     assert (tr._line_retry - (tr.frame - 1)).max() <= RETRY_MAX_FRAMES
 
 
+def test_a_predicted_track_follows_neighbours_that_move_as_it_does(rig_capture):
+    """The rulers are fixed to the world, the face moves with the head: a predicted track's
+    neighbours (whose motion it follows) are of its own motion group, in every view."""
+    from facecap_tracker.tracker import motion_groups
+    session = rig_capture["session"]
+    tr = MarkerTracker(session, replace(session.tracker, interlace=1))
+    tr.update(rig_capture["images"][0], 0)
+    group = np.tile(motion_groups(session), 3)
+    ruler = {n for r in session.rulers for n in r.markers}
+    assert [session.markers[i].name for i in np.flatnonzero(motion_groups(session))] \
+        == [m.name for m in session.markers if m.name in ruler]
+    nb = tr._neighbours
+    assert (group[nb] == group[:, None]).all()
+    rulers = np.flatnonzero(tr._active & (group == 1))
+    assert len(rulers) >= 6 and (nb[rulers] != rulers[:, None]).any(axis=1).all()
+
+
 def test_interlace_is_neither_derailing_nor_biased(rig_capture, rig_tracks):
     """On interlaced frames, the measured positions carry no motion bias along the velocity
     in per-frame mode (1) or per-field mode (2), while the uncorrected mode (0) lags a quarter

@@ -20,10 +20,12 @@ LAYOUT_MIN_NEIGHBOURS = 2
 class TrackConfirmation:
     """The confirmation state of every track (marker x view); :meth:`update` once per frame."""
 
-    def __init__(self, frames: int, layout_px: float, neighbours: int):
+    def __init__(self, frames: int, layout_px: float, neighbours: int, groups=None):
         self.frames = int(frames)
         self.layout_px = float(layout_px)
         self.neighbours = int(neighbours)
+        #: (N,) each marker's motion group: layout neighbours are of the same group (None: one)
+        self.groups = None if groups is None else np.asarray(groups)
         self._nb = None             # (T, K) flat indices of each track's layout neighbours
         self._offset = None         # (T, K, 2) offsets to them when last confirmed together
         self._run = None            # (T,) consecutive measured frames
@@ -41,10 +43,13 @@ class TrackConfirmation:
         measured, trusted = measured.reshape(-1), trusted.reshape(-1)
         flat = uv.reshape(-1, 2)
         if self._nb is None:
-            nb = layout_neighbours(uv, self.neighbours)                    # (V, N, K)
+            nb = layout_neighbours(uv, self.neighbours, self.groups)       # (V, N, K)
             self._nb = (nb + np.arange(shape[0])[:, None, None] * shape[1]).reshape(
                 -1, nb.shape[2])
             self._offset = np.full(self._nb.shape + (2,), np.nan)
+            groups = np.zeros(shape[1], np.int64) if self.groups is None else self.groups
+            g = np.tile(groups, shape[0])
+            self._same = g[self._nb] == g[:, None]              # (T, K) of the track's group
             self._run = np.zeros(len(measured), np.int64)
             self.confirmed = np.zeros(len(measured), bool)
         nb, was = self._nb, self.confirmed
@@ -53,7 +58,7 @@ class TrackConfirmation:
         new = measured & ~was & ~trusted & (self._run >= self.frames)
         if self.layout_px > 0 and new.any():
             k = np.flatnonzero(new)
-            together = was[nb[k]] & measured[nb[k]]                         # (k, K)
+            together = was[nb[k]] & measured[nb[k]] & self._same[k]         # (k, K)
             step = offset[k] - self._offset[k]
             moved = np.where(together, np.sqrt((step * step).sum(axis=-1)), np.nan)
             judged = np.isfinite(moved).sum(axis=-1) >= LAYOUT_MIN_NEIGHBOURS
@@ -72,12 +77,15 @@ def row_median(values: np.ndarray) -> np.ndarray:
     return 0.5 * (s[rows, (count - 1) // 2] + s[rows, count // 2])
 
 
-def layout_neighbours(uv: np.ndarray, k: int) -> np.ndarray:
-    """(V, N, k) indices of each marker's ``k`` nearest markers of its view in ``uv`` (V, N, 2)
-    (NaN points are nobody's neighbour; a marker with fewer gets them anyway, whose offsets
-    are then NaN and never count)."""
+def layout_neighbours(uv: np.ndarray, k: int, groups=None) -> np.ndarray:
+    """(V, N, k) indices of each marker's ``k`` nearest markers of its view in ``uv`` (V, N, 2),
+    of its own group in ``groups`` (N,) if given (NaN points and other groups are nobody's
+    neighbour; a marker with fewer gets them anyway: offsets to NaN points are NaN and never
+    count, and :meth:`TrackConfirmation.update` leaves other groups out)."""
     d = np.linalg.norm(uv[:, :, None] - uv[:, None], axis=-1)             # (V, N, N)
     d = np.where(np.isfinite(d), d, np.inf)
+    if groups is not None:
+        d[:, groups[:, None] != groups[None]] = np.inf
     n = uv.shape[1]
     d[:, np.arange(n), np.arange(n)] = np.inf
     return np.argsort(d, axis=-1, kind="stable")[:, :, :min(k, n - 1)]

@@ -170,8 +170,12 @@ class MarkerTracker:
         self._status = np.full(n, MarkerStatus.LOST, np.uint8)
         self._missed = np.zeros(n, np.int64)      # consecutive rejected frames
         # step 7 (.confirm): its layout neighbours are fixed by the first output
+        #: (N,) each marker's motion group (:func:`motion_groups`): the neighbours whose
+        #: motion a predicted track follows, and whose layout a re-acquisition must keep, are
+        #: of its own group
+        self._motion_group = motion_groups(session)
         self._confirmation = TrackConfirmation(cfg.confirm_frames, cfg.confirm_layout_px,
-                                               cfg.neighbours)
+                                               cfg.neighbours, self._motion_group)
         # step 8 (.epipolar): the mirror normals of a previous run's mirrors.yaml, else fitted
         # on the first output (and later, on confirmed tracks, where too few pairs were seen)
         self.epipolar = EpipolarCheck(session.camera, cfg.epipolar_px, self.n_views,
@@ -443,20 +447,23 @@ class MarkerTracker:
         self._neighbours = self._neighbour_lists()
 
     def _neighbour_lists(self) -> np.ndarray:
-        """(T, K) the K nearest active tracks of the same view (at their current positions);
-        a track's own index pads short lists."""
+        """(T, K) the K nearest active tracks of the same view and motion group (at their
+        current positions: :func:`motion_groups`); a track's own index pads short lists."""
         k = int(self.config.neighbours)
         out = np.tile(np.arange(self._n)[:, None], (1, k))
+        group = np.tile(self._motion_group, self.n_views)
         for v in range(self.n_views):
             idx = np.flatnonzero(self._active & (self._view == v))
             if len(idx) < 2 or k == 0:
                 continue
             p = self._last[idx]
             d = np.linalg.norm(p[:, None] - p[None], axis=2)
+            d[group[idx][:, None] != group[idx][None]] = np.inf
             np.fill_diagonal(d, np.inf)
             kk = min(k, len(idx) - 1)
             near = np.argsort(d, axis=1)[:, :kk]
-            out[idx, :kk] = idx[near]
+            out[idx, :kk] = np.where(np.isfinite(np.take_along_axis(d, near, axis=1)),
+                                     idx[near], idx[:, None])
         return out
 
     def _apply_pending(self, image) -> None:
@@ -878,6 +885,14 @@ class MarkerTracker:
 
 
 # ---- free functions ----------------------------------------------------------------------
+def motion_groups(session: Session) -> np.ndarray:
+    """(N,) 1 for the markers of the session's rulers (fixed to the world: they do not move
+    with the head), 0 for the others (the face and the rigid head set move with the head)."""
+    ruler = {name for r in session.rulers for name in r.markers}
+    return np.array([1 if m.name in ruler or m.region == "ruler" else 0
+                     for m in session.markers], np.int64)
+
+
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """(M,) True where ``points`` (M, 2) lie inside ``polygon`` (K, 2) (even-odd rule, NaN
     points outside), vectorised over points and edges."""
