@@ -54,10 +54,9 @@ def _mirror_lines(frame, v, offset_px=0.0):
     return both, lines, pred
 
 
-def _search(frame, lines, pred, colours, compiled=False):
+def _search(frame, lines, pred, colours):
     return search_on_lines(frame["image"], frame["camera"], lines, pred, colours,
-                           RADIUS_PX, MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX,
-                           compiled=compiled)
+                           RADIUS_PX, MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX)
 
 
 def test_a_dot_on_its_epipolar_line_is_found_near_the_prediction(frame):
@@ -134,12 +133,11 @@ def test_the_partners_are_the_other_view_of_each_pair_and_give_the_same_search(f
     assert d.max() * cam.K[0, 0] < 0.05
 
 
-@pytest.mark.parametrize("given, field", [("lines", None), ("lines", 0), ("lines", 1),
-                                          ("partners", None)])
-def test_the_compiled_search_finds_what_the_numpy_search_finds(frame, given, field):
-    """On given lines (each interlace field) and from the partners' images (the lens is
-    distorted: the compiled undistortion against OpenCV's), from starts near and further off
-    (where the located pixel and the centroids move more)."""
+@pytest.mark.parametrize("field", [None, 0, 1])
+def test_the_compiled_search_finds_what_the_numpy_search_finds(frame, field):
+    """From the partners' images (the lens is distorted: the compiled undistortion against
+    OpenCV's), on each interlace field, from starts near and further off (where the located
+    pixel and the centroids move more)."""
     if not search_kernel.available():
         pytest.skip("numba is not installed")
     cam = frame["camera"]
@@ -149,15 +147,12 @@ def test_the_compiled_search_finds_what_the_numpy_search_finds(frame, given, fie
         both, lines, pred = _mirror_lines(frame, v)
         for shift in (0.0, 2.5):
             starts = pred + shift * np.c_[-lines[:, 1], lines[:, 0]]
-            if given == "lines":
-                search, first = search_on_lines, (lines,)
-            else:
-                search = search_along_lines
-                first = (frame["uv"][0, both], np.tile(frame["normals"][v - 1], (len(both), 1)))
-            args = (frame["image"], cam, *first, starts, frame["bgr"][both], RADIUS_PX,
-                    MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX, field)
-            ref, ref_found = search(*args)
-            got, got_found = search(*args, compiled=True)
+            args = (frame["image"], cam, frame["uv"][0, both],
+                    np.tile(frame["normals"][v - 1], (len(both), 1)), starts,
+                    frame["bgr"][both], RADIUS_PX, MIN_COVERAGE, MAX_LINE_PX, CENTROID_PX,
+                    field)
+            ref, ref_found = search_along_lines(*args)
+            got, got_found = search_along_lines(*args, compiled=True)
             np.testing.assert_array_equal(got_found, ref_found)
             np.testing.assert_allclose(got[ref_found], ref[ref_found], atol=1e-4)
             found_any += ref_found.sum()

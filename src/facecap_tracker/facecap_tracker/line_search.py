@@ -63,39 +63,30 @@ def search_along_lines(image, camera: CameraIntrinsics, partners: np.ndarray,
         return uv, found
     xy = undistort_normalised(np.concatenate([partners, predictions]), camera)
     return _search(image, camera, epipolar_lines(xy[:m], normals), xy[m:], nominal_bgr,
-                   radius, min_coverage, max_line_px, centroid_px, field, compiled)
+                   radius, min_coverage, max_line_px, centroid_px, field)
 
 
 def search_on_lines(image, camera: CameraIntrinsics, lines: np.ndarray,
                     predictions: np.ndarray, nominal_bgr: np.ndarray, radius: float,
                     min_coverage: float, max_line_px: float, centroid_px: int,
-                    field: int | None = None, compiled: bool = False) -> tuple:
-    """:func:`search_along_lines` on given ``lines`` (M, 3) (normalised undistorted
+                    field: int | None = None) -> tuple:
+    """:func:`search_along_lines` in NumPy on given ``lines`` (M, 3) (normalised undistorted
     coordinates, unit normals: :func:`.epipolar.epipolar_lines`)."""
     if not len(lines):
         return np.empty((0, 2)), np.empty(0, bool)
     return _search(image, camera, lines, undistort_normalised(predictions, camera),
-                   nominal_bgr, radius, min_coverage, max_line_px, centroid_px, field,
-                   compiled)
+                   nominal_bgr, radius, min_coverage, max_line_px, centroid_px, field)
 
 
 def _search(image, camera, lines, q, nominal_bgr, radius, min_coverage, max_line_px,
-            centroid_px, field, compiled) -> tuple:
-    """The search of :func:`search_along_lines` from the predictions ``q`` (M, 2), normalised
-    undistorted."""
-    m = len(lines)
+            centroid_px, field) -> tuple:
+    """The NumPy search of :func:`search_along_lines` from the predictions ``q`` (M, 2),
+    normalised undistorted."""
     K, D = camera.K, camera.D
     foot = q - line_distance(lines, q)[:, None] * lines[:, :2]
     start = to_pixels(distort_normalised(foot, D), K)
-    radius = max(int(round(radius)), 1)
-    if compiled:
-        pos, area = np.empty((m, 2)), np.empty(m)
-        bgr = image.bgr if isinstance(image, PackedImage) else image
-        line_kernel.find_dots(bgr, NO_FIELD if field is None else int(field), start,
-                              np.ascontiguousarray(nominal_bgr, np.float32), radius,
-                              int(centroid_px), CENTROID_STEPS, pos, area)
-    else:
-        pos, area = find_dots(image, start, nominal_bgr, radius, int(centroid_px), field)
+    pos, area = find_dots(image, start, nominal_bgr, max(int(round(radius)), 1),
+                          int(centroid_px), field)
     xy = undistort_normalised(pos, camera)
     off = line_distance(lines, xy)
     found = (area >= min_coverage) & (np.abs(off) * K[0, 0] <= max_line_px)
