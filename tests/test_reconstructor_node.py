@@ -239,11 +239,16 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
                              "publish_compressed:=true", "-p", "wait_for_subscribers:=1")
     assert ros_node.spin_until(lambda: source.poll() is not None, 90), "no end of bag"
     # the tracker may drop frames on a busy machine; the reconstructor drops none it gets
-    ros_node.spin_until(lambda: measured and set(measured) <= set(got), 30)
+    # (the guard is generous: the first plane estimate is a bundle adjustment, seconds on a
+    # loaded machine, and the frames it waited for come out at once after it)
+    ros_node.spin_until(lambda: measured and set(measured) <= set(got), 120)
     _, _, err_rec = processes.stop(rec)
-    processes.stop(tracker)
+    _, _, err_tracker = processes.stop(tracker)
     assert len(measured) >= 20, f"the tracker tracked only {len(measured)} frames"
-    assert set(measured) <= set(got), (len(set(measured) - set(got)), err_rec[-3000:])
+    assert set(measured) <= set(got), (
+        f"{len(set(measured) - set(got))} of {len(measured)} tracked frames have no markers_3d "
+        f"({len(got)} published)\nreconstructor:\n{err_rec[-4000:]}\ntracker:\n"
+        f"{err_tracker[-2000:]}")
     errs = np.concatenate([np.linalg.norm(got[s] - truth[s], axis=1) for s in measured])
     two_views = np.concatenate([measured[s] for s in measured])
     reconstructed = np.isfinite(errs[two_views]).mean()
