@@ -133,13 +133,16 @@ def test_progressive_planes_start_early_and_end_as_the_whole_window(sim):
     session = session_for(sim, plane_frames=20, first_plane_frames=5)
     frames = markers_2d(sim, range(26), sigma_px=0.5, seed=4)
     live = Reconstructor(session, progressive=True)
-    sizes, outputs = [], []
+    sizes, outputs, announced = [], [], []
     for m in frames:
+        announced.append(live.estimates_next)
         r = live.update(m)
         outputs += ([] if r.pending else [r]) + live.drain()
         sizes.append(live.report.frames if live.planes is not None else 0)
     assert sizes[3] == 0 and sizes[4] == 5 and sizes[9] == 10 and sizes[19] == 20
     assert sizes[8] == 5 and sizes[18] == 10 and sizes[25] == 20 and not live.calibrating
+    # each estimate is announced by the update that makes it, with its number of frames
+    assert {i: n for i, n in enumerate(announced) if n} == {4: 5, 9: 10, 19: 20}
     outputs.sort(key=lambda r: r.frame)
     assert [r.frame for r in outputs] == list(range(26))
     offline = Reconstructor(session)                     # holds every frame for the window

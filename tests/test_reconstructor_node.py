@@ -245,6 +245,8 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     _, _, err_rec = processes.stop(rec)
     _, _, err_tracker = processes.stop(tracker)
     assert len(measured) >= 20, f"the tracker tracked only {len(measured)} frames"
+    # the node says when it starts the plane estimate (seconds in which nothing comes out)
+    assert "estimating the mirror planes on 15 frames (refined)" in err_rec, err_rec[-3000:]
     assert set(measured) <= set(got), (
         f"{len(set(measured) - set(got))} of {len(measured)} tracked frames have no markers_3d "
         f"({len(got)} published)\nreconstructor:\n{err_rec[-4000:]}\ntracker:\n"

@@ -161,6 +161,17 @@ class Reconstructor:
         first = self.cfg.first_plane_frames
         return max(1, min(first, window)) if self.progressive and first > 0 else window
 
+    @property
+    def estimates_next(self) -> int:
+        """The frames the next :meth:`update` estimates the mirror planes on (0: it does not):
+        the first window, or a progressive re-estimate, filled by that update's frame."""
+        if self.planes is None:
+            n = min(len(self._calib) + 1, max(1, self.cfg.plane_frames))
+            return n if n >= self.first_window else 0
+        if self.calibrating and len(self._calib) + 1 >= self._next_estimate:
+            return len(self._calib) + 1
+        return 0
+
     def _reestimate(self) -> None:
         """Progressive: the planes again, on every frame kept so far (this one the last); the
         head frame re-referenced on them. A failed estimate keeps the planes in use."""

@@ -180,6 +180,10 @@ class ReconstructorNode(StageNode):
             return
         self.frames += 1
         self._camera_checked = True
+        estimate = self.rec.estimates_next
+        if estimate:                      # a bundle adjustment: seconds, nothing comes out
+            self.get_logger().info(f"estimating the mirror planes on {estimate} frames "
+                                   f"({self.config.method})")
         try:
             result = self.rec.update(m2d)
         except FacecapError as e:         # e.g. no ruler visible in the plane frames
