@@ -26,8 +26,8 @@ time and in the main thread's CPU time (steadier on a shared machine), with the 
 stretch of the step between the searches).
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
-        [--seeds N] [--variants 'tracker/frames;tracker/frames, exhaustive'] [--profile]
-        [--sections]
+        [--seeds N] [--first-seed K] [--variants 'tracker/frames;tracker/frames, exhaustive']
+        [--profile] [--sections] [--gross]
 """
 from __future__ import annotations
 
@@ -379,6 +379,12 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=1,
                     help="captures per rig preset (seeds 0..N-1): single threshold decisions "
                          "change whole tracks, so compare settings over several")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seed of the first capture per preset (seeds K..K+N-1; the held-out "
+                         "sets of docs/tracking.md are --first-seed 6 and 9 with --seeds 3)")
+    ap.add_argument("--gross", action="store_true",
+                    help="also list, per track, the gross errors on markers facing the view "
+                         "within 60 deg of each method (where they start, and whose dot)")
     ap.add_argument("--variants", default=None,
                     help="semicolon-separated labels of TRACKER_VARIANTS to run (default: "
                          "all); labels contain commas")
@@ -392,9 +398,11 @@ def main(argv=None) -> None:
     rows = []
     pools: dict[str, list] = {}     # label -> per capture (uv, measured, truth, visible, angle)
     first = None
-    for rig, seed in [(r, k) for r in args.rigs.split(",") for k in range(args.seeds)]:
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    gross: list[str] = []
+    for rig, seed in [(r, k) for r in args.rigs.split(",") for k in seeds]:
         cap = render(rig, args.frames, args.cache, seed)
-        name = f"{rig} s{seed}" if args.seeds > 1 else rig
+        name = f"{rig} s{seed}" if args.seeds > 1 or args.first_seed else rig
         session = parse_session(cap["session"])
         images, uv_t, vis, ang = cap["images"], cap["uv"], cap["visible"], cap["angle"]
         profile_here = args.profile and first is None     # the first capture's first run
@@ -406,6 +414,10 @@ def main(argv=None) -> None:
             r["ms/frame"] = dt * 1e3
             rows.append((f"{name} / {label}", r))
             pools.setdefault(label, []).append((uv, meas, uv_t, vis, ang, dt))
+            if args.gross:
+                names = [m.name for m in session.markers]
+                gross += [f"| {name} | {label} | {row} |"
+                          for row in gross_tracks(uv, meas, uv_t, vis, ang, names)]
             if prof:
                 s = io.StringIO()
                 pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
@@ -428,9 +440,37 @@ def main(argv=None) -> None:
         print(f"\nPooled over the {len(next(iter(pools.values())))} captures (errors of all "
               f"captures together; gross<60 summed)\n")
         print_table(pooled_rows(pools))
+    if args.gross:
+        print("\nGross errors (> 3 px) on markers facing the view within 60 deg, per track "
+              "(frames: the first one .. the last one; on: the marker whose true image lies "
+              "within 2.5 px of the reported one, the error's most frequent)\n")
+        print("| capture | method | marker | view | frames | first .. last | on |\n"
+              "|---|---|---|---|---|---|---|")
+        print("\n".join(gross) if gross else "| none | | | | | | |")
     speed_table(*first)
     if args.sections:
         section_profile(*first)
+
+
+def gross_tracks(uv, measured, uv_true, visible, angle, names) -> list[str]:
+    """Table cells (marker | view | frames | first .. last | on) of each track with gross errors
+    on a facing marker (:func:`metrics`' gross<60), most first; "on" names the marker whose true
+    image lies within 2.5 px of the reported position in most of those frames ("-": none, a
+    slide onto skin or a silhouette)."""
+    err = np.linalg.norm(uv - uv_true, axis=-1)
+    bad = (err > GROSS_PX) & measured & visible & (angle <= FACING_DEG)
+    rows = []
+    for v, n in zip(*np.nonzero(bad.any(axis=0))):
+        frames = np.flatnonzero(bad[:, v, n])
+        d = np.linalg.norm(uv_true[frames, v] - uv[frames, v, n][:, None], axis=-1)  # (f, N)
+        d[:, n] = np.inf
+        d[~visible[frames, v]] = np.inf
+        near = np.where(d.min(axis=1) < 2.5, d.argmin(axis=1), -1)
+        ids, counts = np.unique(near, return_counts=True)
+        on = ids[np.argmax(counts)]
+        rows.append((len(frames), f"{names[n]} | {VIEWS[v]} | {len(frames)} | {frames[0]} .. "
+                                  f"{frames[-1]} | {names[on] if on >= 0 else '-'}"))
+    return [r for _, r in sorted(rows, key=lambda r: -r[0])]
 
 
 def pooled_rows(pools: dict) -> list[tuple[str, dict]]:

@@ -244,3 +244,36 @@ def test_a_blamed_track_stays_withheld_until_a_pair_or_a_loss_clears_it(capture)
     # re-acquired on its own dot: confirmed after confirm_frames, as any re-acquisition
     back = [report(first.uv, mirror_only, f)[v, a] for f in range(9, 12)]
     assert back == [MarkerStatus.PREDICTED] * 2 + [MarkerStatus.MEASURED]
+
+
+def test_the_compiled_blame_is_the_numpy_one(rig):
+    """line_kernel.inconsistent (the tracker's step 8 where the search is compiled) blames the
+    same tracks as EpipolarCheck.inconsistent: on the rig's pairs moved off their lines by up to
+    6 px, with runs that tie and that differ, one mirror unchecked, tracks not measured."""
+    line_kernel = pytest.importorskip("facecap_tracker.line_kernel")
+    from facecap_tracker import search_kernel
+    if not search_kernel.available():
+        pytest.skip("numba is not installed")
+    sim, camera, uv, seen = rig
+    check = EpipolarCheck(camera, 2.0, 3)
+    check.fit(uv, seen)
+    rng = np.random.default_rng(5)
+    D = line_kernel.lens_coefficients(camera)
+    blamed_total = 0
+    for trial in range(40):
+        moved = uv + rng.normal(0.0, 2.0, uv.shape) * (rng.random(uv.shape[:2]) < 0.3)[..., None]
+        measured = seen & (rng.random(seen.shape) < 0.9)
+        runs = rng.integers(0, 4, seen.shape)
+        normals = check.normal_rows.copy()
+        if trial % 5 == 4:                         # one mirror not checked
+            normals[2] = np.nan
+            check._set_normal(2, None)
+        want = check.inconsistent(moved, measured, runs)
+        got = np.empty(seen.shape, bool)
+        line_kernel.inconsistent(np.ascontiguousarray(moved), measured, runs, normals,
+                                 camera.K, D, check.max_px / check.focal, got)
+        assert (got == want).all(), trial
+        blamed_total += int(want.sum())
+        if trial % 5 == 4:
+            check.fit(uv, seen)
+    assert blamed_total > 100                      # the moves do put pairs off their lines

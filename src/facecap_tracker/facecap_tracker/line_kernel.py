@@ -1,5 +1,5 @@
 """The line search's dot finding (step 9, :mod:`.line_search`), compiled: one loop over the
-tracks.
+tracks; and the epipolar check's blame (step 8, :func:`inconsistent`).
 
 :func:`.line_search.find_dots` in NumPy is the reference: the most dot-coloured 3x3 near each
 start (:func:`.subpixel.locate_dot`) and the colour-coverage centroid around it, taken twice
@@ -79,6 +79,49 @@ def _to_pixel(x, y, K, D):
     xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
     return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
+
+
+@_jit
+def inconsistent(uv, measured, runs, normals, K, D, limit, out):
+    """:meth:`.epipolar.EpipolarCheck.inconsistent` (its NumPy reference) in one loop over the
+    markers: ``out`` (V, N) bool set True where a ``measured`` (V, N) track at raw pixels ``uv``
+    (V, N, 2) is blamed for a front/mirror pair further than ``limit`` (normalised units: px /
+    focal length) from its epipolar line; ``normals`` (V, 3) the checked mirrors' normals (NaN
+    rows: not checked, row 0 the front view's); ``runs`` (V, N) the measured runs that break
+    the ties. The points are undistorted by OpenCV's iteration (:func:`_undistort`)."""
+    n_views, n = measured.shape
+    bad = np.zeros(n_views, np.bool_)
+    for i in range(n):
+        for v in range(n_views):
+            out[v, i] = False
+        if not measured[0, i]:
+            continue
+        x, y = _undistort(uv[0, i, 0], uv[0, i, 1], K, D)
+        good = False
+        any_bad = False
+        for v in range(1, n_views):
+            bad[v] = False
+            u0, u1, u2 = normals[v, 0], normals[v, 1], normals[v, 2]
+            if not measured[v, i] or not np.isfinite(u0):
+                continue
+            # the epipolar line p x u of the front point (epipolar.epipolar_lines)
+            a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
+            norm = 1.0 / np.sqrt(a * a + b * b)
+            xm, ym = _undistort(uv[v, i, 0], uv[v, i, 1], K, D)
+            d = abs(a * norm * xm + b * norm * ym + c * norm)
+            if d > limit:
+                bad[v] = True
+                any_bad = True
+            elif d <= limit:
+                good = True
+        if not any_bad:
+            continue
+        for v in range(1, n_views):
+            if bad[v]:
+                if not good and runs[0, i] <= runs[v, i]:
+                    out[0, i] = True        # a front on another mirror's line is right
+                if good or runs[v, i] <= runs[0, i]:
+                    out[v, i] = True
 
 
 @_jit
@@ -290,6 +333,9 @@ def compile_now() -> None:
     for the frames the tracker passes (writable or read-only: numba types them apart)."""
     if numba is None:
         return
+    two = np.ones((2, 1), np.bool_)
+    inconsistent(np.full((2, 1, 2), 4.0), two, np.zeros((2, 1), np.int64), np.ones((2, 3)),
+                 np.eye(3), np.zeros(5), 1e-3, np.zeros((2, 1), np.bool_))
     frozen = np.zeros((8, 8, 3), np.uint8)
     frozen.flags.writeable = False
     one = np.full((1, 2), 4.0)

@@ -264,7 +264,7 @@ class MarkerTracker:
         runs = self._runs.reshape(measured.shape)
         if self._confirmation.confirmed is not None:
             runs = np.where(self._confirmation.confirmed.reshape(measured.shape), runs + 1, 0)
-        blamed = self.epipolar.inconsistent(m.uv, measured, runs) & ~trusted
+        blamed = self._inconsistent(m.uv, measured, runs) & ~trusted
         checked = self.epipolar.checked(measured)
         # a blamed track stays doubted (withheld) until a checked pair is on its line again,
         # it is LOST (a later re-acquisition is a new claim) or a user places it
@@ -288,6 +288,20 @@ class MarkerTracker:
                          np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
                          np.where(tentative, np.nan, m.cost),
                          np.where(tentative, np.nan, m.sigma_px))
+
+    def _inconsistent(self, uv: np.ndarray, measured: np.ndarray,
+                      runs: np.ndarray) -> np.ndarray:
+        """Step 8's blame, :meth:`.epipolar.EpipolarCheck.inconsistent` (the NumPy reference),
+        compiled where the search is (:func:`.line_kernel.inconsistent`: ~0.1 ms a frame less
+        for 55 x 3 tracks)."""
+        ep = self.epipolar
+        if not self.compiled or not ep.active:
+            return ep.inconsistent(uv, measured, runs)
+        out = np.empty(measured.shape, bool)
+        line_kernel.inconsistent(np.ascontiguousarray(uv, float), measured,
+                                 np.ascontiguousarray(runs, np.int64), ep.normal_rows,
+                                 self.session.camera.K, self._lens_D, ep.max_px / ep.focal, out)
+        return out
 
     def _search_lines(self, image, m: Markers2D) -> Markers2D:
         """Step 9 (:mod:`.line_search`): the tracks of ``m`` not reported measured whose marker
