@@ -255,25 +255,22 @@ def test_the_compiled_blame_is_the_numpy_one(rig):
     if not search_kernel.available():
         pytest.skip("numba is not installed")
     sim, camera, uv, seen = rig
-    check = EpipolarCheck(camera, 2.0, 3)
-    check.fit(uv, seen)
+    both, left_only = EpipolarCheck(camera, 2.0, 3), EpipolarCheck(camera, 2.0, 3, views=[1])
+    for check in (both, left_only):
+        check.fit(uv, seen)
+    assert np.isnan(left_only.normal_rows[2]).all()
     rng = np.random.default_rng(5)
     D = line_kernel.lens_coefficients(camera)
     blamed_total = 0
     for trial in range(40):
+        check = left_only if trial % 5 == 4 else both
         moved = uv + rng.normal(0.0, 2.0, uv.shape) * (rng.random(uv.shape[:2]) < 0.3)[..., None]
         measured = seen & (rng.random(seen.shape) < 0.9)
         runs = rng.integers(0, 4, seen.shape)
-        normals = check.normal_rows.copy()
-        if trial % 5 == 4:                         # one mirror not checked
-            normals[2] = np.nan
-            check._set_normal(2, None)
         want = check.inconsistent(moved, measured, runs)
         got = np.empty(seen.shape, bool)
-        line_kernel.inconsistent(np.ascontiguousarray(moved), measured, runs, normals,
+        line_kernel.inconsistent(np.ascontiguousarray(moved), measured, runs, check.normal_rows,
                                  camera.K, D, check.max_px / check.focal, got)
         assert (got == want).all(), trial
         blamed_total += int(want.sum())
-        if trial % 5 == 4:
-            check.fit(uv, seen)
     assert blamed_total > 100                      # the moves do put pairs off their lines
