@@ -28,7 +28,7 @@ $(STAMP): $(DEPS)
 	    $(foreach p,$(PACKAGES),-e src/$(p))
 	@# ament_python puts console scripts in lib/<pkg>/ (for `ros2 run`); link them onto the PATH
 	for f in $(VENV)/lib/facecap_*/*; do ln -sf "$$(realpath $$f)" $(VENV)/bin/; done
-	@# the tracker's compiled search: compile once into numba's cache (~15 s), not on a first frame
+	@# the tracker's compiled search: compile once into numba's cache (~35 s on 2 cores), not on a first frame
 	$(PY) -m facecap_tracker.search_kernel
 	touch $@
 
