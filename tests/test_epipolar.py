@@ -236,14 +236,19 @@ def test_a_blamed_track_stays_withheld_until_a_pair_or_a_loss_clears_it(capture)
     mirror_only = measured.copy()
     mirror_only[0, a] = False                          # the front partner goes
     got = [report(wrong, measured, 1)[v, a]]           # blamed: a front-view run is older
+    assert tracker.withheld_epipolar >= 1              # counted for the node's diagnostics
     got += [report(wrong, mirror_only, f)[v, a] for f in range(2, 8)]
     assert got == [MarkerStatus.PREDICTED] * 7         # no pair, still doubted
     gone = mirror_only.copy()
     gone[v, a] = False
     assert report(wrong, gone, 8)[v, a] == MarkerStatus.LOST
     # re-acquired on its own dot: confirmed after confirm_frames, as any re-acquisition
-    back = [report(first.uv, mirror_only, f)[v, a] for f in range(9, 12)]
+    back, unconfirmed = [], []
+    for f in range(9, 12):
+        back.append(report(first.uv, mirror_only, f)[v, a])
+        unconfirmed.append(tracker.withheld_unconfirmed)
     assert back == [MarkerStatus.PREDICTED] * 2 + [MarkerStatus.MEASURED]
+    assert unconfirmed[0] >= 1 and unconfirmed[1] >= 1 and unconfirmed[2] == unconfirmed[1] - 1
 
 
 def test_the_compiled_blame_is_the_numpy_one(rig):

@@ -143,6 +143,8 @@ def test_wrong_frames_are_refused_once_per_cause_and_tracking_goes_on(processes,
     assert ros_node.spin_until(lambda: len(got) == len(frames), timeout=20)
     assert diag["frames_refused"] == 4 and diag["frames_dropped"] == 0
     assert float(diag["measured_on_epipolar_lines"]) <= float(diag["measured"])
+    assert float(diag["predicted_withheld_off_epipolar_lines"]) \
+        + float(diag["predicted_withheld_unconfirmed"]) <= float(diag["predicted"])
     rc, out, err = processes.stop(tracker)
     assert rc == 0
     assert [m.stamp_ns for m in got] == [f.stamp_ns for f in frames]

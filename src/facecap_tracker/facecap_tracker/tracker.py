@@ -204,6 +204,11 @@ class MarkerTracker:
         self.frame = 0
         #: tracks the line search (step 9) reported measured in the last update
         self.line_measured = 0
+        #: tracks the search measured in the last update but reported PREDICTED (steps 7, 8):
+        #: doubted by the epipolar check, and the others (a re-acquisition not confirmed yet,
+        #: or a loose match whose pair could not be checked)
+        self.withheld_epipolar = 0
+        self.withheld_unconfirmed = 0
         self._lens_D = line_kernel.lens_coefficients(session.camera)   # (5,) plumb_bob
         self._line_misses = np.zeros(n, np.int64)   # step 9: searches in a row that missed
         self._line_retry = np.zeros(n, np.int64)    # ... and the frame of the next one
@@ -280,6 +285,8 @@ class MarkerTracker:
                 loose = measured & (m.cost > strict.reshape(measured.shape))
             consistent &= ~(loose & ~checked)
         tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
+        self.withheld_epipolar = int((tentative & doubted).sum())
+        self.withheld_unconfirmed = int(tentative.sum()) - self.withheld_epipolar
         if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
             self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
         if not tentative.any():

@@ -75,8 +75,9 @@ class TrackerNode(StageNode):
         self._decode = compressed_from_msg if compressed else image_from_msg
         self.pub = intra.create_publisher(self, PointCloud2, topics.MARKERS_2D, qos.BURST_QOS)
         self._status_lock = threading.Lock()
-        self._status_sum = [0, 0, 0, 0]     # measured, predicted, lost, of them measured on
-        #                                     epipolar lines (step 9), since the last status
+        # since the last status: measured, predicted, lost; of the measured, found on epipolar
+        # lines (step 9); of the predicted, withheld by the epipolar check and unconfirmed
+        self._status_sum = [0] * 6
         # the core (imported and its compiled search loaded by warm_up, before rclpy started)
         # before the image subscription: a frame source that waits for its subscribers must
         # not start while this node cannot take frames (the reader keeps only IMAGE_QOS.depth)
@@ -138,18 +139,22 @@ class TrackerNode(StageNode):
             self._starting = False            # caught up: live from here on
             self.worker.set_depth(self.params.queue_depth)
         counts = [int((markers.status == s).sum()) for s in MarkerStatus]
-        counts.append(self.tracker.line_measured)
+        counts += [self.tracker.line_measured, self.tracker.withheld_epipolar,
+                   self.tracker.withheld_unconfirmed]
         with self._status_lock:
             self._status_sum = [a + b for a, b in zip(self._status_sum, counts)]
         self.published()
 
     def status(self, frames: int):
         with self._status_lock:
-            measured, predicted, lost, on_lines = (v / max(frames, 1) for v in self._status_sum)
-            self._status_sum = [0, 0, 0, 0]
+            measured, predicted, lost, on_lines, off_line, unconfirmed = (
+                v / max(frames, 1) for v in self._status_sum)
+            self._status_sum = [0] * 6
         return (f"{measured:.0f} measured / {predicted:.0f} predicted / {lost:.0f} lost per "
                 f"frame", {"measured": f"{measured:.1f}", "predicted": f"{predicted:.1f}",
-                           "lost": f"{lost:.1f}", "measured_on_epipolar_lines": f"{on_lines:.1f}"},
+                           "lost": f"{lost:.1f}", "measured_on_epipolar_lines": f"{on_lines:.1f}",
+                           "predicted_withheld_off_epipolar_lines": f"{off_line:.1f}",
+                           "predicted_withheld_unconfirmed": f"{unconfirmed:.1f}"},
                 bool(frames) and predicted + lost > measured)
 
 
