@@ -386,13 +386,18 @@ def test_the_line_search_adds_dots_on_their_epipolar_lines_and_changes_nothing_e
     session = rig_capture["session"]
     cfg = replace(session.tracker, interlace=1)
     assert cfg.line_search_px > 0                                       # the default
-    _, res = _run(session, rig_capture["images"], config=replace(cfg, line_search_px=0.0))
+    tr_off = MarkerTracker(session, replace(cfg, line_search_px=0.0))
+    res, withheld_off = [], []
+    for i, image in enumerate(rig_capture["images"]):
+        res.append(tr_off.update(image, i))
+        withheld_off.append(tr_off.withheld_epipolar + tr_off.withheld_unconfirmed)
     off_uv, off = np.stack([m.uv for m in res]), np.stack([m.status for m in res])
     tr = MarkerTracker(session, cfg)
-    on, counts = [], []
+    on, counts, withheld = [], [], []
     for i, image in enumerate(rig_capture["images"]):
         on.append(tr.update(image, i))
         counts.append(tr.line_measured)
+        withheld.append(tr.withheld_epipolar + tr.withheld_unconfirmed)
     uv, status = np.stack([m.uv for m in on]), np.stack([m.status for m in on])
     np.testing.assert_array_equal(uv, rig_tracks[1][0])
     before = off == MarkerStatus.MEASURED
@@ -401,6 +406,11 @@ def test_the_line_search_adds_dots_on_their_epipolar_lines_and_changes_nothing_e
     assert (after >= before).all()
     added = after & ~before
     assert added.sum(axis=(1, 2)).tolist() == counts
+    # the withheld tracks the diagnostics count (step 7's and 8's, the same with and without
+    # step 9) are among the predicted: a withheld track step 9 finds is no longer counted
+    fewer = np.array(withheld_off) - np.array(withheld)
+    assert sum(withheld) > 0 and (fewer >= 0).all() and (fewer <= added.sum(axis=(1, 2))).all()
+    assert fewer.sum() > 0
     vis = rig_capture["visible"]
     assert added.sum() >= 0.02 * vis.sum()          # 3.6 % of the marker-views (0.54 px median)
     partner = np.zeros_like(added)

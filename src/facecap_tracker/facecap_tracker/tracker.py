@@ -204,11 +204,12 @@ class MarkerTracker:
         self.frame = 0
         #: tracks the line search (step 9) reported measured in the last update
         self.line_measured = 0
-        #: tracks the search measured in the last update but reported PREDICTED (steps 7, 8):
-        #: doubted by the epipolar check, and the others (a re-acquisition not confirmed yet,
-        #: or a loose match whose pair could not be checked)
+        #: tracks the search measured in the last update but reported PREDICTED (steps 7, 8,
+        #: and not found by step 9): doubted by the epipolar check, and the others (a
+        #: re-acquisition not confirmed yet, or a loose match whose pair could not be checked)
         self.withheld_epipolar = 0
         self.withheld_unconfirmed = 0
+        self._tentative = np.zeros((self.n_views, self.n_markers), bool)   # step 7's, (V, N)
         self._lens_D = line_kernel.lens_coefficients(session.camera)   # (5,) plumb_bob
         self._line_misses = np.zeros(n, np.int64)   # step 9: searches in a row that missed
         self._line_retry = np.zeros(n, np.int64)    # ... and the frame of the next one
@@ -239,6 +240,8 @@ class MarkerTracker:
                                              self._step(image, self._fields[0])), placed,
                                 strict)
             out = self._search_lines(image, out)
+            if self.line_measured:            # step 9 reported some of them measured
+                self._count_withheld(out.status == MarkerStatus.MEASURED)
         if int(self.config.interlace) == 2:   # the odd field, half a frame later
             self._step(image, 1)
         self.frame += 1
@@ -284,9 +287,9 @@ class MarkerTracker:
             with np.errstate(invalid="ignore"):
                 loose = measured & (m.cost > strict.reshape(measured.shape))
             consistent &= ~(loose & ~checked)
-        tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
-        self.withheld_epipolar = int((tentative & doubted).sum())
-        self.withheld_unconfirmed = int(tentative.sum()) - self.withheld_epipolar
+        tentative = self._tentative = measured & ~self._confirmation.update(m.uv, consistent,
+                                                                            trusted)
+        self._count_withheld(~tentative)
         if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
             self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
         if not tentative.any():
@@ -295,6 +298,13 @@ class MarkerTracker:
                          np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
                          np.where(tentative, np.nan, m.cost),
                          np.where(tentative, np.nan, m.sigma_px))
+
+    def _count_withheld(self, reported: np.ndarray) -> None:
+        """``withheld_epipolar`` and ``withheld_unconfirmed``: step 7's tentative tracks not
+        ``reported`` (V, N) bool measured, by whether step 8 doubts them."""
+        held = self._tentative & ~reported
+        self.withheld_epipolar = int((held & self._doubted.reshape(held.shape)).sum())
+        self.withheld_unconfirmed = int(held.sum()) - self.withheld_epipolar
 
     def _inconsistent(self, uv: np.ndarray, measured: np.ndarray,
                       runs: np.ndarray) -> np.ndarray:
