@@ -15,7 +15,8 @@ camera:                       # the one physical camera (Zhang calibration, pape
   fy: 800.0
   cx: 359.5
   cy: 239.5
-  distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3 (raw pixels are distorted)
+  distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3 (raw pixels are distorted;
+  #                                         a fisheye lens or k4-k6 are refused: not modelled)
   frame_id: facecap_camera_optical
 
 views:                        # image regions (polygons, pixels) of the front view and mirrors;

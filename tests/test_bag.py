@@ -406,3 +406,22 @@ def test_compare_sees_content_not_serialised_bytes(tmp_path):
     assert first_difference(a, b) is None and main([str(a), str(b)]) == 0
     assert first_difference(a, c) == "message 0 on /facecap/head_pose @ 1000: content differs"
     assert main([str(a), str(c)]) == 1
+
+
+def test_a_bag_whose_camera_info_is_a_fisheye_lens_is_refused_in_one_line(tmp_path):
+    """A recorded camera_info facecap cannot model (equidistant, non-zero) stops the bag source
+    with one SourceError naming the bag, the topic and the lens model, not a traceback."""
+    from facecap_common.errors import SourceError
+    from facecap_tracker.sources import open_source
+    path = tmp_path / "fisheye.mcap"
+    records = _sample(1)
+    records[0][1].distortion_model = "equidistant"
+    records[0][1].d = [0.05, -0.01, 0.0, 0.0]
+    with BagWriter(path) as w:
+        for topic, msg, lt, pt, qos in records:
+            w.write(topic, msg, lt, pt, qos=qos)
+    with pytest.raises(SourceError) as e:
+        open_source(str(path))
+    message = str(e.value)
+    assert "fisheye.mcap" in message and "/facecap/camera_info" in message
+    assert "equidistant" in message and "\n" not in message

@@ -118,16 +118,28 @@ def test_markers_3d_follow_the_truth_and_bad_messages_are_refused(capture, proce
     pub.publish(points_to_cloud(bad, header(5, "facecap_camera_optical")))
     frames = markers_2d(sim, range(N_FRAMES), sigma_px=0.3, seed=5)
     pub.publish(markers_2d_to_msg(frames[0], "some_other_camera"))
+    # and a camera_info of a fisheye lens (a model facecap does not undistort): refused, the
+    # session's camera kept
+    from sensor_msgs.msg import CameraInfo
+
+    from facecap_common.qos import LATCHED_QOS
+    fisheye = CameraInfo(width=720, height=480, distortion_model="equidistant",
+                         d=[0.05, -0.01, 0.0, 0.0], k=[800.0, 0, 360, 0, 800, 240, 0, 0, 1])
+    info_pub = ros_node.create_publisher(CameraInfo, "/facecap/camera_info", LATCHED_QOS)
+    assert ros_node.spin_until(lambda: info_pub.get_subscription_count() > 0, 30)
+    info_pub.publish(fisheye)
     for m in frames:
         pub.publish(markers_2d_to_msg(m, "facecap_camera_optical"))
     ok = ros_node.spin_until(lambda: len(got["3d"]) >= N_FRAMES and got["mirrors"] is not None
                              and len(got["pose"]) >= N_FRAMES and got["motion"] >= N_FRAMES
-                             and diag.get("frames_published") == str(N_FRAMES), 60)
+                             and diag.get("frames_published") == str(N_FRAMES)
+                             and diag.get("frames_refused") == "3", 60)
     assert proc.poll() is None, "the node must keep running after refusing messages"
     rc, out, err = processes.stop(proc)
     assert ok, err[-2000:]
     assert "field 'marker' is missing" in err and "some_other_camera" in err
-    assert diag["frames_refused"] == "2" and diag["planes"] == "refined"
+    assert "equidistant (fisheye) distortion model is not supported" in err
+    assert diag["frames_refused"] == "3" and diag["planes"] == "refined"
     # progressive: planes after 6 frames (published at once), again on all 12 of the window
     assert "mirror planes (refined, 6 of 12 frames)" in err, err[-2000:]
     assert "mirror planes (refined, 12 frames)" in err

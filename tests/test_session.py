@@ -181,3 +181,49 @@ def test_check_session_verb(tmp_path, example, capsys):
     assert main(["check-session", str(tmp_path / "bad.yaml")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "colour" in err
+
+
+@pytest.mark.parametrize("model, D, accepted", [
+    ("plumb_bob", [0.1, -0.02, 0.001, 0.0, 0.003], True),
+    ("rational_polynomial", [0.1, -0.02, 0.001, 0.0, 0.003, 0.0, 0.0, 0.0], True),
+    ("rational_polynomial", [0.1, -0.02, 0.001, 0.0, 0.003, 0.2, 0.0, 0.0], False),
+    ("equidistant", [0.0, 0.0, 0.0, 0.0], True),
+    ("equidistant", [0.05, -0.01, 0.0, 0.0], False),
+])
+def test_a_lens_model_facecap_does_not_model_is_refused(tmp_path, example, model, D, accepted):
+    """facecap undistorts with the plumb_bob model everywhere: a fisheye calibration, or
+    rational_polynomial terms k4-k6, are refused in one line naming the problem instead of being
+    read as plumb_bob (their zero forms are plumb_bob and pass); a CameraInfo message the same."""
+    from facecap_common.camera import unsupported_distortion
+    cam = CameraIntrinsics.from_focal(720, 480, 810, 805, 360, 240).to_camera_info_dict()
+    cam["distortion_model"] = model
+    cam["distortion_coefficients"] = {"rows": 1, "cols": len(D), "data": D}
+    (tmp_path / "cam.yaml").write_text(yaml.safe_dump(cam))
+    example["camera"] = {"camera_info": "cam.yaml"}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(example))
+    if accepted:
+        assert load_session(tmp_path / "s.yaml").camera.D[0] == D[0]
+        assert unsupported_distortion(model, D) is None
+        return
+    with pytest.raises(SessionError) as e:
+        load_session(tmp_path / "s.yaml")
+    message = str(e.value)
+    assert "cam.yaml.distortion_model" in message and "not supported" in message
+    assert "plumb_bob" in message and "\n" not in message
+    pytest.importorskip("sensor_msgs.msg")
+    from sensor_msgs.msg import CameraInfo
+    from facecap_common.wire.camera_info import camera_info_from_msg
+    msg = CameraInfo(width=720, height=480, distortion_model=model, d=[float(v) for v in D],
+                     k=[810.0, 0, 360, 0, 805, 240, 0, 0, 1])
+    with pytest.raises(ValueError, match="not supported"):
+        camera_info_from_msg(msg)
+
+
+def test_inline_distortion_past_k3_is_refused(example):
+    """The session's inline camera is plumb_bob: 8 coefficients with k4-k6 set are refused,
+    with them zero accepted."""
+    example["camera"]["distortion"] = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert parse_session(example).camera.D[0] == 0.1
+    example["camera"]["distortion"] = [0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]
+    with pytest.raises(SessionError, match=r"camera\.distortion: distortion coefficients past k3"):
+        parse_session(example)

@@ -15,6 +15,27 @@ from .errors import SessionError
 from .yamlfile import read_yaml
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+#: The coefficients facecap's projection models (plumb_bob: k1, k2, p1, p2, k3); a
+#: rational_polynomial calibration whose k4-k6 are zero is the same model.
+MODELLED_COEFFICIENTS = 5
+
+
+def unsupported_distortion(model: str, D) -> str | None:
+    """Why a camera_info's distortion cannot be used (None: it can): facecap undistorts and
+    projects with the plumb_bob model everywhere (the tracker's kernels, the triangulation), so
+    an equidistant (fisheye) lens, or rational_polynomial terms k4-k6, would be read wrongly
+    without a word."""
+    D = np.asarray(D, float).ravel()
+    if model not in DISTORTION_MODELS:
+        return f"distortion_model '{model}' is not one of {', '.join(DISTORTION_MODELS)}"
+    if model == "equidistant" and np.any(D):
+        return ("the equidistant (fisheye) distortion model is not supported: facecap uses the "
+                "plumb_bob model (k1, k2, p1, p2, k3); calibrate with `facecap calibrate`")
+    if np.any(D[MODELLED_COEFFICIENTS:]):
+        return (f"distortion coefficients past k3 ({model}: {D.size} given, k4-k6 not zero) are "
+                f"not supported: facecap uses the plumb_bob model (k1, k2, p1, p2, k3); "
+                f"calibrate with `facecap calibrate`")
+    return None
 
 
 @dataclass(frozen=True)
@@ -93,6 +114,9 @@ class CameraIntrinsics:
                                f"{', '.join(DISTORTION_MODELS)}")
         D = matrix("distortion_coefficients", None) if "distortion_coefficients" in d \
             else np.zeros(5)
+        problem = unsupported_distortion(model, D)
+        if problem:
+            raise SessionError(f"{where}.distortion_model: {problem}")
         return cls(width, height, K, D, model, str(d.get("camera_name", "facecap_camera")))
 
     @classmethod

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .camera import CameraIntrinsics
+from .camera import CameraIntrinsics, unsupported_distortion
 from .errors import SessionError
 from .yamlfile import MAX_QUOTE_CHARS, read_yaml, shorten
 from .yamlfile import short_repr as _r
@@ -374,6 +374,9 @@ class _Parser:
             self.fail("camera.distortion", f"expected a list of 4, 5, 8, 12 or 14 numbers, "
                                            f"got {_r(dist)}")
         D = [float(self.number(v, f"camera.distortion[{i}]")) for i, v in enumerate(dist)]
+        problem = unsupported_distortion("plumb_bob", D)
+        if problem:
+            self.fail("camera.distortion", problem)
         return CameraIntrinsics.from_focal(w, h, *f, D=D), frame_id, None
 
     def views(self, value, camera: CameraIntrinsics) -> dict[str, np.ndarray]:

@@ -425,7 +425,10 @@ class BagSource(FrameSource):
                 from facecap_common.wire.camera_info import camera_info_from_msg
                 first = next(iter(self._reader.messages(topics=[BAG_CAMERA_INFO_TOPIC])), None)
                 if first is not None:
-                    self.camera = camera_info_from_msg(first[1])
+                    try:
+                        self.camera = camera_info_from_msg(first[1])
+                    except ValueError as e:          # a lens model facecap does not model
+                        raise SourceError(f"{self.path}: {BAG_CAMERA_INFO_TOPIC}: {e}") from None
             self._it = iter(self._reader.messages(topics=[self.topic]))
         except SourceError:
             raise

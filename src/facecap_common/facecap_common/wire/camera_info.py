@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from sensor_msgs.msg import CameraInfo
 
-from ..camera import CameraIntrinsics
+from ..camera import CameraIntrinsics, unsupported_distortion
 
 
 def camera_info_to_msg(cam: CameraIntrinsics, header) -> CameraInfo:
@@ -20,5 +20,11 @@ def camera_info_to_msg(cam: CameraIntrinsics, header) -> CameraInfo:
 
 
 def camera_info_from_msg(msg: CameraInfo) -> CameraIntrinsics:
+    """The intrinsics of a CameraInfo; ValueError (one line) for a distortion facecap does not
+    model (:func:`~facecap_common.camera.unsupported_distortion`)."""
+    model = msg.distortion_model or "plumb_bob"
+    problem = unsupported_distortion(model, msg.d)
+    if problem:
+        raise ValueError(problem)
     return CameraIntrinsics(int(msg.width), int(msg.height), np.asarray(msg.k, float).reshape(3, 3),
-                            np.asarray(msg.d, float), msg.distortion_model or "plumb_bob")
+                            np.asarray(msg.d, float), model)
