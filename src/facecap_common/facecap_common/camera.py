@@ -32,9 +32,9 @@ def unsupported_distortion(model: str, D) -> str | None:
         return ("the equidistant (fisheye) distortion model is not supported: facecap uses the "
                 "plumb_bob model (k1, k2, p1, p2, k3); calibrate with `facecap calibrate`")
     if np.any(D[MODELLED_COEFFICIENTS:]):
-        return (f"distortion coefficients past k3 ({model}: {D.size} given, k4-k6 not zero) are "
-                f"not supported: facecap uses the plumb_bob model (k1, k2, p1, p2, k3); "
-                f"calibrate with `facecap calibrate`")
+        return (f"distortion coefficients past k3 ({model}: {D.size} given, not all zero: k4-k6, "
+                f"thin prism or tilt) are not supported: facecap uses the plumb_bob model (k1, "
+                f"k2, p1, p2, k3); calibrate with `facecap calibrate`")
     return None
 
 
