@@ -27,7 +27,7 @@ def unsupported_distortion(model: str, D) -> str | None:
     without a word."""
     D = np.asarray(D, float).ravel()
     if model not in DISTORTION_MODELS:
-        return f"distortion_model '{model}' is not one of {', '.join(DISTORTION_MODELS)}"
+        return f"'{model}' is not one of {', '.join(DISTORTION_MODELS)}"
     if model == "equidistant" and np.any(D):
         return ("the equidistant (fisheye) distortion model is not supported: facecap uses the "
                 "plumb_bob model (k1, k2, p1, p2, k3); calibrate with `facecap calibrate`")
@@ -109,9 +109,6 @@ class CameraIntrinsics:
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise SessionError(f"{where}.camera_matrix: focal lengths must be positive")
         model = d.get("distortion_model", "plumb_bob")
-        if model not in DISTORTION_MODELS:
-            raise SessionError(f"{where}.distortion_model: '{model}' is not one of "
-                               f"{', '.join(DISTORTION_MODELS)}")
         D = matrix("distortion_coefficients", None) if "distortion_coefficients" in d \
             else np.zeros(5)
         problem = unsupported_distortion(model, D)

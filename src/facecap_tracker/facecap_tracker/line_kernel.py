@@ -82,6 +82,15 @@ def _to_pixel(x, y, K, D):
 
 
 @_jit
+def _epipolar_line(x, y, u0, u1, u2):
+    """:func:`.epipolar.epipolar_lines` of one normalised point (x, y) for the mirror normal
+    (u0, u1, u2): the line p x u, scaled to a unit normal (a, b)."""
+    a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
+    norm = 1.0 / np.sqrt(a * a + b * b)
+    return a * norm, b * norm, c * norm
+
+
+@_jit
 def inconsistent(uv, measured, runs, normals, K, D, limit, out):
     """:meth:`.epipolar.EpipolarCheck.inconsistent` (its NumPy reference) in one loop over the
     markers: ``out`` (V, N) bool set True where a ``measured`` (V, N) track at raw pixels ``uv``
@@ -104,15 +113,13 @@ def inconsistent(uv, measured, runs, normals, K, D, limit, out):
             u0, u1, u2 = normals[v, 0], normals[v, 1], normals[v, 2]
             if not measured[v, i] or not np.isfinite(u0):
                 continue
-            # the epipolar line p x u of the front point (epipolar.epipolar_lines)
-            a, b, c = y * u2 - u1, u0 - x * u2, x * u1 - y * u0
-            norm = 1.0 / np.sqrt(a * a + b * b)
+            a, b, c = _epipolar_line(x, y, u0, u1, u2)         # the front point's line
             xm, ym = _undistort(uv[v, i, 0], uv[v, i, 1], K, D)
-            d = abs(a * norm * xm + b * norm * ym + c * norm)
+            d = abs(a * xm + b * ym + c)
             if d > limit:
                 bad[v] = True
                 any_bad = True
-            elif d <= limit:
+            elif d <= limit:                # NaN (a degenerate line): neither, as in NumPy
                 good = True
         if not any_bad:
             continue
@@ -137,10 +144,7 @@ def search_lines(img, field, partners, normals, predictions, nominal, K, D, radi
     lines = np.empty((m, 3))
     for k in range(m):
         px, py = _undistort(partners[k, 0], partners[k, 1], K, D)
-        u0, u1, u2 = normals[k, 0], normals[k, 1], normals[k, 2]
-        a, b, c = py * u2 - u1, u0 - px * u2, px * u1 - py * u0      # epipolar_lines
-        norm = 1.0 / np.sqrt(a * a + b * b)
-        a, b, c = a * norm, b * norm, c * norm
+        a, b, c = _epipolar_line(px, py, normals[k, 0], normals[k, 1], normals[k, 2])
         lines[k, 0], lines[k, 1], lines[k, 2] = a, b, c
         qx, qy = _undistort(predictions[k, 0], predictions[k, 1], K, D)
         d = a * qx + b * qy + c
@@ -329,8 +333,9 @@ def search_tracks(img, field, uv, measured, normals, active, last, nominal, stat
 
 
 def compile_now() -> None:
-    """Compile (or load from numba's cache) :func:`search_lines` and :func:`search_tracks`
-    for the frames the tracker passes (writable or read-only: numba types them apart)."""
+    """Compile (or load from numba's cache) :func:`inconsistent`, and :func:`search_lines` and
+    :func:`search_tracks` for the frames the tracker passes (writable or read-only: numba types
+    them apart)."""
     if numba is None:
         return
     two = np.ones((2, 1), np.bool_)

@@ -25,6 +25,6 @@ def camera_info_from_msg(msg: CameraInfo) -> CameraIntrinsics:
     model = msg.distortion_model or "plumb_bob"
     problem = unsupported_distortion(model, msg.d)
     if problem:
-        raise ValueError(problem)
+        raise ValueError(f"distortion_model: {problem}")
     return CameraIntrinsics(int(msg.width), int(msg.height), np.asarray(msg.k, float).reshape(3, 3),
                             np.asarray(msg.d, float), model)
