@@ -30,8 +30,9 @@ def capture(tmp_path_factory):
     return sim, d / "session.yaml"
 
 
-def _reconstruction_status(ros_node) -> dict:
-    """The values of the reconstructor's latest /diagnostics status, kept up to date."""
+def _reconstruction_status(ros_node, stage: str = "reconstructor: reconstruction") -> dict:
+    """The values of the reconstructor's (or another ``stage``'s) latest /diagnostics status,
+    kept up to date."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from facecap_common.wire.diagnostics import status_values
@@ -40,7 +41,7 @@ def _reconstruction_status(ros_node) -> dict:
 
     def on_diag(msg):
         for name, values in status_values(msg).items():
-            if name.endswith("reconstructor: reconstruction"):
+            if name.endswith(stage):
                 diag.update(values)
 
     ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
@@ -242,10 +243,14 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     tracker = processes.start(console_script("tracker"), "--ros-args", "-p",
                               f"session:={session_path}", "-p", "compressed:=true",
                               "-p", "queue_depth:=100")
-    # the tracker's markers_2d reaches both the test and the reconstructor before any frame
+    # the tracker's markers_2d reaches both the test and the reconstructor before any frame:
+    # the tracker's writer itself has matched both readers (the test seeing the reconstructor's
+    # subscription is not enough: once, its first 9 frames went to the test only)
+    tracker_diag = _reconstruction_status(ros_node, "tracker: marker tracking")
     assert ros_node.spin_until(lambda: sub.get_publisher_count() > 0
                                and sub_2d.get_publisher_count() > 0
-                               and ros_node.count_subscribers("/facecap/markers_2d") >= 2, 30)
+                               and int(tracker_diag.get("subscribers /facecap/markers_2d", 0))
+                               >= 2, 30), tracker_diag
     source = processes.start(console_script("frame_source"), "--ros-args", "-p",
                              f"source:={sample}", "-p", "rate:=realtime", "-p",
                              "publish_compressed:=true", "-p", "wait_for_subscribers:=1")

@@ -145,6 +145,11 @@ def test_wrong_frames_are_refused_once_per_cause_and_tracking_goes_on(processes,
     assert float(diag["measured_on_epipolar_lines"]) <= float(diag["measured"])
     assert float(diag["predicted_withheld_off_epipolar_lines"]) \
         + float(diag["predicted_withheld_unconfirmed"]) <= float(diag["predicted"])
+    # who is connected: this test's reader of markers_2d and its image publisher
+    assert diag["subscribers /facecap/markers_2d"] == 1, diag
+    assert diag["publishers /facecap/image_raw"] == 1, diag
+    ros_node.destroy_subscription(sub)
+    assert ros_node.spin_until(lambda: diag["subscribers /facecap/markers_2d"] == 0, 20), diag
     rc, out, err = processes.stop(tracker)
     assert rc == 0
     assert [m.stamp_ns for m in got] == [f.stamp_ns for f in frames]

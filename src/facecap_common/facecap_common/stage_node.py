@@ -9,7 +9,9 @@ A stage node (ros2/demos style: a few dozen lines that wire topics to a core) su
   a subscription callback hands it the newest message, drops are counted),
 - :meth:`refuse`: a malformed message is counted and logged once per cause, and the node goes on,
 - :meth:`published`, and a ``/diagnostics`` status every ``diagnostics_period`` with the rate,
-  the published / refused / dropped counts and the values of the subclass's :meth:`status`,
+  the published / refused / dropped counts, who is connected (``subscribers <topic>`` for each
+  output under /facecap, ``publishers <topic>`` for each input: the DDS endpoints matched, plus
+  the in-process ones) and the values of the subclass's :meth:`status`,
 - a clean ``destroy_node`` (the worker stopped first).
 """
 from __future__ import annotations
@@ -98,6 +100,25 @@ class StageNode(Node):
         return "", {}, False
 
     # -- diagnostics ---------------------------------------------------------------------------
+    def connections(self) -> dict[str, int]:
+        """The endpoints matched to the node's /facecap topics: ``subscribers <topic>`` for each
+        output (DDS readers the writer has matched, plus subscriptions of this process) and
+        ``publishers <topic>`` for each input. A stage that nobody reads or nothing feeds shows
+        0; a test waits on the writer's own count before it sends what must arrive."""
+        prefix = topics.NAMESPACE + "/"
+        values = {}
+        for pub in self.publishers:
+            if pub.topic_name.startswith(prefix):
+                values[f"subscribers {pub.topic_name}"] = (pub.get_subscription_count()
+                                                           + intra.TOPICS.count(pub.topic_name))
+        for sub in self.subscriptions:
+            if sub.topic_name.startswith(prefix):
+                values[f"publishers {sub.topic_name}"] = sub.get_publisher_count()
+        for sub in self._stage_subscriptions:
+            if isinstance(sub, intra.LocalSubscription):
+                values[f"publishers {sub.topic_name}"] = 1     # this process's publisher
+        return values
+
     def _publish_diagnostics(self) -> None:
         with self._lock:
             published = self._published
@@ -111,7 +132,7 @@ class StageNode(Node):
         values = {"frames_received": self.worker.submitted if self.worker else published + refused,
                   "frames_published": published, "rate_hz": f"{rate:.2f}",
                   "frames_dropped": self.worker.dropped if self.worker else 0,
-                  "frames_refused": refused, **extra}
+                  "frames_refused": refused, **self.connections(), **extra}
         self.pub_diag.publish(status_to_msg(
             f"{self.get_fully_qualified_name()}: {self.what}",
             f"{rate:.1f} Hz" + (f", {message}" if message else ""), values,
