@@ -219,7 +219,19 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
         if primer is not None:
             primer.destroy_node()
         if executor is not None:
+            # the executor lets go of the nodes' entities while they exist, and is freed (the
+            # EventsExecutor is C++) before they are destroyed: freed after them, it crashed
+            # once (SIGSEGV) after a SIGINT at a recorder's start, whose subscriptions come and
+            # go as topics are discovered (rclpy's EventsExecutor and entity teardown:
+            # ros2/rclpy#1644)
+            for node in nodes:
+                try:
+                    executor.remove_node(node)
+                except Exception:  # noqa: BLE001 - a context SIGINT already shut down
+                    pass
             executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_TIMEOUT_S)
+            executor = None
+            gc.collect()
         for node in nodes:      # upstream first: no new input reaches a stopped stage
             node.destroy_node()
             done = getattr(node, "done", None)
@@ -228,10 +240,9 @@ def run_node(node_factory: Callable[[], Any] | Iterable[Callable[[], Any]], args
                 # context is invalid" after SIGINT at rate max) sets an exception nobody needs:
                 # fetch it so that rclpy does not print "exception was never retrieved".
                 done.exception()
-        # the executor (the EventsExecutor is C++) and the nodes freed while the context is
-        # still up: left to this frame's exit, they were freed after try_shutdown, and one
-        # SIGINT at a recorder's start ended in SIGSEGV there (once in a full-suite run)
-        executor = ended = primer = None
+        # the nodes freed while the context is still up, not at this frame's exit after
+        # try_shutdown
+        ended = primer = None
         nodes.clear()
         watched.clear()
         gc.collect()
