@@ -87,10 +87,22 @@ def test_launch_plays_the_bag_to_its_end_records_and_stops_cleanly(tmp_path, pro
     assert [pid for pid in pids.values() if _alive(pid)] == []   # no process of the run left
     reader = BagReader(bag)                                      # closed with its summary
     counts: dict[str, int] = {}
-    for topic, *_ in reader.messages():
+    first: dict[str, int] = {}                                   # each topic's first stamp
+    for topic, msg, *_ in reader.messages():
         counts[topic] = counts.get(topic, 0) + 1
+        if hasattr(msg, "header"):
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            first[topic] = min(first.get(topic, stamp), stamp)
     assert counts.get("/facecap/image_raw/compressed") == 75
-    assert counts.get("/facecap/markers_2d", 0) > 0 and counts.get("/facecap/markers_3d", 0) > 0
+    # the source started once the tracker's and the reconstructor's writers had matched their
+    # readers (the recorder and the next stage): every frame reaches them, from the first
+    assert out.wait_for(r"stage links matched: /facecap/markers_2d read by 2, "
+                        r"/facecap/facial_motion read by 2", 1)
+    # (the reconstructor's first frames come out once its planes are estimated; at SIGINT it
+    # may still be behind, so the check is on the first frame, not the count)
+    assert counts.get("/facecap/markers_2d") == 75, counts
+    assert first["/facecap/markers_3d"] == first["/facecap/facial_motion"] \
+        == first["/facecap/markers_2d"] == first["/facecap/image_raw/compressed"], first
     # the run folder holds the one parameter file every node was given, and each node's log
     run = tmp_path / "run"
     doc = yaml.safe_load((run / "facecap.params.yaml").read_text())

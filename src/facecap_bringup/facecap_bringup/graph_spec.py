@@ -51,6 +51,16 @@ RECORDED_TOPICS = [f"{NAMESPACE}/{t}" for t in (
     topics.FACE_MESH_VERTICES, topics.BLENDSHAPES, topics.FACE_JOINT_COMMANDS)] \
     + [topics.DIAGNOSTICS]
 
+#: The stage topics whose first messages matter, their producer and the launched nodes that
+#: read them: a reader matched after the first frames misses them (the reconstructor its plane
+#: frames and its neutral frame, which the paper's ear markers may not give again; the bag
+#: the take's start). ``facecap launch`` starts the frame source once each producer's writer
+#: has matched these readers (its ``/diagnostics``: ``subscribers <topic>``).
+STAGE_READERS = {
+    f"{NAMESPACE}/{topics.MARKERS_2D}": ("tracker", ("reconstructor", "recorder", "viewer")),
+    f"{NAMESPACE}/{topics.FACIAL_MOTION}": ("reconstructor", ("animator", "recorder")),
+}
+
 #: Port of each sender when ``--vmc``/``--livelink`` gives a host only (the receivers' defaults).
 DEFAULT_VMC_PORT = 39539
 DEFAULT_LIVELINK_PORT = 11111

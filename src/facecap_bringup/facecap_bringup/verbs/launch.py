@@ -1,9 +1,10 @@
 """``facecap launch``: run the node graph as separate, supervised processes from a session.
 
 Starts the recorder (``--record``), the rerun viewer (``--rerun``), the requested senders,
-animator, reconstructor and tracker, waits until each is visible in the ROS graph, then starts
-frame_source (it holds its first frame until the tracker, the recorder and the viewer
-subscribed). Every node gets ONE ``--params-file``
+animator, reconstructor and tracker, waits until each is visible in the ROS graph and the
+tracker's and the reconstructor's outputs are read (their writers matched the launched readers:
+``graph_spec.STAGE_READERS``), then starts frame_source (it holds its first frame until the
+tracker, the recorder and the viewer subscribed). Every node gets ONE ``--params-file``
 (``RUN/facecap.params.yaml``; ``--write-params FILE`` writes it and exits, ``--params-file FILE``
 starts from an edited one). Each node's output is forwarded prefixed with ``[name]`` (and kept in
 ``RUN/<name>.log``). A node that dies is restarted with a doubling back-off
@@ -54,6 +55,9 @@ CLOSE_LAST = ("recorder", "viewer")
 #: How long the launcher waits for a dead node's last output lines before quoting them (s).
 READER_DRAIN_TIMEOUT_S = 2.0
 PARAMS_NAME = "facecap.params.yaml"
+#: Seconds the frame source waits for the stage links to match (:meth:`Launcher._wait_linked`;
+#: a stage's diagnostics come every second, matching takes well under one).
+DEFAULT_LINK_TIMEOUT_S = 10.0
 #: The stages that get a warm spare unless ``--spares`` says otherwise: the processing chain,
 #: whose cold start (imports, numba, scipy, the face model) is what a restart waits for.
 DEFAULT_SPARES = ("tracker", "reconstructor", "animator")
@@ -232,6 +236,7 @@ class Launcher:
         self.nodes = {n.name: n for n in nodes}
         self.run_dir, self.params, self.policy = run_dir, params, policy
         self.startup_timeout = startup_timeout
+        self.link_timeout = DEFAULT_LINK_TIMEOUT_S
         self.graph = Graph(run_dir)
         self.started_at: dict[str, float] = {}
         self.finished: set[str] = set()          # done or given up
@@ -356,6 +361,58 @@ class Launcher:
                                    f"{self.startup_timeout:g} s (logs: {self.run_dir})")
             self._wait(GRAPH_POLL_S)
 
+    def _wait_linked(self) -> bool:
+        """Wait until the writer of each of :data:`graph_spec.STAGE_READERS`' topics has
+        matched its launched readers (the producer's ``/diagnostics``), so that the frame source
+        starts into a connected graph: a node in the ROS graph is not yet a matched reader.
+        False if interrupted; past ``link_timeout`` it says which link is missing and goes on."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+
+        from facecap_common import topics
+        from facecap_common.wire.diagnostics import status_values
+
+        want = {}                       # (producer fqn, diagnostics key) -> readers expected
+        for topic, (producer, readers) in graph_spec.STAGE_READERS.items():
+            count = sum(r in self.nodes for r in readers)
+            if producer in self.nodes and not self.nodes[producer].composes and count:
+                want[(self.nodes[producer].fqn, f"subscribers {topic}")] = count
+        if not want:
+            return True
+        seen: dict = {}
+
+        def on_status(msg):
+            for name, values in status_values(msg).items():
+                for fqn, key in want:
+                    if name.startswith(fqn + ":") and key in values:
+                        seen[(fqn, key)] = int(values[key])
+
+        sub = self._ros.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_status, 50)
+        executor = SingleThreadedExecutor(context=self._ros.context)
+        executor.add_node(self._ros)
+        deadline = time.monotonic() + self.link_timeout
+        try:
+            while True:
+                missing = [(k, n) for k, n in want.items() if seen.get(k, 0) < n]
+                if not missing:
+                    self.say("stage links matched: " + ", ".join(
+                        f"{key.split(' ', 1)[1]} read by {seen[(fqn, key)]}"
+                        for fqn, key in want))
+                    return True
+                if self.stop_signal is not None:
+                    return False
+                if time.monotonic() > deadline:
+                    self.say("starting the source although " + "; ".join(
+                        f"{fqn.rsplit('/', 1)[-1]}'s {key.split(' ', 1)[1]} has "
+                        f"{seen.get((fqn, key), 0)} of {n} readers matched"
+                        for (fqn, key), n in missing) + f" after {self.link_timeout:g} s")
+                    return True
+                executor.spin_once(timeout_sec=GRAPH_POLL_S)
+        finally:
+            executor.remove_node(self._ros)
+            executor.shutdown()
+            self._ros.destroy_subscription(sub)
+
     # -- the run ---------------------------------------------------------------------------
     def run(self) -> int:
         import rclpy
@@ -395,6 +452,8 @@ class Launcher:
             for name in stage:
                 self._start(name)
             if not self._wait_up(stage):
+                return 0
+            if stage is first and not self._wait_linked():
                 return 0
         self.say("every node is up: " + ", ".join(
             f"{n} (pid {self.graph.procs[n].pid})" for n in self.nodes))
