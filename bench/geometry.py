@@ -75,19 +75,32 @@ POSE_ROWS = (("ears only (paper)", False, {}),
              ("headband + refined + outliers out (2 mm)", True,
               {"refine": True, "outlier_m": RIGID_OUTLIER_M}),
              # None: the reconstructor's own poses (the session's defaults: refined reference,
-             # outliers out, and the pose refined on the rigid markers' images)
-             ("ears: the reconstructor (+ refined on the images)", False, None),
-             ("headband: the reconstructor (+ refined on the images)", True, None))
+             # outliers out, the pose refined on the rigid markers' images, and posed from
+             # the images alone when fewer than three are reconstructed); NO_IMAGES_POSE: the
+             # same with that last step off (those frames held)
+             ("ears: the reconstructor, no pose from images alone", False, "no images pose"),
+             ("ears: the reconstructor (+ refined on the images, + pose from them alone)", False,
+              None),
+             ("headband: the reconstructor, no pose from images alone", True, "no images pose"),
+             ("headband: the reconstructor (+ refined on the images, + pose from them alone)",
+              True, None))
 #: (c'') the same variants on the tracker's points: `facecap process` on a rendered capture
 TRACKED_PRESET = "sample"    # 75 frames, every artefact on (facecap_sim.config.PRESETS)
 TRACKED_ROWS = (("ears only (paper)", False, {}),
+                ("ears: the reconstructor, no pose from images alone", False, "no images pose"),
+                ("ears: the reconstructor (session defaults)", False, None),
                 ("ears + refined + outliers out", False,
                  {"refine": True, "outlier_m": RIGID_OUTLIER_M}),
                 ("headband", True, {}),
                 ("headband + refined reference", True, {"refine": True}),
                 ("headband + outliers out (2 mm)", True, {"outlier_m": RIGID_OUTLIER_M}),
                 ("headband + refined + outliers out", True,
-                 {"refine": True, "outlier_m": RIGID_OUTLIER_M}))
+                 {"refine": True, "outlier_m": RIGID_OUTLIER_M}),
+                ("headband: the reconstructor, no pose from images alone", True,
+                 "no images pose"),
+                ("headband: the reconstructor (session defaults)", True, None))
+#: the reconstructor's own poses with ``images_pose`` off (a row's variant "no images pose")
+NO_IMAGES_POSE = {"images_pose": False}
 
 
 # ------------------------------------------------------------------------------- the rig
@@ -269,29 +282,29 @@ def pose_and_speed(session, truth, seeds):
             "markers": len(session.markers)}
 
 
-def pose_errors(poses, truth, rigid, xyz0) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def pose_errors(poses, truth, rigid, xyz0) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                    np.ndarray]:
     """Rotation (deg) and translation (mm) errors of the HeadPose list ``poses`` (frame order,
     from frame 0, the neutral one) against the truth, and of the translation relative to the
     neutral frame (t_f - t_0: the head's own motion, free of the camera-frame error of the
-    reconstruction, e.g. its ruler scale); and the count of held frames. The estimator's head
+    reconstruction, e.g. its ruler scale); and which frames were held (their errors are the
+    held pose's). The estimator's head
     frame has its origin at the centroid of the rigid markers ``rigid`` reconstructed in the
     neutral frame (``xyz0`` finite rows): its true pose is the sim's head frame moved there."""
     from scipy.spatial.transform import Rotation
 
     seen = rigid[np.isfinite(xyz0[rigid]).all(1)]
     o = truth.X[0][seen].mean(0) - truth.t[0]        # head frame of the sim (R_0 = I)
-    ang, tr, rel, held = [], [], [], 0
+    ang, tr, rel, held = [], [], [], []
     for p in poses:
         f = p.frame
-        if p.held:
-            held += 1
-            continue
         t_true = truth.R[f] @ o + truth.t[f]
+        held.append(p.held)
         ang.append(np.degrees(Rotation.from_matrix(p.R.T @ truth.R[f]).magnitude()))
         tr.append(1000.0 * np.linalg.norm(p.t_m - t_true))
         rel.append(1000.0 * np.linalg.norm((p.t_m - poses[0].t_m)
                                            - (t_true - truth.t[0] - o)))
-    return np.array(ang), np.array(tr), np.array(rel), held
+    return np.array(ang), np.array(tr), np.array(rel), np.array(held, bool)
 
 
 def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRAMES) -> dict:
@@ -311,24 +324,30 @@ def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRA
             frames = truth.markers(range(n), POSE_SIGMA, rng)
             res, _ = reconstruct_frames(session, frames, config=replace(
                 session.reconstruction, plane_frames=CAL_FRAMES))
-            runs.append(([r.markers_3d for r in res], [r.head_pose for r in res]))
+            held, _ = reconstruct_frames(session, frames, config=replace(
+                session.reconstruction, plane_frames=CAL_FRAMES, **NO_IMAGES_POSE))
+            runs.append(([r.markers_3d for r in res], {None: [r.head_pose for r in res],
+                                                       "no images pose": [r.head_pose
+                                                                          for r in held]}))
         points[headband] = (session, truth, runs)
     return {n: _pose_rows(POSE_ROWS, points, n) for n in (last_frame, None)}
 
 
 def _pose_rows(rows, points, last_frame=None) -> dict:
     """Each row's HeadMotion over the runs of ``points[headband]`` = (session, truth, runs),
-    a run = (Markers3D list, the reconstructor's HeadPose list or None), errors summed over the
-    runs (over the frames before ``last_frame``; None: all). A row without keywords takes the
-    reconstructor's poses."""
+    a run = (Markers3D list, the reconstructor's HeadPose lists by variant: None the session's
+    defaults, "no images pose" without the pose from images alone), errors summed over the
+    runs (over the frames before ``last_frame``; None: all). A row whose keywords are None or
+    a variant's name takes the reconstructor's poses. The errors are those of the frames
+    posed; "rot RMS, held included" adds the held frames' (the pose a user gets there)."""
     out = {}
     for label, headband, kw in rows:
         session, truth, runs = points[headband]
         rigid = session.rigid_indices()
-        acc = ([], [], [], 0, 0)
+        acc = ([], [], [], [], 0)
         for m3, own in runs:
-            if kw is None:
-                poses = own
+            if kw is None or isinstance(kw, str):
+                poses = own[kw]
             else:
                 hm = HeadMotion(rigid, len(session.markers), **kw)
                 poses = [p if p is None else p[0] for p in (hm.update(m) for m in m3)]
@@ -336,25 +355,32 @@ def _pose_rows(rows, points, last_frame=None) -> dict:
             poses = poses[first:]
             poses = [p for p in poses if last_frame is None or p.frame < last_frame]
             a, t, r, h = pose_errors(poses, truth, rigid, m3[first].xyz_m)
-            acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + h, acc[4] + len(poses))
-        a, t, r = (np.concatenate(x) for x in acc[:3])
-        out[label] = {"rot_rms_deg": float(np.sqrt(np.mean(a ** 2))), "rot_max_deg": float(a.max()),
-                      "t_rms_mm": float(np.sqrt(np.mean(t ** 2))), "t_max_mm": float(t.max()),
-                      "t_rel_rms_mm": float(np.sqrt(np.mean(r ** 2))), "held": acc[3],
-                      "frames": acc[4], "rigid": len(rigid)}
+            acc = (acc[0] + [a], acc[1] + [t], acc[2] + [r], acc[3] + [h], acc[4] + len(poses))
+        a_all, t, r, held = (np.concatenate(x) for x in acc[:4])
+        a, t, r = a_all[~held], t[~held], r[~held]
+        empty = not len(a)
+        out[label] = {"rot_rms_deg": np.nan if empty else float(np.sqrt(np.mean(a ** 2))),
+                      "rot_max_deg": np.nan if empty else float(a.max()),
+                      "t_rms_mm": np.nan if empty else float(np.sqrt(np.mean(t ** 2))),
+                      "t_max_mm": np.nan if empty else float(t.max()),
+                      "t_rel_rms_mm": np.nan if empty else float(np.sqrt(np.mean(r ** 2))),
+                      "rot_all_rms_deg": float(np.sqrt(np.mean(a_all ** 2))),
+                      "held": int(held.sum()), "frames": acc[4], "rigid": len(rigid)}
     return out
 
 
 def tracked_pose_table(rig_name: str) -> dict:
     """(c'') The head-pose variants on the tracker's 3D points: the TRACKED_PRESET capture of the
     rig rendered with every artefact (with and without the headband), ``facecap process`` on it
-    (tracker and reconstructor as a user runs them), then each variant on its markers_3d.csv."""
+    (tracker and reconstructor as a user runs them), then each variant on its markers_3d.csv,
+    and the reconstructor itself on its markers_2d.csv (the session's defaults, and without the
+    pose from images alone)."""
     import subprocess
     import sys
     import tempfile
     from pathlib import Path
 
-    from facecap_common.csvfiles import read_points_3d
+    from facecap_common.csvfiles import read_markers_2d, read_points_3d
     from facecap_common.session import load_session
     from facecap_common.stages import Markers3D
     from facecap_sim.capture import simulate
@@ -376,8 +402,12 @@ def tracked_pose_table(rig_name: str) -> dict:
             _, X = read_points_3d(d / "out" / "markers_3d.csv", session.marker_names)
             n = len(session.markers)
             X = np.concatenate([X, np.full((cfg.frames - len(X), n, 3), np.nan)])
+            frames_2d = read_markers_2d(d / "out" / "markers_2d.csv", session.marker_names)
+            own = {variant: [r.head_pose for r in reconstruct_frames(
+                session, frames_2d, config=replace(session.reconstruction, **overrides))[0]]
+                for variant, overrides in ((None, {}), ("no images pose", NO_IMAGES_POSE))}
             runs = [([Markers3D(f, truth.stamps[f], X[f], np.zeros(n), np.zeros(n, np.uint8))
-                      for f in range(cfg.frames)], None)]
+                      for f in range(cfg.frames)], own)]
             points[headband] = (session, truth, runs)
     return _pose_rows(TRACKED_ROWS, points)
 
@@ -390,12 +420,13 @@ def _pose_tables(tables: dict) -> str:
 
 def _pose_table(rows: dict) -> str:
     lines = ["| rigid set | rigid markers | rot RMS (deg) | rot max (deg) | trans RMS (mm) | "
-             "trans max (mm) | trans from neutral RMS (mm) | held frames |",
-             "|---|---|---|---|---|---|---|---|"]
+             "trans max (mm) | trans from neutral RMS (mm) | held frames | rot RMS, held "
+             "included (deg) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows.items():
         lines.append(f"| {label} | {r['rigid']} | {r['rot_rms_deg']:.3f} | {r['rot_max_deg']:.3f}"
                      f" | {r['t_rms_mm']:.3f} | {r['t_max_mm']:.3f} | {r['t_rel_rms_mm']:.3f} | "
-                     f"{r['held']} of {r['frames']} |")
+                     f"{r['held']} of {r['frames']} | {r['rot_all_rms_deg']:.3f} |")
     return "\n".join(lines)
 
 
@@ -599,7 +630,7 @@ def main(argv=None) -> int:
             print(f"sigma 0.5 px: refined {a05['refined']:.3f} mm; R,t RANSAC / refined = "
                   f"{ratio:.1f}x, R,t MAGSAC / refined = {ratio_m:.2f}x\n")
         print(f"head pose (refined, sigma {POSE_SIGMA:g} px, {p['frames'] - p['held']} of "
-              f"{p['frames']} frames with >= 3 rigid markers; {p['held']} held): rotation RMS "
+              f"{p['frames']} frames posed; {p['held']} held): rotation RMS "
               f"{p['rot_rms_deg']:.3f} deg, "
               f"max {p['rot_max_deg']:.3f} deg; translation RMS {p['t_rms_mm']:.3f} mm, max "
               f"{p['t_max_mm']:.3f} mm; exact correspondences: max {res['exact_pose'][0]:.2e} "

@@ -124,6 +124,8 @@ reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   rigid_outlier_mm: 2.0       # leave out a rigid marker this far from that shape (0: never)
   rigid_reprojection: true    # refine the pose on the rigid markers' images in every view
                               # (those seen in one view too)
+  images_pose: true           # fewer than three rigid markers reconstructed: the pose from
+                              # their images alone (false: the last pose is held)
 
 animation:                    # paper section 5 (defaults shown)
   rbf_scale_mm: 64.0          # r0 in phi(r) = exp(-r / r0), r in millimetres (eq. 17)

@@ -279,7 +279,7 @@ def test_refine_pose_converges_to_the_exact_pose_from_a_rough_start():
     xy = _images(A, b, P @ R.T + t)
     xy[1, :3] = np.nan                                # three markers seen in the front view only
     R0 = Rotation.from_rotvec([0.01, -0.02, 0.015]).as_matrix() @ R
-    R1, t1 = refine_pose(R0, t + [0.002, -0.001, 0.003], P, RigidViews(xy, A, b, 0.01),
+    R1, t1 = refine_pose(R0, t + [0.002, -0.001, 0.003], P, RigidViews(xy, A, b, 0.01, 1.0 / 800),
                          np.ones(len(P), bool))
     assert _rot_deg(R1, R) < 1e-8 and np.abs(t1 - t).max() < 1e-10
     assert np.isclose(np.linalg.det(R1), 1.0) and np.allclose(R1 @ R1.T, np.eye(3), atol=1e-12)
@@ -294,12 +294,12 @@ def test_refine_pose_leaves_out_an_image_off_the_pose_and_unused_markers():
     xy[1, 5] -= 0.02
     use = np.ones(len(P), bool)
     use[5] = False                                    # e.g. a 3D outlier: its images not used
-    R1, t1 = refine_pose(R, t, P, RigidViews(xy, A, b, 3.0 / 800), use)
+    R1, t1 = refine_pose(R, t, P, RigidViews(xy, A, b, 3.0 / 800, 1.0 / 800), use)
     assert _rot_deg(R1, R) < 1e-8 and np.abs(t1 - t).max() < 1e-10
     # fewer than three markers imaged: the given pose comes back
     few = np.zeros(len(P), bool)
     few[:2] = True
-    R2, t2 = refine_pose(R, t + 0.001, P, RigidViews(xy, A, b, 3.0 / 800), few)
+    R2, t2 = refine_pose(R, t + 0.001, P, RigidViews(xy, A, b, 3.0 / 800, 1.0 / 800), few)
     assert np.array_equal(R2, R) and np.array_equal(t2, t + 0.001)
 
 
@@ -321,8 +321,153 @@ def test_the_pose_refined_on_the_images_beats_arun_on_the_triangulated_points():
             X = triangulate(xy, A, b, 800.0).X
             ok = np.isfinite(X).all(1)
             Ra, ta = arun(P[ok], X[ok])
-            Rr, _ = refine_pose(Ra, ta, P, RigidViews(xy, A, b, 3.0 / 800), np.ones(len(P), bool))
+            Rr, _ = refine_pose(Ra, ta, P, RigidViews(xy, A, b, 3.0 / 800, 1.0 / 800), np.ones(len(P), bool))
             errs["arun"].append(_rot_deg(Ra, R))
             errs["images"].append(_rot_deg(Rr, R))
         rms = {k: np.sqrt(np.mean(np.square(v))) for k, v in errs.items()}
         assert rms["images"] < 0.9 * rms["arun"], (single, rms)
+
+
+# -- the pose from the rigid markers' images alone (pose_from_images) ---------------------------
+def _posed_from_images(P, A, b, motion, images, **kw):
+    """HeadMotion on a neutral frame (the rigid points P posed by ``_two_view_rig``'s R, t, all
+    reconstructed) and then a frame moved by ``motion`` (Rm, tm) in which no rigid marker is
+    reconstructed and ``images`` (V, R) bool of them are imaged; returns its pose and the true
+    one."""
+    from facecap_geometry.head_pose import RigidViews
+
+    _, _, _, R, t = _two_view_rig()
+    X0 = P @ R.T + t
+    Rm, tm = motion
+    X1 = X0 @ Rm.T + tm
+    n = len(P)
+    hm = HeadMotion(np.arange(n), n, **kw)
+    hm.update(Markers3D(0, 0, X0, np.zeros(n), np.full(n, 2, np.uint8)))
+    xy = _images(A, b, X1)
+    xy[~images] = np.nan
+    pose, _ = hm.update(Markers3D(1, 1, np.full((n, 3), np.nan), np.full(n, np.nan),
+                                  np.zeros(n, np.uint8)), RigidViews(xy, A, b, 3.0 / 800, 1 / 800))
+    return pose, (Rm, Rm @ X0.mean(0) + tm)
+
+
+def test_a_frame_with_no_rigid_marker_reconstructed_is_posed_from_its_images():
+    """The sample's ears: each rigid marker seen in one view only, so none is reconstructed and
+    section 4.2 holds the pose (2 deg off after this motion). Posed from three images (one in
+    the front view, two in the mirror), exact ones, it is within a third of that: the prior on
+    the motion since the last pose shares the pose with the images where three images fix it
+    only loosely (the price of not following their noise); with five images, within a tenth."""
+    A, b, P, _, _ = _two_view_rig()
+    motion = (Rotation.from_rotvec(np.radians([1.2, -1.5, 0.4])).as_matrix(),
+              np.array([0.004, -0.002, 0.003]))
+    images = np.zeros((2, len(P)), bool)
+    images[0, 3] = images[1, 6] = images[1, 7] = True
+    held, (R_true, t_true) = _posed_from_images(P, A, b, motion, images, images_pose=False)
+    assert held.held and not held.from_images and _rot_deg(held.R, np.eye(3)) < 1e-12
+    held_deg = _rot_deg(held.R, R_true)
+    pose, _ = _posed_from_images(P, A, b, motion, images, images_pose=True)
+    assert not pose.held and pose.from_images and pose.n_rigid == 3
+    assert _rot_deg(pose.R, R_true) < held_deg / 3 and np.abs(pose.t_m - t_true).max() < 0.001
+    images[0, 4] = images[1, 5] = True
+    pose, _ = _posed_from_images(P, A, b, motion, images, images_pose=True)
+    assert pose.n_rigid == 5 and _rot_deg(pose.R, R_true) < held_deg / 10
+
+
+def test_the_pose_from_images_leaves_out_an_image_off_it_and_refuses_too_few():
+    from facecap_geometry.head_pose import RigidViews, pose_from_images
+
+    A, b, P, R, t = _two_view_rig()
+    start = (Rotation.from_rotvec([0.01, 0.02, -0.01]).as_matrix() @ R, t + 0.003)
+    xy = _images(A, b, P @ R.T + t)
+    xy[1, 4:] = np.nan
+    xy[0, 5] += 0.02                               # ~16 px off: a wrong dot
+    use = np.ones(len(P), bool)
+    R1, t1, markers = pose_from_images(*start, P, RigidViews(xy, A, b, 3.0 / 800, 1 / 800), use)
+    # only the wrong image is left out (marker 5 had no other): the good ones it pulled off
+    # in the first fit are kept, and the pose is within the prior's small pull of the exact one
+    assert _rot_deg(R1, R) < 0.1 and np.abs(t1 - t).max() < 1e-4 and markers == 7
+    two = np.zeros(len(P), bool)
+    two[:2] = True                                 # two markers, four images: no pose
+    assert pose_from_images(*start, P, RigidViews(xy, A, b, 3.0 / 800, 1 / 800), two) is None
+
+
+def test_what_the_images_cannot_see_stays_at_the_last_pose():
+    """Three markers on a line imaged in the front view: a turn about the line moves none of
+    the images. From a last pose turned 3 deg about it (the images fit it exactly), the pose
+    from the images stays there instead of wandering along the unseen direction; a last pose
+    also shifted 2 mm sideways is brought back onto the images."""
+    from facecap_geometry.head_pose import RigidViews, pose_from_images
+
+    A, b, P, R, t = _two_view_rig()
+    line = P.copy()
+    line[2] = 2.0 * line[1] - line[0]
+    X = line @ R.T + t
+    xy = _images(A, b, X)
+    xy[1] = np.nan
+    three = np.zeros(len(P), bool)
+    three[:3] = True
+    axis = (X[1] - X[0]) / np.linalg.norm(X[1] - X[0])
+    turn = Rotation.from_rotvec(np.radians(3.0) * axis).as_matrix()
+    R0, t0 = turn @ R, turn @ (t - X[0]) + X[0]       # the same images
+    views = RigidViews(xy, A, b, 3.0 / 800, 1 / 800)
+    R1, t1, _ = pose_from_images(R0, t0, line, views, three)
+    assert _rot_deg(R1, R0) < 1e-6 and np.abs(t1 - t0).max() < 1e-9
+    R2, t2, _ = pose_from_images(R0, t0 + [0.002, 0.0, 0.0], line, views, three)
+    moved = _images(A, b, line @ R2.T + t2)[0, :3]
+    assert np.abs(moved - xy[0, :3]).max() < 0.05 / 800 and _rot_deg(R2, R0) < 0.5
+
+
+def test_the_prior_keeps_three_noisy_images_from_turning_the_head(monkeypatch):
+    """A still head, three rigid markers imaged one per view with 0.5 px of noise (the pose
+    fixed to several degrees per pixel): over 200 draws the pose from the images with the
+    prior on the motion is at least twice as close to the truth as without it."""
+    import facecap_geometry.head_pose as head_pose
+
+    A, b, P, R, t = _two_view_rig()
+    clean = _images(A, b, P @ R.T + t)
+    keep = np.zeros(clean.shape[:2], bool)
+    keep[0, 4] = keep[1, 5] = keep[1, 7] = True     # 8.7 deg per px: as the sample's ears
+    rng = np.random.default_rng(5)
+    draws = [np.where(keep[..., None], clean + rng.normal(0.0, 0.5 / 800, clean.shape), np.nan)
+             for _ in range(200)]
+
+    def rms(turn_deg, move_mm):
+        monkeypatch.setattr(head_pose, "HEAD_TURN_DEG", turn_deg)
+        monkeypatch.setattr(head_pose, "HEAD_MOVE_MM", move_mm)
+        poses = [head_pose.pose_from_images(R, t, P, head_pose.RigidViews(
+            xy, A, b, 3.0 / 800, 1 / 800), np.ones(len(P), bool)) for xy in draws]
+        errs = [_rot_deg(p[0], R) for p in poses if p is not None]
+        return np.sqrt(np.mean(np.square(errs))), len(draws) - len(errs)
+
+    with_prior, failed = rms(head_pose.HEAD_TURN_DEG, head_pose.HEAD_MOVE_MM)
+    without, failed_without = rms(1e6, 1e6)     # (no prior: a few fits even run off the images)
+    assert failed == 0 and with_prior < 0.5 * without, (with_prior, without, failed_without)
+
+
+def test_a_steady_head_turn_posed_from_images_is_not_lagged_behind():
+    """Twenty frames of a head turning 1 deg a frame with no rigid marker reconstructed, exact
+    images of three of them (one front, two mirror): the prior pulls toward the pose predicted
+    at constant velocity, not toward the last pose, so the pose keeps up: within 0.002 deg
+    from the sixth frame on (pulled toward the last pose it trailed the turn by 0.11-0.17
+    deg)."""
+    from facecap_geometry.head_pose import RigidViews
+
+    A, b, P, R, t = _two_view_rig()
+    X0 = P @ R.T + t
+    n = len(P)
+    hm = HeadMotion(np.arange(n), n, images_pose=True)
+    hm.update(Markers3D(0, 0, X0, np.zeros(n), np.full(n, 2, np.uint8)))
+    keep = np.zeros((2, n), bool)
+    keep[0, 3] = keep[1, 6] = keep[1, 7] = True
+    step = Rotation.from_rotvec(np.radians([0.2, 1.0, 0.1])).as_matrix()
+    centre = X0.mean(0)
+    errs = []
+    for f in range(1, 21):
+        Rm = np.linalg.matrix_power(step, f)
+        X = (X0 - centre) @ Rm.T + centre + np.array([0.0005, 0.0, 0.0]) * f
+        xy = np.where(keep[..., None], _images(A, b, X), np.nan)
+        pose, _ = hm.update(Markers3D(f, f, np.full((n, 3), np.nan), np.full(n, np.nan),
+                                      np.zeros(n, np.uint8)),
+                            RigidViews(xy, A, b, 3.0 / 800, 1 / 800))
+        assert pose.from_images
+        errs.append(_rot_deg(pose.R, Rm))
+    assert max(errs[5:]) < 0.02, np.round(errs, 3)

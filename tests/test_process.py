@@ -42,6 +42,30 @@ def test_process_tracks_the_sample_against_its_ground_truth(processed):
     assert acc["rms_px"] < 2.0 and acc["coverage"] > 0.65 and acc["gross_share"] < 0.05
 
 
+def test_process_removes_the_head_motion_of_the_sample_with_its_ears(processed):
+    """The sample's rigid set is the paper's four ear markers; from frame ~11 on fewer than three
+    of them are reconstructed (each seen in one mirror, edge-on in the front view), where
+    section 4.2 holds the last pose (rotation since the neutral frame 3.4 deg RMS off the
+    truth over these 30 frames, 6 deg at the end). The reconstructor poses them from the ears'
+    images (head_pose.pose_from_images): measured 0.94 deg RMS."""
+    from scipy.spatial.transform import Rotation
+
+    from facecap_common.bag import BagReader
+    from facecap_common.csvfiles import HEAD_POSE_HEADER, read_table
+    from facecap_common.wire.pose import pose_from_msg
+
+    truth = [pose_from_msg(msg)[0] for _, msg, _, _ in
+             BagReader(SAMPLE).messages(topics=["/facecap/ground_truth/head_pose"])]  # by frame
+    _, rows = read_table(processed / "head_pose.csv", HEAD_POSE_HEADER)
+    got = Rotation.from_quat(rows[:, 2:6])
+    true = Rotation.from_matrix(np.stack([truth[int(f)] for f in rows[:, 0]]))
+    # the head's rotation since the neutral (first) frame, estimated against true
+    err = np.degrees(((got * got[0].inv()).inv() * (true * true[0].inv())).magnitude())
+    report = json.loads((processed / "reconstruction.json").read_text())
+    assert report["head_pose_held_frames"] == 0 and report["head_pose_from_images_frames"] > 10
+    assert np.sqrt(np.mean(err ** 2)) < 2.0, np.round(err, 1)
+
+
 def test_process_from_a_later_frame_finds_the_markers_again(tmp_path):
     """--start-frame 40: the session's positions were clicked on frame 0, so the tracker
     registers the layout in frame 40 (tracker.initialise: auto) instead of starting on the wrong

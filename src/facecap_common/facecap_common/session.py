@@ -126,6 +126,9 @@ class ReconstructionConfig:
     #:                                 of the pose (0: never)
     rigid_reprojection: bool = True  #: the pose refined on the rigid markers' images in every
     #:                                 view, those seen in one view too (head_pose.refine_pose)
+    images_pose: bool = True        #: with fewer than three rigid markers reconstructed, the
+    #:                                 pose from their images alone, from the last pose
+    #:                                 (head_pose.pose_from_images); False: the last pose held
 
     #: allowed values of the string fields
     CHOICES: ClassVar[dict] = {"method": ("linear", "refined")}

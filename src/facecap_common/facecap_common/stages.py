@@ -112,8 +112,10 @@ class Markers3D:
 class HeadPose:
     """The head frame in the camera frame (paper section 4.2): x_cam = R x_head + t_m.
 
-    ``held`` is True when too few rigid markers were reconstructed this frame and the last
-    pose is repeated; ``n_rigid`` how many rigid markers gave the pose.
+    ``held`` is True when too few rigid markers were reconstructed (or imaged) this frame and
+    the last pose is repeated; ``n_rigid`` how many rigid markers gave the pose;
+    ``from_images`` that fewer than three were reconstructed and the pose was fitted to their
+    images alone (``head_pose.pose_from_images``).
     """
 
     frame: int
@@ -122,6 +124,7 @@ class HeadPose:
     t_m: np.ndarray
     held: bool = False
     n_rigid: int = 0
+    from_images: bool = False
 
 
 @dataclass(frozen=True)

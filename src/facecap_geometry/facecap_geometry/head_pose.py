@@ -9,6 +9,7 @@ marker is ``R^-1 (v - t)`` compared with its neutral position (the paper's
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,21 @@ REFINE_MAX_RESIDUAL_M = 0.002
 #: Gauss-Newton steps of :func:`refine_pose` from Arun's fit (which is a fraction of a pixel
 #: off: two steps converge, the third changes < 1e-4 deg), before and after leaving out images.
 POSE_ITERATIONS = 3
+#: Gauss-Newton steps of :func:`pose_from_images` from the last pose (from one 2 deg and 5 mm
+#: off the result, three images: 2 steps are within 1e-3 deg of it, 3 within 1e-4, far below
+#: the pose's noise; each costs ~40 us).
+IMAGE_POSE_ITERATIONS = 2
+#: :func:`pose_from_images` needs this many images of :data:`MIN_RIGID` markers: three give
+#: the 6 equations of the pose's 6 unknowns (the sample's ears, one per view, for most of the
+#: take); from a fourth on, an image off the pose shows in the residuals and is left out.
+MIN_POSE_IMAGES = 3
+#: The prior of :func:`pose_from_images` on the head's motion: one standard deviation of its
+#: turn (deg) and of its translation (mm) per frame away from the predicted pose (constant
+#: velocity, :meth:`HeadMotion._predicted`), weighed against image residuals of 1 px. 4 deg
+#: is 120 deg/s at 30 frames/s, a fast head turn; 2 deg and 2 mm, 8 deg and 10 mm gave the
+#: same within 0.1 deg RMS (docs/geometry.md).
+HEAD_TURN_DEG = 4.0
+HEAD_MOVE_MM = 5.0
 
 
 @dataclass(frozen=True)
@@ -36,13 +52,15 @@ class RigidViews:
     """The rigid markers' images in one frame, for :func:`refine_pose`: ``xy`` (V, R, 2)
     normalised undistorted coordinates of each rigid marker in each view (NaN: not measured),
     the views' transforms ``A`` (V, 3, 3), ``b`` (V, 3) (``x_view = A x + b``: the camera and
-    the mirrors' virtual cameras, :func:`.projection.view_transforms`) and ``limit`` (normalised
-    units): an image further than this from the fitted pose is left out."""
+    the mirrors' virtual cameras, :func:`.projection.view_transforms`), ``limit`` (normalised
+    units): an image further than this from the fitted pose is left out, and ``pixel``: one
+    pixel in normalised units (1 / focal length)."""
 
     xy: np.ndarray
     A: np.ndarray
     b: np.ndarray
     limit: float
+    pixel: float
 
 
 def refine_pose(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
@@ -53,52 +71,106 @@ def refine_pose(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
     the triangulated points, whose depth is ~2x noisier than their lateral position, and only
     markers seen in two views; the images weigh every direction as measured and add the rigid
     markers seen in one view (docs/geometry.md, "Head pose"). Images off by more than
-    ``views.limit`` are left out and the pose refitted; with fewer than :data:`MIN_RIGID`
-    markers imaged, Arun's pose is returned."""
+    ``views.limit`` are left out (the worst first) and the pose refitted; with fewer than
+    :data:`MIN_RIGID` markers imaged, Arun's pose is returned."""
+    fit = _fit_images(R, t, P, views, use, POSE_ITERATIONS, min_images=1)
+    return (R, t) if fit is None else fit[:2]
+
+
+def pose_from_images(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
+                     use: np.ndarray):
+    """Beyond the paper: the pose from the rigid markers' images alone, for a frame in which
+    fewer than three of them were reconstructed (each seen in one view: the ears one per
+    mirror, the front view edge-on), where section 4.2 has no pose. Gauss-Newton on the
+    reprojection error of the reference shape P (R, 3), markers ``use``, from the predicted
+    pose ``R, t``, as :func:`refine_pose`, with a prior on the distance from it
+    (:data:`HEAD_TURN_DEG`, :data:`HEAD_MOVE_MM`): what a few images leave undetermined (three
+    or four images fix the pose only to several degrees per pixel of noise) stays near the
+    prediction instead of following the noise. Returns ``(R, t, markers imaged)``, or None when fewer
+    than :data:`MIN_POSE_IMAGES` images of :data:`MIN_RIGID` markers remain after leaving out
+    those off by more than ``views.limit``."""
+    w = views.pixel * np.concatenate([np.full(3, 1.0 / np.radians(HEAD_TURN_DEG)),
+                                      np.full(3, 1000.0 / HEAD_MOVE_MM)])
+    return _fit_images(R, t, P, views, use, IMAGE_POSE_ITERATIONS, MIN_POSE_IMAGES,
+                       prior=(R, t, w))
+
+
+def _fit_images(R, t, P, views: RigidViews, use, iterations: int, min_images: int,
+                prior=None):
+    """The pose fitted to the images of the markers ``use`` in every view (``prior``: see
+    :func:`_gauss_newton`), the image furthest off left out and the pose refitted while one is
+    off by more than ``views.limit`` (one wrong dot pulls the fit, and with it the good images,
+    off: they are not left out with it): ``(R, t, markers imaged)``, or None when fewer than
+    ``min_images`` images of :data:`MIN_RIGID` markers remain."""
     seen = np.isfinite(views.xy).all(-1) & use[None, :]                  # (V, R)
-    for _ in range(2):
-        if seen.any(0).sum() < MIN_RIGID:          # markers imaged in some view
-            return R, t
+    while seen.any(0).sum() >= MIN_RIGID and seen.sum() >= min_images:
         v, k = np.nonzero(seen)
-        R1, t1, r = _gauss_newton(R, t, P[k], views.xy[v, k], views.A[v], views.b[v])
-        off = np.hypot(r[:, 0], r[:, 1]) > views.limit
-        if not off.any():
-            break
-        seen[v[off], k[off]] = False
-    else:
-        return R, t                      # still off after leaving them out: not a pose
-    return R1, t1
+        R1, t1, r = _gauss_newton(R, t, P[k], views.xy[v, k], views.A[v], views.b[v],
+                                  iterations, prior)
+        off = np.hypot(r[:, 0], r[:, 1])
+        worst = int(np.argmax(off))
+        if off[worst] <= views.limit:
+            return R1, t1, int(seen.any(0).sum())
+        seen[v[worst], k[worst]] = False
+    return None                          # too few images left: not a pose
 
 
-def _gauss_newton(R, t, P, obs, A, b):
-    """POSE_ITERATIONS steps of :func:`refine_pose` on O images ``obs`` (O, 2) of points P
-    (O, 3) through view transforms A (O, 3, 3), b (O, 3); returns R, t and the residuals (O, 2)
-    of the result."""
+def _gauss_newton(R, t, P, obs, A, b, iterations: int, prior=None):
+    """``iterations`` Gauss-Newton steps on O images ``obs`` (O, 2) of points P (O, 3) through
+    view transforms A (O, 3, 3), b (O, 3), the rotation updated in the head frame as
+    R exp(w); returns R, t and the residuals (O, 2) of the result. ``prior`` = (R0, t0,
+    w (6,)): six more residuals w * (log(R0^T R), t - t0), in the images' units (a pose change
+    of 1 / w costs as much as an image off by one unit)."""
     J = np.empty((len(P), 2, 6))
-    for step in range(POSE_ITERATIONS + 1):
-        RP = P @ R.T
-        Xv = np.einsum("oij,oj->oi", A, RP + t) + b
+    A2, A3 = A[:, :2, :], A[:, 2:3, :]
+    # R exp(w) P = R P + R (w x P) = R P - R [P]x w: the point's derivative by w is -R [P]x
+    Px = np.zeros((len(P), 3, 3))
+    Px[:, 0, 1], Px[:, 0, 2], Px[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
+    Px[:, 1, 0], Px[:, 2, 0], Px[:, 2, 1] = P[:, 2], -P[:, 1], P[:, 0]
+    for step in range(iterations + 1):
+        Xv = np.einsum("oij,oj->oi", A, P @ R.T + t) + b
         z = Xv[:, 2:3]
-        r = Xv[:, :2] / z - obs
-        if step == POSE_ITERATIONS:
+        uv = Xv[:, :2] / z
+        r = uv - obs
+        if step == iterations:
             return R, t, r
         # d(x/z, y/z)/dXv, times A: the image's derivative by the camera-frame point (O, 2, 3)
-        dp = (A[:, :2, :] - (Xv[:, :2, None] / z[:, :, None]) * A[:, 2:3, :]) / z[:, :, None]
+        dp = (A2 - uv[:, :, None] * A3) / z[:, :, None]
         J[:, :, 3:] = dp
-        # exp(w) R P moves R P by w x RP: the image by dp . (w x RP) = w . (RP x dp)
-        J[:, :, :3] = np.cross(RP[:, None, :], dp)
-        dx = np.linalg.lstsq(J.reshape(-1, 6), -r.reshape(-1), rcond=None)[0]
-        R = _exp_so3(dx[:3]) @ R
+        J[:, :, :3] = -((dp @ R) @ Px)
+        Jf = J.reshape(-1, 6)
+        if prior is None:
+            dx = np.linalg.lstsq(Jf, -r.reshape(-1), rcond=None)[0]
+        else:       # the normal equations: the prior makes them well conditioned (and cheap)
+            R0, t0, w = prior
+            rp = w * np.concatenate([_log_so3(R0.T @ R), t - t0])
+            dx = -np.linalg.solve(Jf.T @ Jf + np.diag(w * w), Jf.T @ r.reshape(-1) + w * rp)
+        R = R @ _exp_so3(dx[:3])
         t = t + dx[3:]
 
 
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of the rotation matrix R (the inverse of :func:`_exp_so3`, angles below
+    180 deg)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    theta = math.acos(min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0))))
+    scale = 0.5 if theta < 1e-8 else 0.5 * theta / math.sin(theta)
+    return np.array([scale * (r21 - r12), scale * (r02 - r20), scale * (r10 - r01)])
+
+
 def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector w (Rodrigues)."""
-    theta = float(np.sqrt(w @ w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """Rotation matrix of the rotation vector w (Rodrigues; plain floats: it runs a few times
+    per frame on one vector)."""
+    x, y, z = w.tolist()
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta ** 2 * K @ K
+        a, c = 1.0, 0.0
+    else:
+        a, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta ** 2
+    # I + a K + c K^2, K the cross-product matrix of w (K^2 = w w^T - theta^2 I)
+    return np.array([[1.0 + c * (x * x - theta * theta), c * x * y - a * z, c * x * z + a * y],
+                     [c * x * y + a * z, 1.0 + c * (y * y - theta * theta), c * y * z - a * x],
+                     [c * x * z - a * y, c * y * z + a * x, 1.0 + c * (z * z - theta * theta)]])
 
 
 def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None, *,
@@ -130,7 +202,10 @@ class HeadMotion:
     ``update(markers_3d)`` returns ``(HeadPose, FacialMotion)``, or ``None`` while the neutral
     frame has not been seen: the neutral frame is the first frame at or after ``neutral_frame``
     with at least :data:`MIN_RIGID` rigid markers. With fewer than three usable rigid markers
-    the last pose is held (``HeadPose.held``); before any pose it is NaN. A rigid marker hidden
+    the last pose is held (``HeadPose.held``); before any pose it is NaN. With ``images_pose``
+    and the frame's images given, a frame with fewer than three rigid markers reconstructed but
+    enough of them imaged is posed from the images (:func:`pose_from_images`, beyond the paper:
+    ``HeadPose.from_images``) instead of held. A rigid marker hidden
     in the neutral frame joins the rigid set when first seen with a pose; a face marker hidden in
     the neutral frame gets the head-frame position of its first sighting as its neutral position.
 
@@ -151,8 +226,12 @@ class HeadMotion:
     """
 
     def __init__(self, rigid: np.ndarray, n_markers: int, neutral_frame: int = 0,
-                 weighted: bool = False, refine: bool = False, outlier_m: float = 0.0):
+                 weighted: bool = False, refine: bool = False, outlier_m: float = 0.0,
+                 images_pose: bool = False, reproject: bool = True):
         self.rigid = np.asarray(rigid, int)
+        self.images_pose = images_pose
+        self.reproject = reproject
+        self._previous = self._before = None     # (frame, R, t) of the last two posed frames
         self.n = n_markers
         self.neutral_frame = neutral_frame
         self.weighted = weighted
@@ -192,13 +271,23 @@ class HeadMotion:
 
     def update(self, m: Markers3D, views: RigidViews | None = None):
         """The pose and facial motion of ``m``; with ``views`` (the rigid markers' images in
-        this frame) Arun's pose is refined on them (:func:`refine_pose`)."""
+        this frame) Arun's pose is refined on them (:func:`refine_pose`, with ``reproject``)
+        and, with ``images_pose``, a frame Arun cannot pose is posed from them
+        (:func:`pose_from_images`)."""
         if not self.try_reference(m):
             return None
         X = m.xyz_m[self.rigid]
         ok = np.isfinite(X).all(1) & np.isfinite(self.rigid_head).all(1)
         held = ok.sum() < MIN_RIGID
-        if not held:
+        n_rigid, from_images = int(ok.sum()), False
+        if held and self.images_pose and views is not None and self.last is not None:
+            fit = pose_from_images(*self._predicted(), self.rigid_head, views,
+                                   np.isfinite(self.rigid_head).all(1))
+            if fit is not None:
+                R, t, n_rigid = fit
+                self.last = (R, t)
+                held, from_images = False, True
+        elif not held:
             weights = None
             if self.weighted:
                 weights = 1.0 / np.maximum(np.nan_to_num(m.residual_px[self.rigid][ok]),
@@ -207,9 +296,10 @@ class HeadMotion:
             consistent = True
             if self.outlier_m > 0:
                 R, t, spread, ok, consistent = self._reject(X, ok, R, t, spread, weights)
+                n_rigid = int(ok.sum())
             held = spread < MIN_RIGID_SPREAD_M or not consistent
             if not held:
-                if views is not None:   # the 3D outliers' images are left out as well
+                if views is not None and self.reproject:   # the 3D outliers' images too
                     known = np.isfinite(self.rigid_head).all(1)
                     R, t = refine_pose(R, t, self.rigid_head, views,
                                        known & ~(np.isfinite(X).all(1) & ~ok))
@@ -227,10 +317,28 @@ class HeadMotion:
             new = np.isfinite(head_xyz).all(1) & ~np.isfinite(self.neutral).all(1)
             self.neutral[new] = head_xyz[new]
             self._complete = bool(np.isfinite(self.neutral).all())
-        pose = HeadPose(m.frame, m.stamp_ns, R, t, held=bool(held), n_rigid=int(ok.sum()))
+        self._before = self._previous
+        self._previous = None if held else (m.frame, R, t)
+        pose = HeadPose(m.frame, m.stamp_ns, R, t, held=bool(held), n_rigid=n_rigid,
+                        from_images=from_images)
         neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
         return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
 
+
+    def _predicted(self):
+        """The pose this frame is expected at, the start and the prior of
+        :func:`pose_from_images`: the last pose moved on by the motion between the last two
+        frames when both were posed one after the other (constant velocity: a head turning
+        steadily is not lagged behind, docs/geometry.md), else the last pose."""
+        if self._previous is None or self._before is None \
+                or self._previous[0] - self._before[0] != 1:
+            return self.last
+        _, R1, t1 = self._previous
+        _, R0, t0 = self._before
+        # the increment through log and exp, a rotation again: R1 R0^T R1 itself doubles its
+        # factors' rounding off SO(3) every frame (det 1 + 1e-5 after ~20 frames, then the
+        # poses ran off by tens of degrees)
+        return R1 @ _exp_so3(_log_so3(R0.T @ R1)), 2.0 * t1 - t0
 
     def _reject(self, X, ok, R, t, spread, weights):
         """Drop the rigid marker furthest from the fitted reference while it is more than

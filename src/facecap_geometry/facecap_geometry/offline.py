@@ -72,6 +72,7 @@ def summary(results, rec) -> dict:
     rejected = sum(int(r.rejected.sum()) for r in results if r.rejected is not None)
     single = sum(int(r.single_view.sum()) for r in results if r.single_view is not None)
     held = sum(1 for r in results if r.head_pose is not None and r.head_pose.held)
+    from_images = sum(1 for r in results if r.head_pose is not None and r.head_pose.from_images)
     rep = rec.report
     return {
         "frames": len(results),
@@ -92,4 +93,5 @@ def summary(results, rec) -> dict:
         "residual_px_p95": None if not np.isfinite(resid).any()
         else round(float(np.nanpercentile(resid, 95)), 3),
         "head_pose_held_frames": held,
+        "head_pose_from_images_frames": from_images,
     }

@@ -209,7 +209,9 @@ class Reconstructor:
     def _head_motion(self) -> HeadMotion:
         return HeadMotion(self.session.rigid_indices(), self.n_markers, self.cfg.neutral_frame,
                           self.cfg.rigid_weights, refine=self.cfg.refine_reference,
-                          outlier_m=self.cfg.rigid_outlier_mm / 1000.0)
+                          outlier_m=self.cfg.rigid_outlier_mm / 1000.0,
+                          images_pose=self.cfg.images_pose,
+                          reproject=self.cfg.rigid_reprojection)
 
     def estimate_planes(self) -> None:
         """Estimate the planes from the kept plane frames (linear, then refined if asked)."""
@@ -314,12 +316,14 @@ class Reconstructor:
 
     def _rigid_views(self, m: Markers2D) -> RigidViews | None:
         """The rigid markers' images in ``m`` for the head pose's refinement on them
-        (``rigid_reprojection``; the residual limit is ``max_residual_px``)."""
-        if not self.cfg.rigid_reprojection:
+        (``rigid_reprojection``) and the pose from them alone (``images_pose``); the residual
+        limit is ``max_residual_px``."""
+        if not (self.cfg.rigid_reprojection or self.cfg.images_pose):
             return None
         rigid = self.head.rigid
         xy = undistort_normalised(self._measured_uv(m)[:, rigid], self.camera)
-        return RigidViews(xy, self._A, self._b, self.cfg.max_residual_px / self._focal())
+        focal = self._focal()
+        return RigidViews(xy, self._A, self._b, self.cfg.max_residual_px / focal, 1.0 / focal)
 
     def _pending_result(self, m: Markers2D) -> Reconstruction:
         nan = np.full((self.n_markers, 3), np.nan)

@@ -113,7 +113,8 @@ class ReconstructorNode(StageNode):
                                                  qos.LATCHED_QOS)
         self.frames = 0                   # markers_2d messages accepted (the frame index)
         self._mirrors_sent = None
-        self._sums = {"points": 0, "rejected": 0, "single_view": 0, "held": 0, "frames": 0}
+        self._sums = {"points": 0, "rejected": 0, "single_view": 0, "held": 0,
+                      "from_images": 0, "frames": 0}
         self._residuals: list[float] = []
         self._camera_checked = False
         if self.rec.planes is not None:
@@ -228,6 +229,7 @@ class ReconstructorNode(StageNode):
         s["rejected"] += int(r.rejected.sum()) if r.rejected is not None else 0
         s["single_view"] += int(r.single_view.sum()) if r.single_view is not None else 0
         s["held"] += int(pose is not None and pose.held)
+        s["from_images"] += int(pose is not None and pose.from_images)
         res = r.markers_3d.residual_px
         self._residuals.extend(res[np.isfinite(res)].tolist())
 
@@ -256,6 +258,7 @@ class ReconstructorNode(StageNode):
                   "dropped_residual_per_frame": f"{s['rejected'] / per:.2f}",
                   "single_view_per_frame": f"{s['single_view'] / per:.2f}",
                   "residual_px_median": median, "head_pose_held": s["held"],
+                  "head_pose_from_images": s["from_images"],
                   "planes": planes, "max_residual_px": self.config.max_residual_px}
         waiting = self.rec.waiting_for_neutral
         values["frames_waiting_for_neutral"] = waiting
