@@ -30,10 +30,11 @@ REFINE_MAX_RESIDUAL_M = 0.002
 #: Gauss-Newton steps of :func:`refine_pose` from Arun's fit (which is a fraction of a pixel
 #: off: two steps converge, the third changes < 1e-4 deg), before and after leaving out images.
 POSE_ITERATIONS = 3
-#: Gauss-Newton steps of :func:`pose_from_images` from the last pose (from one 2 deg and 5 mm
-#: off the result, three images: 2 steps are within 1e-3 deg of it, 3 within 1e-4, far below
-#: the pose's noise; each costs ~40 us).
-IMAGE_POSE_ITERATIONS = 2
+#: Gauss-Newton steps of :func:`pose_from_images` from the predicted pose. One: from a start
+#: 2 deg and 5 mm off, three images, it lands within 0.04 deg of the converged pose (two steps
+#: 1e-3), and the prediction is usually nearer; one and two steps gave the same poses to 0.01
+#: deg RMS on the bench's takes (docs/geometry.md). Each step costs ~40 us.
+IMAGE_POSE_ITERATIONS = 1
 #: :func:`pose_from_images` needs this many images of :data:`MIN_RIGID` markers: three give
 #: the 6 equations of the pose's 6 unknowns (the sample's ears, one per view, for most of the
 #: take); from a fourth on, an image off the pose shows in the residuals and is left out.
