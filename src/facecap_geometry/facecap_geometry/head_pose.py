@@ -50,7 +50,8 @@ HEAD_MOVE_MM = 5.0
 
 @dataclass(frozen=True)
 class RigidViews:
-    """The rigid markers' images in one frame, for :func:`refine_pose`: ``xy`` (V, R, 2)
+    """The rigid markers' images in one frame, for :func:`refine_pose` and
+    :func:`pose_from_images`: ``xy`` (V, R, 2)
     normalised undistorted coordinates of each rigid marker in each view (NaN: not measured),
     the views' transforms ``A`` (V, 3, 3), ``b`` (V, 3) (``x_view = A x + b``: the camera and
     the mirrors' virtual cameras, :func:`.projection.view_transforms`), ``limit`` (normalised
@@ -224,6 +225,10 @@ class HeadMotion:
     disagree with the reference by more, the pose is held. With the tracker's points
     (a dot now and then on the wrong blob) 2 mm with ``refine`` took the headband rig's pose from
     0.52 to 0.35 deg RMS (docs/geometry.md); on Gaussian noise it changes nothing.
+
+    ``reproject``: with the frame's images given to :meth:`update`, Arun's pose is refined on
+    them (:func:`refine_pose`); ``images_pose``: a frame Arun cannot pose is posed from them
+    (:func:`pose_from_images`, above). The reconstructor gives the images when either is on.
     """
 
     def __init__(self, rigid: np.ndarray, n_markers: int, neutral_frame: int = 0,
