@@ -444,11 +444,12 @@ def test_the_prior_keeps_three_noisy_images_from_turning_the_head(monkeypatch):
 
 
 def test_a_steady_head_turn_posed_from_images_is_not_lagged_behind():
-    """Twenty frames of a head turning 1 deg a frame with no rigid marker reconstructed, exact
-    images of three of them (one front, two mirror): the prior pulls toward the pose predicted
-    at constant velocity, not toward the last pose, so the pose keeps up: within 0.002 deg
-    from the sixth frame on (pulled toward the last pose it trailed the turn by 0.11-0.17
-    deg)."""
+    """120 frames of a head turning steadily with no rigid marker reconstructed, exact images
+    of three of them (one front, two mirror): the prior pulls toward the pose predicted at
+    constant velocity, not toward the last pose, so the pose keeps up: within 0.02 deg from
+    the sixth frame on (pulled toward the last pose it trailed the turn by 0.04-0.08 deg), and
+    it stays a rotation (the prediction's product R1 R0^T R1, not taken through log and exp,
+    doubled its rounding off SO(3) every frame and ran off by frame 43)."""
     from facecap_geometry.head_pose import RigidViews
 
     A, b, P, R, t = _two_view_rig()
@@ -458,16 +459,18 @@ def test_a_steady_head_turn_posed_from_images_is_not_lagged_behind():
     hm.update(Markers3D(0, 0, X0, np.zeros(n), np.full(n, 2, np.uint8)))
     keep = np.zeros((2, n), bool)
     keep[0, 3] = keep[1, 6] = keep[1, 7] = True
-    step = Rotation.from_rotvec(np.radians([0.2, 1.0, 0.1])).as_matrix()
+    step = Rotation.from_rotvec(np.radians([0.1, 0.5, 0.05])).as_matrix()
     centre = X0.mean(0)
-    errs = []
-    for f in range(1, 21):
+    errs, off_so3 = [], []
+    for f in range(1, 121):
         Rm = np.linalg.matrix_power(step, f)
-        X = (X0 - centre) @ Rm.T + centre + np.array([0.0005, 0.0, 0.0]) * f
+        X = (X0 - centre) @ Rm.T + centre + np.array([0.0002, 0.0, 0.0]) * f
         xy = np.where(keep[..., None], _images(A, b, X), np.nan)
         pose, _ = hm.update(Markers3D(f, f, np.full((n, 3), np.nan), np.full(n, np.nan),
                                       np.zeros(n, np.uint8)),
                             RigidViews(xy, A, b, 3.0 / 800, 1 / 800))
         assert pose.from_images
         errs.append(_rot_deg(pose.R, Rm))
-    assert max(errs[5:]) < 0.02, np.round(errs, 3)
+        off_so3.append(np.abs(pose.R @ pose.R.T - np.eye(3)).max())
+    assert max(errs[5:]) < 0.02 and max(off_so3) < 1e-9, (np.round(errs[::10], 3),
+                                                           max(off_so3))
