@@ -322,15 +322,22 @@ def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRA
         for seed in range(seeds):
             rng = np.random.default_rng(50 + seed)
             frames = truth.markers(range(n), POSE_SIGMA, rng)
-            res, _ = reconstruct_frames(session, frames, config=replace(
-                session.reconstruction, plane_frames=CAL_FRAMES))
-            held, _ = reconstruct_frames(session, frames, config=replace(
-                session.reconstruction, plane_frames=CAL_FRAMES, **NO_IMAGES_POSE))
-            runs.append(([r.markers_3d for r in res], {None: [r.head_pose for r in res],
-                                                       "no images pose": [r.head_pose
-                                                                          for r in held]}))
+            runs.append(_reconstructor_poses(session, frames, plane_frames=CAL_FRAMES))
         points[headband] = (session, truth, runs)
     return {n: _pose_rows(POSE_ROWS, points, n) for n in (last_frame, None)}
+
+
+def _reconstructor_poses(session, frames, **config) -> tuple[list, dict]:
+    """The reconstructor on the Markers2D ``frames`` with the session's reconstruction settings
+    (``config`` replacing some), and again with NO_IMAGES_POSE: (the first run's Markers3D list,
+    {None: its HeadPose list, "no images pose": the second's})."""
+    poses, points = {}, None
+    for variant, overrides in ((None, {}), ("no images pose", NO_IMAGES_POSE)):
+        res, _ = reconstruct_frames(session, frames, config=replace(
+            session.reconstruction, **config, **overrides))
+        poses[variant] = [r.head_pose for r in res]
+        points = points or [r.markers_3d for r in res]
+    return points, poses
 
 
 def _pose_rows(rows, points, last_frame=None) -> dict:
@@ -403,9 +410,7 @@ def tracked_pose_table(rig_name: str) -> dict:
             n = len(session.markers)
             X = np.concatenate([X, np.full((cfg.frames - len(X), n, 3), np.nan)])
             frames_2d = read_markers_2d(d / "out" / "markers_2d.csv", session.marker_names)
-            own = {variant: [r.head_pose for r in reconstruct_frames(
-                session, frames_2d, config=replace(session.reconstruction, **overrides))[0]]
-                for variant, overrides in ((None, {}), ("no images pose", NO_IMAGES_POSE))}
+            _, own = _reconstructor_poses(session, frames_2d)
             runs = [([Markers3D(f, truth.stamps[f], X[f], np.zeros(n), np.zeros(n, np.uint8))
                       for f in range(cfg.frames)], own)]
             points[headband] = (session, truth, runs)

@@ -321,7 +321,8 @@ def test_the_pose_refined_on_the_images_beats_arun_on_the_triangulated_points():
             X = triangulate(xy, A, b, 800.0).X
             ok = np.isfinite(X).all(1)
             Ra, ta = arun(P[ok], X[ok])
-            Rr, _ = refine_pose(Ra, ta, P, RigidViews(xy, A, b, 3.0 / 800, 1.0 / 800), np.ones(len(P), bool))
+            Rr, _ = refine_pose(Ra, ta, P, RigidViews(xy, A, b, 3.0 / 800, 1.0 / 800),
+                                np.ones(len(P), bool))
             errs["arun"].append(_rot_deg(Ra, R))
             errs["images"].append(_rot_deg(Rr, R))
         rms = {k: np.sqrt(np.mean(np.square(v))) for k, v in errs.items()}

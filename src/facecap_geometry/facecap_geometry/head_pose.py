@@ -88,9 +88,9 @@ def pose_from_images(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidVi
     pose ``R, t``, as :func:`refine_pose`, with a prior on the distance from it
     (:data:`HEAD_TURN_DEG`, :data:`HEAD_MOVE_MM`): what a few images leave undetermined (three
     or four images fix the pose only to several degrees per pixel of noise) stays near the
-    prediction instead of following the noise. Returns ``(R, t, markers imaged)``, or None when fewer
-    than :data:`MIN_POSE_IMAGES` images of :data:`MIN_RIGID` markers remain after leaving out
-    those off by more than ``views.limit``."""
+    prediction instead of following the noise. Returns ``(R, t, markers imaged)``, or None
+    when fewer than :data:`MIN_POSE_IMAGES` images of :data:`MIN_RIGID` markers remain after
+    leaving out those off by more than ``views.limit``."""
     w = views.pixel * np.concatenate([np.full(3, 1.0 / np.radians(HEAD_TURN_DEG)),
                                       np.full(3, 1000.0 / HEAD_MOVE_MM)])
     return _fit_images(R, t, P, views, use, IMAGE_POSE_ITERATIONS, MIN_POSE_IMAGES,
@@ -329,7 +329,6 @@ class HeadMotion:
                         from_images=from_images)
         neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
         return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
-
 
     def _predicted(self):
         """The pose this frame is expected at, the start and the prior of
