@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from facecap_common.errors import FacecapError
+from facecap_common.outputs import write_atomic
 from facecap_common.session import FACE_REGIONS
 
 __all__ = ["FACE_REGIONS", "ModelError", "Eye", "FaceModel", "generic_model",
@@ -671,7 +672,6 @@ def _cache_file() -> Path | None:
 def _cached() -> FaceModel:
     """The generic model, built once per machine (~0.9 s) and then read from the cache (~20
     ms); a cache that cannot be read or written is rebuilt or skipped, never an error."""
-    import os
     import pickle
     path = _cache_file()
     if path is not None and path.exists():
@@ -686,10 +686,8 @@ def _cached() -> FaceModel:
     if path is not None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                pickle.dump(model, f, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, path)          # atomic: a concurrent reader sees all or nothing
+            # atomic: a concurrent reader sees all or nothing
+            write_atomic(path, pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL))
         except OSError:
             pass
     return model

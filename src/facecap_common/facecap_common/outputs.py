@@ -67,3 +67,20 @@ def prepare_output_dir(folder, names: Iterable[str], force: bool, *,
     if not os.access(folder, os.W_OK | os.X_OK):
         raise OutputExistsError(f"{folder}: folder is not writable")
     return folder
+
+
+def write_atomic(path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename: a
+    reader (another process starting meanwhile, or the next run after a crash) sees the old
+    file or the new one, never part of one. Raises OSError (the temporary file removed)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        if isinstance(data, bytes):
+            tmp.write_bytes(data)
+        else:
+            tmp.write_text(data)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -36,7 +36,6 @@ after a second 409 that says so. Paths outside DIR are refused (403).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -44,6 +43,7 @@ import numpy as np
 
 from facecap_common.csvfiles import read_markers_2d, read_points_3d
 from facecap_common.errors import FacecapError
+from facecap_common.outputs import write_atomic
 from facecap_common.session import VIEWS, Session, load_session
 from facecap_common.stages import MarkerStatus
 from facecap_tracker.corrections import (FORMAT_VERSION, Corrections, CorrectionsError,
@@ -471,10 +471,8 @@ class ReviewApp(App):
         warning = None
         if current is not None and changed:
             warning = f"{rel} had been changed by another tab; this save replaced it"
-        tmp = path.with_name(f".{path.name}.tmp")
         try:
-            tmp.write_text(corrections_text(corr, self.session))
-            os.replace(tmp, path)
+            write_atomic(path, corrections_text(corr, self.session))
         except OSError as e:
             raise HttpError(500, f"{rel}: cannot write ({e.strerror})") from None
         return {"path": rel, "saved": len(corr), "version": self._version(path),

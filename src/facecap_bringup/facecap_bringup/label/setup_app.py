@@ -29,7 +29,6 @@ from __future__ import annotations
 import copy
 import os
 import re
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -38,6 +37,7 @@ import numpy as np
 import yaml
 
 from facecap_common.errors import FacecapError, SessionError, SourceError
+from facecap_common.outputs import write_atomic
 from facecap_common.session import (MARKER_REGIONS, VIEWS, MarkerSpec, Session, load_session,
                                     parse_session)
 from facecap_tracker.detect import (LABEL_GATE_PX, label_dots, labelled_initial,
@@ -532,10 +532,7 @@ class SetupApp(App):
     def _write(target: Path, text: str) -> None:
         """Write atomically (a crash leaves the old file, never half a session)."""
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            os.replace(tmp, target)
+            write_atomic(target, text)
         except OSError as e:
             raise HttpError(500, f"cannot write {target}: {e.strerror}") from None
 
