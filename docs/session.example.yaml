@@ -119,6 +119,8 @@ reconstruction:               # paper sections 4.1-4.2 (defaults shown)
   mirrors_file: ""            # a previous run's mirrors.yaml: reuse its planes (rig not moved)
   refine_intrinsics: false    # the bundle adjustment also refines fx, fy, cx, cy
   neutral_frame: 0            # frame whose face is neutral (origin of the head frame)
+  head_frame_file: ""         # a previous run's head_frame.yaml: its head frame and neutral
+                              # face (the same neutral for several takes; rig not moved)
   rigid_weights: false        # weight rigid markers by 1 / residual^2 in the head pose
   refine_reference: true      # average the rigid set's shape over the take (head pose)
   rigid_outlier_mm: 2.0       # leave out a rigid marker this far from that shape (0: never)

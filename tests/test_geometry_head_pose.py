@@ -475,3 +475,50 @@ def test_a_steady_head_turn_posed_from_images_is_not_lagged_behind():
         off_so3.append(np.abs(pose.R @ pose.R.T - np.eye(3)).max())
     assert max(errs[5:]) < 0.02 and max(off_so3) < 1e-9, (np.round(errs[::10], 3),
                                                            max(off_so3))
+
+
+def _turning_head(frames, step_deg=(0.1, 0.5, 0.05)):
+    """Exact images (three rigid markers: one front, two mirror) of a head turning steadily
+    from the neutral frame X0, and the true rotation since it, per frame."""
+    A, b, P, R, t = _two_view_rig()
+    X0 = P @ R.T + t
+    keep = np.zeros((2, len(P)), bool)
+    keep[0, 3] = keep[1, 6] = keep[1, 7] = True
+    step = Rotation.from_rotvec(np.radians(step_deg)).as_matrix()
+    centre = X0.mean(0)
+    out = []
+    for f in frames:
+        Rm = np.linalg.matrix_power(step, f)
+        X = (X0 - centre) @ Rm.T + centre + np.array([0.0002, 0.0, 0.0]) * f
+        out.append((f, np.where(keep[..., None], _images(A, b, X), np.nan), Rm))
+    return A, b, X0, out
+
+
+def test_a_head_frame_taken_over_mid_take_goes_on_from_its_last_pose():
+    """A reconstructor restarted mid-take (handover) on a head turning 0.5 deg per frame with
+    no rigid marker in 3D: a fresh HeadMotion has no neutral frame, so it poses nothing. Given
+    the head frame of the run that died 20 frames earlier (its last pose 10 deg behind), it
+    keeps that run's neutral face exactly, and its first pose is within 0.2 deg of the truth
+    (0.05; with the usual prior around that stale pose 1.1 deg), 0.02 deg from the third."""
+    from facecap_geometry.head_pose import RigidViews
+
+    A, b, X0, frames = _turning_head(range(1, 61))
+    n = len(X0)
+    none = (np.full((n, 3), np.nan), np.full(n, np.nan), np.zeros(n, np.uint8))
+    first = HeadMotion(np.arange(n), n, images_pose=True)
+    first.update(Markers3D(0, 0, X0, np.zeros(n), np.full(n, 2, np.uint8)))
+    for f, xy, _ in frames[:20]:
+        first.update(Markers3D(f, f, *none), RigidViews(xy, A, b, 3.0 / 800, 1 / 800))
+    handed = first.head_frame()
+    assert handed.last[0] == 20 and handed.neutral_frame == 0
+    fresh = HeadMotion(np.arange(n), n, images_pose=True)
+    assert fresh.update(Markers3D(40, 40, *none), RigidViews(frames[39][1], A, b, 3.0 / 800,
+                                                             1 / 800)) is None
+    fresh.resume(handed)
+    errs = []
+    for f, xy, Rm in frames[40:]:
+        pose, motion = fresh.update(Markers3D(f, f, *none),
+                                    RigidViews(xy, A, b, 3.0 / 800, 1 / 800))
+        assert pose.from_images and np.array_equal(motion.neutral_m, first.neutral)
+        errs.append(_rot_deg(pose.R, Rm))
+    assert errs[0] < 0.2 and max(errs[2:]) < 0.02, np.round(errs, 3)

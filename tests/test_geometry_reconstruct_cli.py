@@ -68,3 +68,51 @@ def test_a_malformed_markers_csv_is_one_line(capture, tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "header" in err
+
+
+def test_a_later_take_measured_against_the_first_ones_head_frame(capture, tmp_path, capsys):
+    """head_frame.yaml of one run, given to the next (``--head-frame``): the second take (here
+    the capture's frames 10-19 alone, the face moved since frame 0) gets the first take's head
+    frame and neutral face, so its facial motion is the first run's (to 0.03 mm, the noise of
+    its own poses); on its own its neutral frame is its first, and the motion is measured from
+    there instead (3.8 mm apart). A head frame of another session is refused in one line."""
+    sim, d = capture
+    names = sim.rig.marker_names
+    whole = tmp_path / "whole"
+    base = ["--session", str(d / "session.yaml"), "--mirrors"]
+    assert main(["reconstruct", str(d / "markers_2d.csv"), "--out", str(whole)] + base
+                + [str(_mirrors(capture, tmp_path))]) == 0
+    frame = yaml.safe_load((whole / "head_frame.yaml").read_text())
+    assert frame["neutral_frame"] == 0 and frame["last_pose"]["frame"] == FRAMES[-1]
+    assert set(frame["neutral_mm"]) == set(names)
+    later = tmp_path / "later.csv"
+    with Markers2DWriter(later, names) as w:
+        for m in markers_2d(sim, FRAMES, sigma_px=0.3, seed=4)[10:]:
+            w.write(m)
+    runs = {}
+    for name, extra in (("alone", []), ("handed", ["--head-frame",
+                                                    str(whole / "head_frame.yaml")])):
+        assert main(["reconstruct", str(later), "--out", str(tmp_path / name)] + base
+                    + [str(whole / "mirrors.yaml")] + extra) == 0
+        runs[name] = read_points_3d(tmp_path / name / "facial_motion.csv", names)[1][10:]
+    first = read_points_3d(whole / "facial_motion.csv", names)[1][10:]
+    handed, alone = (np.nanmax(np.abs(runs[k] - first)) for k in ("handed", "alone"))
+    assert handed < 0.0002 and alone > 0.002, (handed, alone)   # 0.03 mm and 3.8 mm
+
+    other = yaml.safe_load((whole / "head_frame.yaml").read_text())
+    other["neutral_mm"]["someone_elses_marker"] = [0.0, 0.0, 0.0]
+    (tmp_path / "other.yaml").write_text(yaml.safe_dump(other))
+    capsys.readouterr()
+    assert main(["reconstruct", str(later), "--out", str(tmp_path / "refused")] + base
+                + [str(whole / "mirrors.yaml"), "--head-frame", str(tmp_path / "other.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "someone_elses_marker" in err and "another session" in err
+
+
+def _mirrors(capture, tmp_path):
+    """The capture's planes (one estimate for the runs of a test)."""
+    sim, d = capture
+    out = tmp_path / "planes"
+    assert main(["reconstruct", str(d / "markers_2d.csv"), "--session", str(d / "session.yaml"),
+                 "--out", str(out)]) == 0
+    return out / "mirrors.yaml"

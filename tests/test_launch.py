@@ -16,6 +16,7 @@ import time
 import types
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -166,6 +167,49 @@ def test_a_killed_tracker_is_restarted_and_markers_3d_resume(tmp_path, processes
     p.send_signal(signal.SIGINT)
     assert p.wait(timeout=40) == 0, out.text()
     assert not any(_alive(pid) for pid in [*pids.values(), new_pid, *_spare_pids(out)])
+
+
+def test_a_killed_reconstructor_hands_its_planes_and_head_frame_to_its_spare(tmp_path, processes,
+                                                                           ros_node):
+    """The reconstructor killed mid-take: its warm spare takes over the planes and the head frame
+    the launcher's hand-over folder holds (facecap_geometry.handover), so the facial motion
+    goes on against the same neutral face (a new neutral frame needs three ears in 3D: in the
+    sample, only its first frames have them)."""
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_common.qos import DATA_QOS
+    from facecap_common.session import load_session
+    from facecap_common.wire.markers import facial_motion_from_msg
+
+    n = len(load_session(SESSION).markers)
+    motion: list = []
+    ros_node.create_subscription(
+        PointCloud2, "/facecap/facial_motion",
+        lambda m: motion.append((time.monotonic(), facial_motion_from_msg(m, n).neutral_m)),
+        DATA_QOS)
+    p, out, pids = _launch(processes, tmp_path, "--loop", "--restart-backoff", "0.2")
+    assert ros_node.spin_until(lambda: len(motion) >= 3, 40), out.text()
+    assert ros_node.spin_until(lambda: any(
+        "[reconstructor spare] reconstructor: standby: ready" in (line or "")
+        for line in out.lines), 60), out.text()
+    state = tmp_path / "run" / "state" / "reconstructor"
+    assert (state / "mirrors.yaml").exists() and (state / "head_frame.yaml").exists()
+    neutral = motion[-1][1]
+    mark = len(out.lines)
+    os.kill(pids["reconstructor"], signal.SIGKILL)
+    out.wait_for(r"reconstructor restarted \(pid \d+, warm spare\)", 1, start=mark)
+    restarted = time.monotonic()
+    assert ros_node.spin_until(lambda: sum(t > restarted for t, _ in motion) >= 5, 30), \
+        out.text()
+    took = out.wait_for(r"\[reconstructor\] .*taken over from the previous reconstructor: "
+                        r"(.*)$", 1, start=mark).group(1)
+    assert took == "the mirror planes; the head frame", out.text()
+    after = [m for t, m in motion if t > restarted]
+    assert all(np.allclose(m, neutral, equal_nan=True, atol=1e-7) for m in after)
+    assert not any("estimating the mirror planes" in (line or "") for line in out.lines[mark:]
+                   if "[reconstructor]" in (line or ""))
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=40) == 0, out.text()
 
 
 def test_compose_runs_the_chain_in_one_container_process(tmp_path, processes, ros_node):
@@ -343,6 +387,15 @@ def _launch_file_nodes(monkeypatch, **arguments) -> tuple[list[dict], dict]:
     return made["nodes"], made["arguments"]
 
 
+def _pop_state_dir(launched: dict, kept: dict) -> None:
+    """The reconstructor's hand-over folder (graph_spec.give_state_dir) is the launch's own, a
+    fresh empty folder, and not in a parameter file the user keeps (it would hand one take's
+    head frame to the next)."""
+    own = launched["/facecap/reconstructor"]["ros__parameters"].pop("state_dir")
+    assert Path(own).is_dir() and not any(Path(own).iterdir())
+    assert "state_dir" not in kept["/facecap/reconstructor"]["ros__parameters"]
+
+
 @pytest.mark.parametrize("options", [
     {},
     {"record": "take.mcap", "vmc": "127.0.0.1:39539", "livelink": "10.0.0.2:11111",
@@ -372,6 +425,7 @@ def test_the_launch_file_names_the_same_executables_and_parameters_as_the_verb(
                              "params_file", "loop"}
     from_file = {f"{n['namespace']}/{n['name']}": {"ros__parameters": n["parameters"][0]}
                  for n in nodes}
+    _pop_state_dir(from_file, verb)
     assert from_file == verb
     scripts = _entry_points()
     for n in nodes:   # every executable exists, in the package that installs it
@@ -402,6 +456,7 @@ def test_the_launch_file_composes_the_chain_as_the_verb_does(tmp_path, monkeypat
     assert c["package"] == "facecap_bringup" and c["respawn"]
     assert set(c["arguments"]) == set(graph_spec.COMPOSABLE)   # built producers first
     composed = yaml.safe_load(Path(c["parameters"][0]).read_text())
+    _pop_state_dir(composed, verb)
     assert composed == {k: v for k, v in verb.items()
                         if k.rsplit("/", 1)[1] in graph_spec.COMPOSABLE}
     others = {f"{n['namespace']}/{n['name']}": {"ros__parameters": n["parameters"][0]}

@@ -195,6 +195,89 @@ def test_without_a_neutral_frame_the_node_says_so(capture, processes, ros_node):
     assert "no neutral frame after 30 frames" in err and "ear_l_upper" in err, err[-2000:]
 
 
+def test_a_restarted_reconstructor_takes_over_the_planes_and_the_head_frame(capture, processes,
+                                                                          ros_node, tmp_path):
+    """A reconstructor killed mid-take, and one started in its place with the same state_dir
+    (as facecap launch restarts it): the second frames have each rigid marker in one view only
+    (the sample's ears), so a reconstructor starting afresh would find no neutral frame and
+    publish nothing (test above). This one takes over the planes (no estimate) and the head
+    frame: it publishes every frame, with the first one's neutral face, and poses them from the
+    rigid markers' images, from the last pose the first one wrote."""
+    import signal
+    from dataclasses import replace
+
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from facecap_bringup.launch import signal_group
+    from facecap_common.session import load_session
+    from facecap_common.stages import MarkerStatus
+    from facecap_common.wire.markers import facial_motion_from_msg, markers_2d_to_msg
+    from facecap_common.wire.pose import pose_from_msg
+
+    sim, session = capture
+    n, rigid = sim.rig.n_markers, load_session(session).rigid_indices()
+    frames = markers_2d(sim, range(2 * N_FRAMES), sigma_px=0.3, seed=6)
+    for k, m in enumerate(frames[N_FRAMES:], N_FRAMES):     # each rigid marker in one view
+        m = replace(m, uv=m.uv.copy(), status=m.status.copy())
+        seen = m.status[:, rigid] == MarkerStatus.MEASURED
+        first = seen & (np.cumsum(seen, axis=0) == 1)
+        m.status[:, rigid] = np.where(first, MarkerStatus.MEASURED, MarkerStatus.LOST)
+        m.uv[:, rigid] = np.where(first[..., None], m.uv[:, rigid], np.nan)
+        frames[k] = m
+    assert (frames[-1].status[:, rigid] == MarkerStatus.MEASURED).sum() >= 3
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    motion: dict = {}
+    sub = ros_node.create_subscription(
+        PointCloud2, "/facecap/facial_motion",
+        lambda msg: motion.__setitem__(facial_motion_from_msg(msg, n).stamp_ns,
+                                       facial_motion_from_msg(msg, n)), reliable)
+    poses: dict = {}
+    ros_node.create_subscription(
+        PoseStamped, "/facecap/head_pose",
+        lambda msg: poses.__setitem__(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                                      pose_from_msg(msg)[0]), reliable)
+    pub = ros_node.create_publisher(PointCloud2, "/facecap/markers_2d", reliable)
+    state = tmp_path / "state"
+    args = ("--ros-args", "-p", f"session:={session}", "-p", f"state_dir:={state}", "-p",
+            "state_period:=0.0", "-p", "diagnostics_period:=0.2")
+    logs = []
+    for part in (frames[:N_FRAMES], frames[N_FRAMES:]):
+        proc = processes.start(console_script("reconstructor"), *args)
+        diag = _reconstruction_status(ros_node)
+        assert ros_node.spin_until(lambda: pub.get_subscription_count() > 0
+                                   and sub.get_publisher_count() > 0
+                                   and "frames_received" in diag, 30), processes.stop(proc)
+        for m in part:
+            pub.publish(markers_2d_to_msg(m, "facecap_camera_optical"))
+        ok = ros_node.spin_until(lambda: all(m.stamp_ns in motion and m.stamp_ns in poses
+                                             for m in part), 60)
+        if part is frames[:N_FRAMES]:
+            signal_group(proc, signal.SIGKILL)           # dies: no clean shutdown
+        logs.append(processes.stop(proc)[2])
+        assert ok, (sorted(set(m.stamp_ns for m in part) - set(motion)), logs[-1][-3000:])
+    assert (state / "mirrors.yaml").exists() and (state / "head_frame.yaml").exists()
+    assert "taken over from the previous reconstructor: the mirror planes; the head frame" \
+        in logs[1], logs[1][-3000:]
+    assert "estimating the mirror planes" not in logs[1]
+    before = motion[frames[N_FRAMES - 1].stamp_ns].neutral_m
+    errs = []
+    for m in frames[N_FRAMES:]:
+        assert np.allclose(motion[m.stamp_ns].neutral_m, before, equal_nan=True, atol=1e-7)
+        # the head's rotation since the neutral frame, estimated against true
+        true = sim.truth(m.frame).R @ sim.truth(0).R.T
+        errs.append(np.degrees(np.arccos(np.clip((np.trace(poses[m.stamp_ns].T @ true) - 1) / 2,
+                                                 -1.0, 1.0))))
+    turn = [np.degrees(np.arccos(np.clip((np.trace(sim.truth(m.frame).R @ sim.truth(0).R.T)
+                                          - 1) / 2, -1.0, 1.0))) for m in frames[N_FRAMES:]]
+    # the head turned 4-6 deg since the neutral frame; posed from four noisy images (one per
+    # rigid marker) the rotation is 0.7-2.5 deg off (1.6 RMS): what remains of the head
+    # motion in the facial motion is under half of what holding any one pose would leave
+    rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
+    assert rms(errs) < 0.5 * rms(turn), (np.round(errs, 2), np.round(turn, 2))
+
+
 def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(processes,
                                                                            ros_node, tmp_path):
     """The graph's first three nodes as separate processes on bags/sample.mcap (every artefact

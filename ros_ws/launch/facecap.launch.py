@@ -63,6 +63,8 @@ def _nodes(context, *_, **__):
     params_file = LaunchConfiguration("params_file").perform(context)
     if params_file:
         nodes = graph_spec.merge_params_file(nodes, params_file, opt)
+    # a respawned reconstructor takes over its planes and head frame (facecap_geometry.handover)
+    graph_spec.give_state_dir(nodes, Path(tempfile.mkdtemp(prefix="facecap_state_")))
     actions = []
     if str(LaunchConfiguration("compose").perform(context)).strip().lower() in ("1", "true",
                                                                                 "yes"):

@@ -11,6 +11,7 @@ the same file and reads only its own section (a ``/**`` section applies to every
 from __future__ import annotations
 
 import copy
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -188,6 +189,23 @@ def respawn(node: NodeEntry, opt: LaunchOptions) -> bool:
     if node.name == "frame_source":
         return node.restart and is_device(opt.source)
     return node.restart
+
+
+#: The nodes that keep a hand-over folder (``state_dir``) for a restarted instance of themselves.
+STATEFUL = ("reconstructor",)
+
+
+def give_state_dir(nodes: list[NodeEntry], folder: Path) -> None:
+    """Give each node of :data:`STATEFUL` whose parameters name none the ``state_dir``
+    ``folder``/<name>, emptied first: it is for restarts within this run (a previous run's
+    planes and head frame would be another take's). A folder the user's parameters name is
+    theirs, kept as it is."""
+    for n in nodes:
+        if n.name in STATEFUL and not n.parameters.get("state_dir"):
+            own = Path(folder) / n.name
+            shutil.rmtree(own, ignore_errors=True)
+            own.mkdir(parents=True, exist_ok=True)
+            n.parameters["state_dir"] = str(own.resolve())
 
 
 def params_document(nodes: list[NodeEntry]) -> dict:

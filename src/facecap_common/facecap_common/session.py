@@ -119,6 +119,8 @@ class ReconstructionConfig:
     mirrors_file: str = ""          #: a previous run's mirrors.yaml: its planes, not re-estimated
     refine_intrinsics: bool = False  #: the bundle adjustment also refines fx, fy, cx, cy
     neutral_frame: int = 0          #: frame whose face is the neutral one (head frame, section 4.2)
+    head_frame_file: str = ""       #: a previous run's head_frame.yaml: its head frame and
+    #:                                 neutral face instead of this take's neutral_frame
     rigid_weights: bool = False     #: weight each rigid marker by 1 / residual^2 in the head pose
     refine_reference: bool = True   #: the rigid set's shape averaged over the take, anchored on
     #:                                 the neutral frame (head_pose.HeadMotion refine)

@@ -46,6 +46,13 @@ MIN_POSE_IMAGES = 3
 #: same within 0.1 deg RMS (docs/geometry.md).
 HEAD_TURN_DEG = 4.0
 HEAD_MOVE_MM = 5.0
+#: A pose taken over from another run (:meth:`HeadMotion.resume`) is some frames old: the
+#: first pose from the images widens the prior by the square root of the frames since (the
+#: head's motion a random walk; at most this factor, and this factor when the gap is not
+#: known) and takes :data:`POSE_ITERATIONS` steps. (A restart 1 s into the sample, the head 6
+#: deg and 14 mm away: with the usual prior and one step it took 6 frames to come within 0.5
+#: deg; but a wider prior lets the noise of three or four images in: docs/geometry.md.)
+STALE_PRIOR_SCALE = 5.0
 
 
 @dataclass(frozen=True)
@@ -80,7 +87,7 @@ def refine_pose(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
 
 
 def pose_from_images(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidViews,
-                     use: np.ndarray):
+                     use: np.ndarray, stale: float = 0.0):
     """Beyond the paper: the pose from the rigid markers' images alone, for a frame in which
     fewer than three of them were reconstructed (each seen in one view: the ears one per
     mirror, the front view edge-on), where section 4.2 has no pose. Gauss-Newton on the
@@ -90,11 +97,15 @@ def pose_from_images(R: np.ndarray, t: np.ndarray, P: np.ndarray, views: RigidVi
     or four images fix the pose only to several degrees per pixel of noise) stays near the
     prediction instead of following the noise. Returns ``(R, t, markers imaged)``, or None
     when fewer than :data:`MIN_POSE_IMAGES` images of :data:`MIN_RIGID` markers remain after
-    leaving out those off by more than ``views.limit``."""
+    leaving out those off by more than ``views.limit``. ``stale`` > 0: ``R, t`` is a pose taken
+    over, that many frames old (:data:`STALE_PRIOR_SCALE`; inf: unknown)."""
     w = views.pixel * np.concatenate([np.full(3, 1.0 / np.radians(HEAD_TURN_DEG)),
                                       np.full(3, 1000.0 / HEAD_MOVE_MM)])
-    return _fit_images(R, t, P, views, use, IMAGE_POSE_ITERATIONS, MIN_POSE_IMAGES,
-                       prior=(R, t, w))
+    iterations = IMAGE_POSE_ITERATIONS
+    if stale > 0:
+        w = w / min(math.sqrt(max(stale, 1.0)), STALE_PRIOR_SCALE)
+        iterations = POSE_ITERATIONS
+    return _fit_images(R, t, P, views, use, iterations, MIN_POSE_IMAGES, prior=(R, t, w))
 
 
 def _fit_images(R, t, P, views: RigidViews, use, iterations: int, min_images: int,
@@ -198,6 +209,27 @@ def arun(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None, *,
     return R, qc - R @ pc
 
 
+@dataclass(frozen=True)
+class HeadFrame:
+    """The head frame of a take as another run takes it over (section 4.2's neutral frame, kept:
+    :mod:`.head_frame_file`): ``origin`` (3,) the head frame's origin in the camera frame,
+    ``neutral`` (N, 3) each marker's neutral position in the head frame (NaN: not seen yet),
+    ``rigid_head`` (len(rigid), 3) the rigid set's reference shape, ``anchor`` the neutral
+    frame's own rigid positions (the refined reference is anchored on them), ``counts``
+    (len(rigid),) the frames averaged into the reference, ``neutral_frame`` the frame that set
+    it, ``last`` = (frame, stamp_ns, R, t) the last pose (None: none yet) and
+    ``frame_period_ns`` the interval between frames (to tell how old ``last`` is)."""
+
+    neutral_frame: int
+    origin: np.ndarray
+    neutral: np.ndarray
+    rigid_head: np.ndarray
+    anchor: np.ndarray
+    counts: np.ndarray
+    last: tuple | None = None
+    frame_period_ns: int = 0          #: stamp interval between frames (0: not known)
+
+
 class HeadMotion:
     """Per-frame head pose and facial motion; stateful (the neutral frame, the last pose).
 
@@ -229,6 +261,11 @@ class HeadMotion:
     ``reproject``: with the frame's images given to :meth:`update`, Arun's pose is refined on
     them (:func:`refine_pose`); ``images_pose``: a frame Arun cannot pose is posed from them
     (:func:`pose_from_images`, above). The reconstructor gives the images when either is on.
+
+    :meth:`head_frame` and :meth:`resume` hand the head frame over: to a later take of the same
+    rig and subject (its facial motion then has the same neutral face) or to a node restarted
+    mid-take, which would otherwise wait for a frame with three rigid markers in 3D (with the
+    paper's ears, often only the first frames of a take have one).
     """
 
     def __init__(self, rigid: np.ndarray, n_markers: int, neutral_frame: int = 0,
@@ -247,6 +284,11 @@ class HeadMotion:
         self.neutral: np.ndarray | None = None         # (N, 3) head frame
         self.origin: np.ndarray | None = None          # (3,) camera frame, neutral centroid
         self.last: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_at: tuple[int, int] | None = None   # (frame, stamp_ns) of the last pose
+        self._neutral_at = -1                          # the frame that set the head frame
+        self._stale = False                            # last: taken over from another run
+        self._period_ns = 0                            # stamp interval of the last two updates
+        self._stamp_ns: int | None = None
         self._complete = False                         # every neutral position known
         self._anchor: np.ndarray | None = None         # (len(rigid), 3) the neutral frame's
         self._sum: np.ndarray | None = None            # (len(rigid), 3) sum of R^-1 (v - t)
@@ -268,6 +310,7 @@ class HeadMotion:
         if ok.sum() < MIN_RIGID or _spread(X[ok]) < MIN_RIGID_SPREAD_M:
             return False
         self.origin = X[ok].mean(0)
+        self._neutral_at = m.frame
         self.rigid_head = X - self.origin
         self.neutral = m.xyz_m - self.origin
         self._anchor = self.rigid_head.copy()
@@ -280,15 +323,18 @@ class HeadMotion:
         this frame) Arun's pose is refined on them (:func:`refine_pose`, with ``reproject``)
         and, with ``images_pose``, a frame Arun cannot pose is posed from them
         (:func:`pose_from_images`)."""
+        if self._stamp_ns is not None and m.stamp_ns > self._stamp_ns:
+            self._period_ns = m.stamp_ns - self._stamp_ns
+        self._stamp_ns = m.stamp_ns
         if not self.try_reference(m):
             return None
         X = m.xyz_m[self.rigid]
         ok = np.isfinite(X).all(1) & np.isfinite(self.rigid_head).all(1)
         held = ok.sum() < MIN_RIGID
         n_rigid, from_images = int(ok.sum()), False
-        if held and self.images_pose and views is not None and self.last is not None:
+        if held and self.images_pose and views is not None:
             fit = pose_from_images(*self._predicted(), self.rigid_head, views,
-                                   np.isfinite(self.rigid_head).all(1))
+                                   np.isfinite(self.rigid_head).all(1), self._staleness(m))
             if fit is not None:
                 R, t, n_rigid = fit
                 self.last = (R, t)
@@ -325,16 +371,66 @@ class HeadMotion:
             self._complete = bool(np.isfinite(self.neutral).all())
         self._before = self._previous
         self._previous = None if held else (m.frame, R, t)
+        if not held:
+            self._last_at, self._stale = (m.frame, m.stamp_ns), False
         pose = HeadPose(m.frame, m.stamp_ns, R, t, held=bool(held), n_rigid=n_rigid,
                         from_images=from_images)
         neutral = self.neutral if self._complete else self.neutral.copy()   # frozen once complete
         return pose, FacialMotion(m.frame, m.stamp_ns, head_xyz, neutral)
 
+    def head_frame(self) -> HeadFrame | None:
+        """The head frame and the last pose, for :meth:`resume` (None before the neutral
+        frame)."""
+        if not self.referenced:
+            return None
+        last = None if self.last is None or self._last_at is None else \
+            (*self._last_at, self.last[0].copy(), self.last[1].copy())
+        return HeadFrame(self._neutral_at, self.origin.copy(), self.neutral.copy(),
+                         self.rigid_head.copy(), self._anchor.copy(), self._count.copy(), last,
+                         self._period_ns)
+
+    def resume(self, frame: HeadFrame) -> None:
+        """Take over ``frame`` (from :meth:`head_frame` of another run, or a file): the head
+        frame, neutral positions and reference shape are its, not this take's first frame's;
+        the pose starts from its last one (or, with none, from the neutral pose) and from the
+        first frame Arun or the images can pose."""
+        n_rigid = len(self.rigid)
+        if np.shape(frame.neutral) != (self.n, 3) or np.shape(frame.rigid_head) != (n_rigid, 3):
+            raise ValueError(f"head frame of {len(frame.neutral)} markers, {len(frame.rigid_head)} "
+                             f"rigid; this session has {self.n}, {n_rigid}")
+        self._neutral_at = int(frame.neutral_frame)
+        self.origin = np.array(frame.origin, float)
+        self.neutral = np.array(frame.neutral, float)
+        self.rigid_head = np.array(frame.rigid_head, float)
+        self._anchor = np.array(frame.anchor, float)
+        self._count = np.array(frame.counts, float)
+        # the running mean as far as it went: the reference times its frames
+        self._sum = np.nan_to_num(self.rigid_head) * self._count[:, None]
+        self._complete = bool(np.isfinite(self.neutral).all())
+        self._previous = self._before = None
+        self.last = self._last_at = None
+        self._stale, self._period_ns, self._stamp_ns = True, int(frame.frame_period_ns), None
+        if frame.last is not None:
+            f, stamp, R, t = frame.last
+            self.last, self._last_at = (np.array(R, float), np.array(t, float)), (f, stamp)
+
+    def _staleness(self, m: Markers3D) -> float:
+        """0, or for a pose taken over (:meth:`resume`) not yet followed by one of this run's,
+        the frames since it: from the stamps and the taken-over frame period (inf: unknown)."""
+        if not self._stale:
+            return 0.0
+        if self._last_at is None or self._period_ns <= 0 or m.stamp_ns <= self._last_at[1]:
+            return math.inf
+        return (m.stamp_ns - self._last_at[1]) / self._period_ns
+
     def _predicted(self):
         """The pose this frame is expected at, the start and the prior of
         :func:`pose_from_images`: the last pose moved on by the motion between the last two
         frames when both were posed one after the other (constant velocity: a head turning
-        steadily is not lagged behind, docs/geometry.md), else the last pose."""
+        steadily is not lagged behind, docs/geometry.md), else the last pose, and before any
+        pose the neutral one (a head frame taken over by :meth:`resume`)."""
+        if self.last is None:
+            return np.eye(3), self.origin.copy()
         if self._previous is None or self._before is None \
                 or self._previous[0] - self._before[0] != 1:
             return self.last

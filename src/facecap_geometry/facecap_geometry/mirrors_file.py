@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 
 from facecap_common.errors import FacecapError
+from facecap_common.outputs import write_atomic
 from facecap_common.session import VIEWS
 from facecap_common.stages import Mirror
 from facecap_common.yamlfile import read_yaml
@@ -48,7 +49,7 @@ def save_mirrors(path, mirrors, method: str, frames: int) -> None:
         yaml.safe_dump(mirrors_dict(mirrors, method, frames), sort_keys=False,
                        default_flow_style=None, width=100)
     try:
-        path.write_text(text)
+        write_atomic(path, text)      # a node's state folder: read by a restarted node
     except OSError as e:
         raise MirrorsFileError(f"{path}: cannot write ({e.strerror})") from None
 

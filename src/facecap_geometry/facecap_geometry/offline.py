@@ -8,6 +8,8 @@ Writes, in the output folder:
 - ``head_pose.csv``      ``frame,stamp_ns,qx,qy,qz,qw,x_mm,y_mm,z_mm`` (head in camera frame;
   no row for a frame without a pose)
 - ``mirrors.yaml``       the planes (:mod:`.mirrors_file`)
+- ``head_frame.yaml``    the head frame and neutral face (:mod:`.head_frame_file`; not written
+  when no frame had three rigid markers in 3D)
 - ``reconstruction.json`` a short report: planes, counts, residuals
 
 CSV layouts are :mod:`facecap_common.csvfiles`'.
@@ -25,11 +27,12 @@ from facecap_common.csvfiles import HeadPoseWriter, Points3DWriter
 from facecap_common.outputs import prepare_output_dir
 from facecap_common.session import ReconstructionConfig, Session
 
+from .head_frame_file import save_head_frame
 from .mirrors_file import save_mirrors
 from .reconstructor import reconstruct_frames
 
 OUTPUT_FILES = ("markers_3d.csv", "facial_motion.csv", "head_pose.csv", "mirrors.yaml",
-                "reconstruction.json")
+                "head_frame.yaml", "reconstruction.json")
 
 
 def write_reconstruction(session: Session, frames, out_dir, *, force: bool = False,
@@ -56,6 +59,11 @@ def write_reconstruction(session: Session, frames, out_dir, *, force: bool = Fal
                 wp.write(r.frame, r.stamp_ns, r.head_pose.R, r.head_pose.t_m)
                 posed += 1
     save_mirrors(out / "mirrors.yaml", rec.mirrors, rec.report.method, rec.report.frames)
+    head_frame = rec.head.head_frame()
+    if head_frame is not None:
+        save_head_frame(out / "head_frame.yaml", head_frame, session)
+    else:
+        (out / "head_frame.yaml").unlink(missing_ok=True)     # an earlier run's (--force)
     report = summary(results, rec)
     report["head_pose_frames"] = posed
     (out / "reconstruction.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -14,6 +14,10 @@ marker seen in one view only gets no point (``single_view``). Then the head pose
 4.2) and the facial motion in the head frame (:mod:`.head_pose`). Only MEASURED positions are
 used: a PREDICTED one is the tracker's guess during an occlusion.
 
+The head frame (section 4.2's neutral frame): this take's ``neutral_frame``, or a previous
+run's taken over from ``head_frame_file`` (:mod:`.head_frame_file`: the same neutral face for
+several takes, or for a node restarted mid-take).
+
 Mirror planes: loaded from ``mirrors_file`` when the session names one, otherwise estimated from
 the calibration window, the first ``plane_frames`` frames (the linear estimate, then for
 ``refined`` the bundle adjustment of :mod:`.bundle`). Streaming and offline, one design: until
@@ -45,6 +49,7 @@ from facecap_common.session import VIEWS, ReconstructionConfig, Session
 from facecap_common.stages import Markers2D, Markers3D, MarkerStatus, Mirror, Reconstruction
 
 from .bundle import bundle_adjust
+from .head_frame_file import load_head_frame
 from .head_pose import HeadMotion, RigidViews
 from .mirror import MirrorPlane
 from .mirrors_file import load_mirrors
@@ -97,6 +102,12 @@ class Reconstructor:
         self._next_estimate = 0                   # progressive: window size of the next one
         if self.cfg.mirrors_file:
             self._use_mirrors(load_mirrors(session.resolve(self.cfg.mirrors_file)), "file")
+        #: a head frame taken over (``head_frame_file``): kept through every plane estimate
+        self.given_head_frame = None
+        if self.cfg.head_frame_file:
+            self.given_head_frame = load_head_frame(session.resolve(self.cfg.head_frame_file),
+                                                    session)
+            self.head.resume(self.given_head_frame)
 
     # -- the stage ---------------------------------------------------------------------------
     def update(self, m: Markers2D) -> Reconstruction:
@@ -198,7 +209,11 @@ class Reconstructor:
         neutral frame, reference shape and markers that joined later are what an offline run
         with these planes has (section 4.2: the head frame is the neutral frame's rigid
         centroid, which moves with the planes' scale). Only the state: those frames were handed
-        out already. Frames still waiting for a neutral frame are reconstructed again."""
+        out already. Frames still waiting for a neutral frame are reconstructed again. A head
+        frame taken over from a file stays (it was measured on other planes: a new one on
+        these would not be the neutral face the file is for); the pose goes on from the last."""
+        if self.given_head_frame is not None:
+            return
         self.head = self._head_motion()
         if self._waiting_head:             # no neutral frame yet: nothing to replay
             self._waiting_head = [(self._reconstruct_3d(m), m) for _, m in self._waiting_head]

@@ -24,6 +24,11 @@ malformed or inconsistent message is refused with one logged error per cause (co
 /diagnostics) and the node keeps running.
 
     reconstructor --ros-args -p session:=session.yaml [-p mirrors_file:=mirrors.yaml]
+                  [-p head_frame_file:=head_frame.yaml] [-p state_dir:=DIR]
+
+With ``state_dir`` the node keeps its planes and head frame there, and a reconstructor started
+with the same folder takes them over (:mod:`.handover`): a restart mid-take goes on with the
+same planes and the same neutral face instead of waiting for a new neutral frame.
 """
 from __future__ import annotations
 
@@ -49,6 +54,7 @@ from facecap_common.wire.pointcloud import cloud_from_cdr
 from facecap_common.wire.pose import pose_to_msg
 from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 
+from .handover import Handover
 from .reconstructor import Reconstructor
 
 NODE_NAME = "reconstructor"
@@ -70,6 +76,15 @@ class ReconstructorParams:
                              "the reconstruction section.")
     mirrors_file: str = param("", "A previous run's mirrors.yaml (overrides the session's "
                                   "reconstruction.mirrors_file): no plane estimate.")
+    head_frame_file: str = param("", "A previous run's head_frame.yaml (overrides the "
+                                     "session's reconstruction.head_frame_file): its neutral "
+                                     "face, not this take's first frame.")
+    state_dir: str = param("", "Hand-over folder (facecap launch gives one): the planes and the "
+                               "head frame are kept there as they change, and taken over from "
+                               "there at start, so a restarted reconstructor goes on where the "
+                               "last one stopped (facecap_geometry.handover). Empty: none.")
+    state_period: float = param(1.0, "Seconds between writes of the head frame's last pose to "
+                                     "state_dir.", minimum=0.0)
     publish_backfill: bool = param(True, "Publish the frames received before the planes were "
                                          "known once they are (with their own stamps).")
     use_camera_info: bool = param(True, "Take the intrinsics from camera_info when it arrives "
@@ -88,6 +103,15 @@ class ReconstructorNode(StageNode):
         self.config = self.session.reconstruction
         if p.mirrors_file:
             self.config = replace(self.config, mirrors_file=p.mirrors_file)
+        if p.head_frame_file:
+            self.config = replace(self.config, head_frame_file=p.head_frame_file)
+        self.handover = None
+        if p.state_dir:
+            self.handover = Handover(p.state_dir, self.session, p.state_period)
+            self.config, taken = self.handover.resume(self.config)
+            if taken:
+                self.get_logger().info(f"{p.state_dir}: taken over from the previous "
+                                       f"reconstructor: {'; '.join(taken)}")
         self.rec = Reconstructor(self.session, config=self.config, progressive=True)
         self.frame_id = self.session.camera_frame_id
         self.pub_3d = intra.create_publisher(self, PointCloud2, topics.MARKERS_3D,
@@ -123,6 +147,8 @@ class ReconstructorNode(StageNode):
         planes = f"estimated from the first {first} frames"
         if c.mirrors_file:
             planes = f"from {c.mirrors_file}"
+        if c.head_frame_file:
+            planes += f"; head frame from {c.head_frame_file}"
         elif first < c.plane_frames:
             planes += f", again at twice as many up to {c.plane_frames}"
         self.get_logger().info(
@@ -204,6 +230,13 @@ class ReconstructorNode(StageNode):
             self._publish_mirrors()
         for r in ready:
             self._publish(r)
+        if self.handover is not None:
+            try:
+                self.handover.save(self.rec)
+            except FacecapError as e:
+                self.get_logger().error(f"state_dir: {e}; no longer kept (a restart would "
+                                        f"start the take again)")
+                self.handover = None
         if self.rec.waiting_for_neutral == NEUTRAL_WAIT_WARN_FRAMES:
             self.get_logger().warning(
                 f"no neutral frame after {NEUTRAL_WAIT_WARN_FRAMES} frames: fewer than three of "

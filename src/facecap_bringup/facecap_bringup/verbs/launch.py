@@ -55,6 +55,8 @@ CLOSE_LAST = ("recorder", "viewer")
 #: How long the launcher waits for a dead node's last output lines before quoting them (s).
 READER_DRAIN_TIMEOUT_S = 2.0
 PARAMS_NAME = "facecap.params.yaml"
+#: The run folder's folder of the stateful nodes' hand-over folders (graph_spec.give_state_dir)
+STATE_DIR_NAME = "state"
 #: Seconds the frame source waits for the stage links to match (:meth:`Launcher._wait_linked`;
 #: a stage's diagnostics come every second, matching takes well under one).
 DEFAULT_LINK_TIMEOUT_S = 10.0
@@ -187,6 +189,7 @@ def run(args) -> int:
         return 0
     run_dir = Path(args.run_dir or Path("out") / datetime.now().strftime("launch-%Y%m%d-%H%M%S"))
     run_dir.mkdir(parents=True, exist_ok=True)
+    graph_spec.give_state_dir(nodes, run_dir / STATE_DIR_NAME)
     params = run_dir / PARAMS_NAME
     params.write_text(graph_spec.dump_params(nodes))
     if compose:      # the file keeps one section per node; the container reads theirs

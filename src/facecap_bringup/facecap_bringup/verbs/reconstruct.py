@@ -3,7 +3,8 @@
 Reads the tracker's ``markers_2d.csv`` (measured rows are used, raw pixels), estimates the mirror
 planes from the first ``reconstruction.plane_frames`` frames (or takes them from ``--mirrors`` /
 the session's ``reconstruction.mirrors_file``), and writes markers_3d.csv, facial_motion.csv,
-head_pose.csv, mirrors.yaml and reconstruction.json (:mod:`facecap_geometry.offline`).
+head_pose.csv, mirrors.yaml, head_frame.yaml and reconstruction.json
+(:mod:`facecap_geometry.offline`).
 """
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ def add_parser(sub) -> None:
         "reconstruct", help="3D markers, head pose and facial motion from a markers_2d.csv",
         description="Run the reconstruction stage (paper section 4) on a markers_2d.csv: mirror "
                     "planes, 3D markers, head pose and facial motion. Writes markers_3d.csv, "
-                    "facial_motion.csv, head_pose.csv, mirrors.yaml and reconstruction.json.")
+                    "facial_motion.csv, head_pose.csv, mirrors.yaml, head_frame.yaml and "
+                    "reconstruction.json.")
     p.add_argument("markers_2d", metavar="MARKERS_2D_CSV", help="the tracker's markers_2d.csv")
     p.add_argument("--session", required=True, help="session YAML of the capture")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -28,6 +30,9 @@ def add_parser(sub) -> None:
                         "multi-view triangulation (default: the session's, refined)")
     p.add_argument("--mirrors", metavar="YAML",
                    help="reuse the planes of a previous run's mirrors.yaml (no estimate)")
+    p.add_argument("--head-frame", metavar="YAML",
+                   help="measure the facial motion against a previous run's head_frame.yaml "
+                        "(its neutral face) instead of this take's neutral frame")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run)
 
@@ -41,6 +46,8 @@ def run(args) -> int:
         cfg = replace(cfg, method=args.method)
     if args.mirrors:
         cfg = replace(cfg, mirrors_file=str(Path(args.mirrors).expanduser().resolve()))
+    if args.head_frame:
+        cfg = replace(cfg, head_frame_file=str(Path(args.head_frame).expanduser().resolve()))
     frames = read_markers_2d(args.markers_2d, session.marker_names)
     rep = write_reconstruction(session, frames, args.out, force=args.force, config=cfg)
     planes = ", ".join(f"{v} d={m['d_mm']:.1f} mm ({m['residual_px']} px)"
