@@ -15,7 +15,9 @@ For every rig preset of ``facecap_sim.config.RIG_PRESETS``:
 (c') the head-pose table: the pose error of the rigid set of the paper (the four ear markers),
     with the reference shape refined over the frames (``HeadMotion(refine=True)``), and of a rig
     with rigid headband dots (``RigConfig.headband``), on the same reconstructed 3D points of
-    each capture (``--only pose``: this table alone, in seconds);
+    each capture, and beside them the best a perfect per-frame method could reach (the
+    Cramer-Rao bound of the pose from the rigid markers' images, :func:`pose_bound`)
+    (``--only pose``: this table alone, in two minutes);
 (d) the static dummy-head experiment of paper section 6: a motionless head rendered with the
     camera artefacts, dots measured in the images (facecap_tracker.dots), planes and points from
     those measurements; the error of each marker's mean position (the paper: 1.95 mm RMS,
@@ -324,7 +326,58 @@ def head_pose_table(rig_name: str, seeds: int, last_frame: int | None = POSE_FRA
             frames = truth.markers(range(n), POSE_SIGMA, rng)
             runs.append(_reconstructor_poses(session, frames, plane_frames=CAL_FRAMES))
         points[headband] = (session, truth, runs)
-    return {n: _pose_rows(POSE_ROWS, points, n) for n in (last_frame, None)}
+    tables = {}
+    for last in (last_frame, None):
+        rows = _pose_rows(POSE_ROWS, points, last)
+        for headband, (session, truth, _) in points.items():
+            b = pose_bound(session, truth, range(n if last is None else last))
+            rows[f"{'headband' if headband else 'ears'}: the bound (Cramer-Rao, per frame, "
+                 f"all else exact)"] = {
+                "rot_rms_deg": b["rot_rms_deg"], "rot_max_deg": np.nan,
+                "t_rms_mm": b["t_rms_mm"], "t_max_mm": np.nan, "t_rel_rms_mm": np.nan,
+                "rot_all_rms_deg": b["rot_rms_deg"], "held": b["unposable"],
+                "frames": b["frames"] + b["unposable"], "rigid": b["rigid"]}
+        tables[last] = rows
+    return tables
+
+
+def pose_bound(session, truth, frames, sigma_px: float = POSE_SIGMA) -> dict:
+    """(c') The best a perfect per-frame method could reach: the Cramer-Rao bound of the head
+    pose from the images of the rigid markers in every view that sees them (noise ``sigma_px``),
+    the rigid shape, the neutral frame, the camera and the planes known exactly (each of which
+    a real method estimates: it can only do worse), as RMS over ``frames`` of the bound's
+    rotation (deg, about the rigid centroid) and translation (mm) standard errors. A method with
+    a prior on the motion between frames (the reconstructor's pose from images) is not bound by
+    it; one that poses each frame alone is."""
+    from facecap_geometry.mirror import MirrorPlane
+    from facecap_geometry.projection import view_transforms
+
+    A, b = view_transforms([MirrorPlane(np.asarray(m.u, float), m.d / 1000.0)
+                            for m in truth.mirrors])
+    focal = float(np.mean(np.diag(session.camera.K)[:2]))
+    rigid = session.rigid_indices()
+    rot, trans = [], []
+    for f in frames:
+        X, seen = truth.X[f][rigid], truth.visible[f][:, rigid]          # (R, 3), (V, R)
+        v, k = np.nonzero(seen)
+        Xv = np.einsum("oij,oj->oi", A[v], X[k]) + b[v]
+        z = Xv[:, 2:3]
+        uv = Xv[:, :2] / z
+        dp = (A[v][:, :2, :] - uv[:, :, None] * A[v][:, 2:3, :]) / z[:, :, None]  # (O, 2, 3)
+        d = X[k] - X.mean(0)                        # a turn w moves a point by w x d
+        skew = np.zeros((len(d), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
+        J = (focal * np.concatenate([-(dp @ skew), dp], axis=2)).reshape(-1, 6)
+        fisher = J.T @ J / sigma_px ** 2
+        if np.linalg.matrix_rank(fisher) < 6:
+            continue                                # no pose from these images at all
+        cov = np.linalg.inv(fisher)
+        rot.append(np.trace(cov[:3, :3]))
+        trans.append(np.trace(cov[3:, 3:]))
+    return {"rot_rms_deg": float(np.degrees(np.sqrt(np.mean(rot)))),
+            "t_rms_mm": float(1000.0 * np.sqrt(np.mean(trans))), "frames": len(rot),
+            "unposable": len(frames) - len(rot), "rigid": len(rigid)}
 
 
 def _reconstructor_poses(session, frames, **config) -> tuple[list, dict]:
