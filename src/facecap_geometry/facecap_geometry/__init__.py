@@ -11,6 +11,8 @@ One module per step:
 - :mod:`.baseline_rt`     the general-purpose R, t route of section 4.3
 - :mod:`.head_pose`       Arun's method, the head frame and the facial motion (section 4.2)
 - :mod:`.mirrors_file`    mirrors.yaml
+- :mod:`.head_frame_file` head_frame.yaml: the head frame and neutral face of a run
+- :mod:`.handover`        the node's state_dir: what a restarted reconstructor takes over
 - :mod:`.reconstructor`   the stage core (``Reconstructor.update``) and the offline driver
 - :mod:`.offline`         the stage's output files (``facecap reconstruct`` / ``process``)
 """
