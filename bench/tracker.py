@@ -11,6 +11,9 @@ For each rig preset (``facecap_sim.config.RIG_PRESETS``) a capture with every ar
   ``no correction``: ``interlace: 0`` on the interlaced frames;
 - ``floor``: a colour-segmented centroid in a small window around each marker's TRUE position
   (perfect identity, single frame, no filtering);
+- ``detector, perfect labels`` (``--detector``): the dots ``facecap detect`` finds in each
+  frame afresh, each visible marker given the nearest one of its colour within 2 px of its
+  true position: perfect identity, single frame, the true position used only to label;
 - ``lk``: OpenCV pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) from the session's
   initial points, frame to frame; a point is lost when LK's status says so.
 
@@ -27,7 +30,7 @@ stretch of the step between the searches).
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
         [--seeds N] [--first-seed K] [--variants 'tracker/frames;tracker/frames, exhaustive']
-        [--profile] [--sections] [--gross]
+        [--profile] [--sections] [--gross] [--detector]
 """
 from __future__ import annotations
 
@@ -62,6 +65,7 @@ FACING_DEG = 60.0
 ANGLE_BINS_DEG = (0, 30, 45, 60, 75, 90)
 FLOOR_WINDOW_PX = 2          # floor centroid window half-size (dots are ~4 px across)
 FLOOR_MIN_WEIGHT = 1.0       # summed coverage (px) below which the floor finds no dot
+DETECTOR_MATCH_PX = 2.0      # --detector: a detected dot this near the truth is the marker's
 LK_WINDOW = (9, 9)
 #: The tracker runs of the table: label, MarkerTracker keyword / TrackerConfig overrides.
 TRACKER_VARIANTS = (
@@ -179,6 +183,36 @@ def run_floor(images, uv_true, visible, colours_bgr):
                                 (w * off[None, :, None]).sum((1, 2))], 1) / tot[:, None]
         pos[tot < FLOOR_MIN_WEIGHT] = np.nan
         out[f, v_idx, m_idx] = pos
+    dt = (time.perf_counter() - t0) / F
+    return out, np.isfinite(out[..., 0]), dt
+
+
+def run_detector(images, uv_true, visible, session):
+    """``--detector``: the dots ``facecap detect`` finds (:func:`facecap_tracker.dots.detect_dots`,
+    every frame afresh) labelled perfectly: each visible marker takes the nearest detected dot
+    of its colour within DETECTOR_MATCH_PX of its true position (a dot at most one marker, the
+    nearest pairs first). What a per-frame detector with perfect identity reaches, without
+    being given the true position (the floor is)."""
+    from facecap_tracker.dots import detect_dots
+
+    F, V, N = visible.shape
+    out = np.full((F, V, N, 2), np.nan)
+    t0 = time.perf_counter()
+    for f in range(F):
+        dots = detect_dots(images[f], session)
+        for v, view in enumerate(VIEWS):
+            if view not in dots.views or not len(dots[view]):
+                continue
+            d, idx = dots[view], np.flatnonzero(visible[f, v])
+            dist = np.linalg.norm(uv_true[f, v, idx][:, None] - d.uv[None], axis=2)
+            dist[dots.marker_colour[idx][:, None] != d.colour[None]] = np.inf
+            taken = np.zeros(len(d), bool)
+            for flat in np.argsort(dist, axis=None):
+                i, j = np.unravel_index(flat, dist.shape)
+                if dist[i, j] > DETECTOR_MATCH_PX:
+                    break
+                if np.isnan(out[f, v, idx[i], 0]) and not taken[j]:
+                    out[f, v, idx[i]], taken[j] = d.uv[j], True
     dt = (time.perf_counter() - t0) / F
     return out, np.isfinite(out[..., 0]), dt
 
@@ -382,6 +416,9 @@ def main(argv=None) -> None:
     ap.add_argument("--first-seed", type=int, default=0,
                     help="seed of the first capture per preset (seeds K..K+N-1; the held-out "
                          "sets of docs/tracking.md are --first-seed 6 and 9 with --seeds 3)")
+    ap.add_argument("--detector", action="store_true",
+                    help="also the dots facecap detect finds in every frame, labelled "
+                         "perfectly (slow: ~0.25 s a frame)")
     ap.add_argument("--gross", action="store_true",
                     help="also list, per track, the gross errors on markers facing the view "
                          "within 60 deg of each method (where they start, and whose dot)")
@@ -428,6 +465,13 @@ def main(argv=None) -> None:
         r["ms/frame"] = dt * 1e3
         rows.append((f"{name} / floor (true position)", r))
         pools.setdefault("floor (true position)", []).append((uv, meas, uv_t, vis, ang, dt))
+        if args.detector:
+            uv, meas, dt = run_detector(images, uv_t, vis, session)
+            r = metrics(uv, meas, uv_t, vis, ang)
+            r["ms/frame"] = dt * 1e3
+            rows.append((f"{name} / detector, perfect labels", r))
+            pools.setdefault("detector, perfect labels", []).append((uv, meas, uv_t, vis, ang,
+                                                                     dt))
         uv, meas, dt = run_lk(images, session.initial_positions())
         r = metrics(uv, meas, uv_t, vis, ang)
         r["ms/frame"] = dt * 1e3
