@@ -38,6 +38,7 @@ from conftest import REPO, console_script
 
 EXAMPLE = REPO / "docs" / "session.example.yaml"
 SAMPLE = REPO / "bags" / "sample.mcap"
+SAMPLE_SESSION = REPO / "bags" / "sample.session.yaml"
 T0 = 1_700_000_000_000_000_000
 
 
@@ -98,6 +99,17 @@ def truncated(tmp: Path, src: Path = SAMPLE, fraction: float = 0.5) -> Path:
     path = tmp / f"cut_{src.name}"
     path.write_bytes(data[: int(len(data) * fraction)])
     return path
+
+
+def head_frame(tmp: Path, neutral_mm: dict) -> Path:
+    """A head_frame.yaml of the sample session's rigid set, with ``neutral_mm``."""
+    rigid = {n: {"reference_mm": [float(k), 0.0, 0.0], "neutral_mm": [float(k), 0.0, 0.0],
+                 "frames": 1}
+             for k, n in enumerate(yaml.safe_load(SAMPLE_SESSION.read_text())["head"]
+                                   ["rigid_markers"])}
+    return _write(tmp / "head_frame.yaml", yaml.safe_dump(
+        {"facecap_head_frame": 1, "origin_mm": [0.0, 0.0, 580.0], "neutral_mm": neutral_mm,
+         "rigid": rigid}).encode())
 
 
 def existing(tmp: Path, name: str = "precious.mcap") -> Path:
@@ -247,6 +259,18 @@ CASES = [
          r"parameter 'rate': expected a finite number"),
     Case("play-verb-offset-past-end", "facecap", ["play", str(SAMPLE), "--start-offset", "99"], 2,
          r"past the end of the bag"),
+    # --- the reconstructor's hand-over inputs (facecap_geometry.head_frame_file, .handover)
+    Case("reconstructor-head-frame-missing", "reconstructor",
+         ["-p", f"session:={SAMPLE_SESSION}", "-p", "head_frame_file:={tmp}/none.yaml"], 2,
+         r"none\.yaml: head frame file not found"),
+    Case("reconstructor-head-frame-of-another-session", "reconstructor",
+         ["-p", f"session:={SAMPLE_SESSION}", "-p", "head_frame_file:={h}"], 2,
+         r"neutral_mm\.someone: not a marker of session .*another session",
+         setup=lambda tmp: {"h": head_frame(tmp, {"someone": [0.0, 0.0, 0.0]})}),
+    Case("reconstructor-state-dir-is-a-file", "reconstructor",
+         ["-p", f"session:={SAMPLE_SESSION}", "-p", "state_dir:={f}"], 2,
+         r"cannot create the state folder",
+         setup=lambda tmp: {"f": _write(tmp / "a_file", b"x")}),
     # --- outputs: nothing the user owns is overwritten, nothing is left behind
     Case("recorder-existing-output", "recorder", ["-p", "output:={o}"], 2,
          r"precious\.mcap: bag exists; not overwriting it \(use -p overwrite:=true",
@@ -307,6 +331,10 @@ def run_case(case: Case, tmp: Path, capfd, monkeypatch) -> tuple[int, list[str]]
     elif case.kind == "player":
         from facecap_bringup import player_node
         rc = player_node.run(["player", *ros, *argv])
+    elif case.kind == "reconstructor":
+        from facecap_common.node import run_node
+        from facecap_geometry.reconstructor_node import ReconstructorNode
+        rc = run_node(ReconstructorNode, ["reconstructor", *ros, *argv], name="reconstructor")
     elif case.kind == "recorder":
         from facecap_bringup import recorder_node
         rc = recorder_node.run(["recorder", *ros, *argv])
