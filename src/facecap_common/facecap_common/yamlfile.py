@@ -210,3 +210,22 @@ def read_yaml(path, what: str, *, max_bytes: int = MAX_YAML_BYTES):
     except UnicodeDecodeError:
         raise SessionError(f"{path}: {what} is not a text (UTF-8) file") from None
     return load_yaml_text(text, str(path))
+
+
+def read_facecap_file(path, what: str, tag: str, version: int, *, error=SessionError,
+                      setting: str = "", writer: str = "facecap") -> dict:
+    """The top mapping of a file facecap writes and reads back (``tag: version`` in it, e.g.
+    mirrors.yaml's ``facecap_mirrors: 1``), by :func:`read_yaml`; ``error`` (a FacecapError
+    class) with one line naming the file when it is missing (``setting``: the option that names
+    such a file), unreadable, or not a ``tag`` file of this ``version`` (``writer``: what writes
+    one)."""
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{path}: {what} not found" + (f" ({setting})" if setting else ""))
+    try:
+        data = read_yaml(path, what)
+    except SessionError as e:
+        raise error(str(e)) from None
+    if not isinstance(data, dict) or data.get(tag) != version:
+        raise error(f"{path}: {tag}: expected {version} (a file written by {writer})")
+    return data

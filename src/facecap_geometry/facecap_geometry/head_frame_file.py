@@ -35,7 +35,7 @@ import yaml
 from facecap_common.errors import FacecapError
 from facecap_common.outputs import write_atomic
 from facecap_common.session import Session
-from facecap_common.yamlfile import read_yaml
+from facecap_common.yamlfile import read_facecap_file
 
 from .head_pose import HeadFrame
 
@@ -87,18 +87,10 @@ def save_head_frame(path, frame: HeadFrame, session: Session) -> None:
 
 def load_head_frame(path, session: Session) -> HeadFrame:
     """The :class:`~.head_pose.HeadFrame` of a head_frame.yaml, checked against ``session``."""
-    path = Path(path)
-    if not path.exists():
-        raise HeadFrameFileError(f"{path}: head frame file not found "
-                                 f"(reconstruction.head_frame_file)")
-    try:
-        data = read_yaml(path, "head frame file")
-    except FacecapError as e:
-        raise HeadFrameFileError(str(e)) from None
+    data = read_facecap_file(path, "head frame file", "facecap_head_frame", FORMAT_VERSION,
+                             error=HeadFrameFileError, setting="reconstruction.head_frame_file",
+                             writer="facecap reconstruct")
     where = str(path)
-    if not isinstance(data, dict) or data.get("facecap_head_frame") != FORMAT_VERSION:
-        raise HeadFrameFileError(f"{where}: facecap_head_frame: expected {FORMAT_VERSION} (a "
-                                 f"file written by facecap reconstruct)")
     names = session.marker_names
     rigid = [names[i] for i in session.rigid_indices()]
     origin = _point(data, "origin_mm", where, required=True)

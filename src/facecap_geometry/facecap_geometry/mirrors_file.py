@@ -23,7 +23,7 @@ from facecap_common.errors import FacecapError
 from facecap_common.outputs import write_atomic
 from facecap_common.session import VIEWS
 from facecap_common.stages import Mirror
-from facecap_common.yamlfile import read_yaml
+from facecap_common.yamlfile import read_facecap_file
 
 FORMAT_VERSION = 1
 #: A normal whose length differs from 1 by more than this is refused (a hand-edited typo).
@@ -56,17 +56,10 @@ def save_mirrors(path, mirrors, method: str, frames: int) -> None:
 
 def load_mirrors(path) -> tuple[Mirror, ...]:
     """The planes of a mirrors.yaml, in :data:`VIEWS` order."""
-    path = Path(path)
-    if not path.exists():
-        raise MirrorsFileError(f"{path}: mirrors file not found (reconstruction.mirrors_file)")
-    try:
-        data = read_yaml(path, "mirrors file")
-    except FacecapError as e:
-        raise MirrorsFileError(str(e)) from None
+    data = read_facecap_file(path, "mirrors file", "facecap_mirrors", FORMAT_VERSION,
+                             error=MirrorsFileError, setting="reconstruction.mirrors_file",
+                             writer="facecap reconstruct")
     where = str(path)
-    if not isinstance(data, dict) or data.get("facecap_mirrors") != FORMAT_VERSION:
-        raise MirrorsFileError(f"{where}: facecap_mirrors: expected {FORMAT_VERSION} (a file "
-                               f"written by facecap reconstruct)")
     planes = data.get("mirrors")
     if not isinstance(planes, dict) or not planes:
         raise MirrorsFileError(f"{where}: mirrors: expected a mapping of view name to plane")
