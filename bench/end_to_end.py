@@ -14,6 +14,11 @@ camera (what an error of the ruler scale d explains) and after the mean offset; 
 in a small window around each marker's TRUE position in each image: perfect identity, one
 frame) is written as markers_2d.csv and reconstructed by ``facecap reconstruct``: the share and
 RMS a tracker that never loses or swaps a dot would reach on the same images.
+``--detector``: the dots ``facecap detect`` finds in each image (bench/tracker.py
+``run_detector``), each given to the marker of its colour whose true position is within 2 px:
+perfect identity, but the dots found, not given.
+
+    .venv/bin/python bench/end_to_end.py --detector [--out NEW]
 """
 from __future__ import annotations
 
@@ -57,6 +62,9 @@ def main(argv=None) -> None:
     ap.add_argument("--floor", action="store_true",
                     help="reconstruct the floor's 2D (centroids at the true positions) instead "
                          "of the tracker's")
+    ap.add_argument("--detector", action="store_true",
+                    help="reconstruct the dots facecap detect finds in each image, labelled "
+                         "perfectly (the true positions only name them)")
     ap.add_argument("--sim-preset", default="sample",
                     help="the facecap_sim capture preset the bag was rendered from (its truth "
                          "viewing angles break the coverage down; '' to skip)")
@@ -65,12 +73,13 @@ def main(argv=None) -> None:
     from facecap_common.session import VIEWS, load_session
 
     out = args.out
-    if args.floor:
+    reference = "floor" if args.floor else "detector" if args.detector else None
+    if reference:
         if out is not None and out.exists() and any(out.iterdir()):
-            ap.error(f"--floor --out {out}: the folder is not empty (the floor's run writes "
+            ap.error(f"--{reference} --out {out}: the folder is not empty (the run writes "
                      f"markers_2d.csv and the reconstruction there)")
-        out = out or Path(tempfile.mkdtemp(prefix="facecap-e2e-floor-"))
-        floor_run(args.bag, args.session, out)
+        out = out or Path(tempfile.mkdtemp(prefix=f"facecap-e2e-{reference}-"))
+        reference_run(args.bag, args.session, out, reference)
     elif out is None:
         out = Path(tempfile.mkdtemp(prefix="facecap-e2e-"))
         subprocess.run([sys.executable, "-m", "facecap_bringup.cli", "process", str(args.bag),
@@ -122,10 +131,11 @@ def main(argv=None) -> None:
                       f"{e[:, 1].mean():+.3f} | {np.sqrt((e ** 2).sum(1).mean()):.3f} |")
 
 
-def floor_run(bag: Path, session_path: Path, out: Path) -> None:
-    """``out/markers_2d.csv`` of the floor (bench/tracker.py's ``run_floor``: the centroid of
-    each marker's colour around its true position in each image of ``bag``), then ``facecap
-    reconstruct`` of it into ``out``."""
+def reference_run(bag: Path, session_path: Path, out: Path, method: str = "floor") -> None:
+    """``out/markers_2d.csv`` of a reference 2D method of bench/tracker.py on each image of
+    ``bag``, then ``facecap reconstruct`` of it into ``out``: ``floor`` (``run_floor``: the
+    centroid of each marker's colour around its true position) or ``detector``
+    (``run_detector``: the dots facecap detect finds, labelled perfectly)."""
     import importlib.util
 
     from facecap_common.csvfiles import Markers2DWriter
@@ -146,8 +156,12 @@ def floor_run(bag: Path, session_path: Path, out: Path) -> None:
             t = truth.get(frame.stamp_ns)
             if t is None:
                 continue
-            uv, found, _ = bench_tracker.run_floor([frame.image], t.uv[None], t.measured[None],
-                                                   colours)
+            if method == "floor":
+                uv, found, _ = bench_tracker.run_floor([frame.image], t.uv[None],
+                                                       t.measured[None], colours)
+            else:
+                uv, found, _ = bench_tracker.run_detector([frame.image], t.uv[None],
+                                                          t.measured[None], session)
             status = np.where(found[0], MarkerStatus.MEASURED, MarkerStatus.LOST)
             zero = np.where(found[0], 0.0, np.nan)
             writer.write(Markers2D(frame.index, frame.stamp_ns, uv[0], status.astype(np.uint8),
