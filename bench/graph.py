@@ -353,6 +353,7 @@ def run_cell(size: str, rate: float, seconds: float, cache: Path, domain: int,
         for n in nodes:
             if n.name == "frame_source":
                 n.parameters["max_frames"] = n_frames
+    graph_spec.give_state_dir(nodes, run_dir / "state")     # as facecap launch does
     params = run_dir / "facecap.params.yaml"
     params.write_text(graph_spec.dump_params(nodes))
     entries = graph_spec.compose(nodes) if compose else nodes

@@ -41,6 +41,9 @@ from .head_pose import HeadFrame
 
 FORMAT_VERSION = 1
 MM = 1000.0
+#: libyaml's emitter where PyYAML has it: the same text in ~1.4 ms instead of ~6.5 ms (a node's
+#: hand-over folder gets the file every second, on the thread that reconstructs the frames)
+DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 class HeadFrameFileError(FacecapError):
@@ -77,8 +80,8 @@ def save_head_frame(path, frame: HeadFrame, session: Session) -> None:
     the old file or the new one, never half of one)."""
     path = Path(path)
     text = "# facecap head frame (paper section 4.2), mm, camera optical frame at the neutral " \
-           "frame\n" + yaml.safe_dump(head_frame_dict(frame, session), sort_keys=False,
-                                      default_flow_style=None, width=100)
+           "frame\n" + yaml.dump(head_frame_dict(frame, session), Dumper=DUMPER,
+                                 sort_keys=False, default_flow_style=None, width=100)
     try:
         write_atomic(path, text)
     except OSError as e:
