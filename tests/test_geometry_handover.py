@@ -35,13 +35,17 @@ def test_the_folder_hands_the_planes_and_the_head_frame_to_the_next_reconstructo
     assert (tmp_path / "state" / MIRRORS).exists() and (tmp_path / "state" / HEAD_FRAME).exists()
     config, taken = Handover(tmp_path / "state", session).resume(session.reconstruction)
     assert taken == ["the mirror planes", "the head frame"]
-    nxt = Reconstructor(session, config=config, progressive=True)
+    nxt = Reconstructor(session, config=config, progressive=True, resume_pose=True)
     assert nxt.report.method == "file" and nxt.head.referenced and not nxt.calibrating
     assert np.allclose(nxt.head.neutral, rec.head.neutral, equal_nan=True, atol=1e-9)
     assert np.allclose(nxt.head.origin, rec.head.origin, atol=1e-9)
     R, t = rec.head.last
     assert np.allclose(nxt.head.last[0], R, atol=1e-9) and np.allclose(nxt.head.last[1], t,
                                                                        atol=1e-9)
+    # the same file for another take: its head frame, but the pose starts at the neutral one
+    other = Reconstructor(session, config=config, progressive=True)
+    assert other.head.last is None and np.allclose(other.head.neutral, rec.head.neutral,
+                                                   equal_nan=True)
     assert [m.view for m in nxt.mirrors] == [m.view for m in rec.mirrors]
     assert all(np.allclose(a.u, b.u, atol=1e-8) and np.isclose(a.d_m, b.d_m, atol=1e-8)
                for a, b in zip(nxt.mirrors, rec.mirrors))

@@ -13,7 +13,8 @@ facial motion against the same neutral face.
         reference_mm: [60.1, -5.2, 48.0]
         neutral_mm: [60.3, -5.0, 47.7]
         frames: 74
-    last_pose:                    # the last posed frame: x_cam = R x_head + t
+    last_pose:                    # the last posed frame: x_cam = R x_head + t (a node's
+                                  # hand-over starts there; another take at the neutral pose)
       frame: 74
       stamp_ns: 2466666666
       q: [0.01, -0.05, 0.0, 0.998]   # qx, qy, qz, qw

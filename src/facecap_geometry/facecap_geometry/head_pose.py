@@ -389,11 +389,12 @@ class HeadMotion:
                          self.rigid_head.copy(), self._anchor.copy(), self._count.copy(), last,
                          self._period_ns)
 
-    def resume(self, frame: HeadFrame) -> None:
+    def resume(self, frame: HeadFrame, last_pose: bool = True) -> None:
         """Take over ``frame`` (from :meth:`head_frame` of another run, or a file): the head
         frame, neutral positions and reference shape are its, not this take's first frame's;
-        the pose starts from its last one (or, with none, from the neutral pose) and from the
-        first frame Arun or the images can pose."""
+        the pose starts from its last one (``last_pose``: the same take, a node restarted in
+        it; else, or with none, from the neutral pose: another take) and from the first frame
+        Arun or the images can pose."""
         n_rigid = len(self.rigid)
         if np.shape(frame.neutral) != (self.n, 3) or np.shape(frame.rigid_head) != (n_rigid, 3):
             raise ValueError(f"head frame of {len(frame.neutral)} markers, {len(frame.rigid_head)} "
@@ -410,7 +411,7 @@ class HeadMotion:
         self._previous = self._before = None
         self.last = self._last_at = None
         self._stale, self._period_ns, self._stamp_ns = True, int(frame.frame_period_ns), None
-        if frame.last is not None:
+        if frame.last is not None and last_pose:
             f, stamp, R, t = frame.last
             self.last, self._last_at = (np.array(R, float), np.array(t, float)), (f, stamp)
 

@@ -80,7 +80,8 @@ class Reconstructor:
     """One capture's reconstruction; ``update(markers_2d) -> Reconstruction`` per frame."""
 
     def __init__(self, session: Session, camera: CameraIntrinsics | None = None,
-                 config: ReconstructionConfig | None = None, *, progressive: bool = False):
+                 config: ReconstructionConfig | None = None, *, progressive: bool = False,
+                 resume_pose: bool = False):
         self.session = session
         self.progressive = progressive
         self.camera = camera or session.camera
@@ -107,7 +108,10 @@ class Reconstructor:
         if self.cfg.head_frame_file:
             self.given_head_frame = load_head_frame(session.resolve(self.cfg.head_frame_file),
                                                     session)
-            self.head.resume(self.given_head_frame)
+            # the file's last pose is where this take's head was only when the file is this
+            # take's (``resume_pose``: a node's hand-over folder); another take starts at the
+            # neutral pose
+            self.head.resume(self.given_head_frame, last_pose=resume_pose)
 
     # -- the stage ---------------------------------------------------------------------------
     def update(self, m: Markers2D) -> Reconstruction:

@@ -54,7 +54,7 @@ from facecap_common.wire.pointcloud import cloud_from_cdr
 from facecap_common.wire.pose import pose_to_msg
 from facecap_common.wire.tf import tf_available, tf_message, transform_stamped
 
-from .handover import Handover
+from .handover import HEAD_FRAME, Handover
 from .reconstructor import Reconstructor
 
 NODE_NAME = "reconstructor"
@@ -112,7 +112,11 @@ class ReconstructorNode(StageNode):
             if taken:
                 self.get_logger().info(f"{p.state_dir}: taken over from the previous "
                                        f"reconstructor: {'; '.join(taken)}")
-        self.rec = Reconstructor(self.session, config=self.config, progressive=True)
+        #: the head frame is the hand-over folder's, this take's: its last pose too
+        self._resume_pose = self.handover is not None and \
+            self.config.head_frame_file == str(self.handover.path / HEAD_FRAME)
+        self.rec = Reconstructor(self.session, config=self.config, progressive=True,
+                                 resume_pose=self._resume_pose)
         self.frame_id = self.session.camera_frame_id
         self.pub_3d = intra.create_publisher(self, PointCloud2, topics.MARKERS_3D,
                                              qos.BURST_QOS)
@@ -182,7 +186,7 @@ class ReconstructorNode(StageNode):
             self.get_logger().info(f"{self.sub_info.topic_name}: using its intrinsics "
                                    f"(fx {cam.K[0, 0]:.1f}) instead of the session's")
             self.rec = Reconstructor(self.session, camera=cam, config=self.config,
-                                     progressive=True)
+                                     progressive=True, resume_pose=self._resume_pose)
         elif not same:
             self.get_logger().warning(f"{self.sub_info.topic_name}: differs from the session's "
                                       f"camera; keeping the session's")
