@@ -229,9 +229,39 @@ def held_dots(views, z, acc, lose, n_held):
 
 
 @_jit
+def out_of_order(act, z, pred, acc, twins, twin_axis, twin_sep, n):
+    """(k,) True where the accepted match ``z[i]`` of active track ``act[i]`` lies past the
+    midpoint toward one of its twins (``twins`` (n, K) tracks, -1 padded; ``twin_axis`` (n, K,
+    2) unit vectors toward them and ``twin_sep`` (n, K) their distances in the session's
+    layout): along that axis, nearer to the twin's accepted match, else its prediction, than
+    half the layout's distance (:meth:`.tracker.MarkerTracker._step`, the same arithmetic:
+    equal results). All tested before any is refused: the result does not depend on the
+    tracks' order."""
+    k = act.shape[0]
+    local = np.full(n, -1, np.int64)
+    for i in range(k):
+        local[act[i]] = i
+    out = np.zeros(k, np.bool_)
+    for i in range(k):
+        if not acc[i]:
+            continue
+        t = act[i]
+        for e in range(twins.shape[1]):
+            j = local[twins[t, e]] if twins[t, e] >= 0 else -1
+            if j < 0:
+                continue
+            ex, ey = (z[j, 0], z[j, 1]) if acc[j] else (pred[j, 0], pred[j, 1])
+            along = (z[i, 0] - ex) * twin_axis[t, e, 0] + (z[i, 1] - ey) * twin_axis[t, e, 1]
+            if along > -0.5 * twin_sep[t, e]:           # NaN (no estimate) compares False
+                out[i] = True
+                break
+    return out
+
+
+@_jit
 def finish(act, views, z, cost, acc, was, pred, g, c0, s, cov, last, status, missed, cost_all,
            neighbours, field_delay, sigma_base2, alpha, min_separation_px, max_deviation_px,
-           predicted_frames, adapt_cost, initial_velocity_var):
+           predicted_frames, adapt_cost, initial_velocity_var, twins, twin_axis, twin_sep):
     """The end of a step (:meth:`.tracker.MarkerTracker._step` from the second one-dot-per-
     track test on) for the active tracks ``act`` (k,), the filter's state ``s``, ``cov`` and
     the tracks' ``last``, ``status``, ``missed``, ``cost_all`` (n, ...) updated in place.
@@ -261,6 +291,11 @@ def finish(act, views, z, cost, acc, was, pred, g, c0, s, cov, last, status, mis
         for m in range(n_back):
             if taken[m]:
                 acc[back[m]] = False
+    # the order of twins: no match past the midpoint toward a close same-coloured marker
+    if twins.shape[1]:
+        out = out_of_order(act, z, pred, acc, twins, twin_axis, twin_sep, n)
+        for i in range(k):
+            acc[i] = acc[i] and not out[i]
     # the filter: measured tracks updated, re-acquired ones restarted at the measurement
     zz = np.empty((k, 2))
     var = np.empty(k)
@@ -468,7 +503,8 @@ def compile_now() -> None:
                             1.5)
     held_dots(i1, p2, acc, lose, 8)
     finish(i1, i1, p2, one, acc, was, pred, g, c0, s, cov, p2.copy(), status, missed,
-           one.copy(), nb, 0.25, 0.25, 4.0, 1.5, 4.0, 10, 0.3, 4.0)
+           one.copy(), nb, 0.25, 0.25, 4.0, 1.5, 4.0, 10, 0.3, 4.0,
+           np.full((1, 1), -1, np.int64), np.zeros((1, 1, 2)), np.zeros((1, 1)))
     tpl = np.zeros((1, 3, 3, 3), np.float32)
     c3 = np.ones((1, 3), np.float32)
     result(yes, status, s, yes, one, 0.25, 4.0)

@@ -164,6 +164,8 @@ class MarkerTracker:
         self._initial = session.initial_positions().reshape(n, 2)
         bgr = session.marker_colours()[:, ::-1].astype(np.float32)
         self._nominal = np.tile(bgr, (self.n_views, 1))                       # (T, 3) BGR
+        self._twins, self._twin_axis, self._twin_sep = twin_pairs(
+            self._initial, self._view, self._nominal, cfg.twin_px, cfg.min_separation_px)
         self._polygons = [session.views.get(v) for v in VIEWS]
         self._edges, self._has_polygon = polygon_edges(self._polygons)
         self._active = np.zeros(n, bool)          # has a template (placed at least once)
@@ -246,6 +248,26 @@ class MarkerTracker:
             self._step(image, 1)
         self.frame += 1
         return out
+
+    def _out_of_order(self, act, z, pred, accept) -> np.ndarray:
+        """(k,) the accepted matches of tracks ``act`` past the midpoint toward a twin's
+        accepted match, else its prediction, along the twins' axis in the session's layout
+        (:func:`twin_pairs`); NumPy of :func:`.step_kernel.out_of_order` (the same
+        arithmetic), which runs where the search is compiled."""
+        if self.compiled:
+            return step_kernel.out_of_order(act, z, pred, accept, self._twins, self._twin_axis,
+                                            self._twin_sep, self._n)
+        local = np.full(self._n, -1)
+        local[act] = np.arange(len(act))
+        twins = self._twins[act]                                             # (k, K)
+        j = np.where(twins >= 0, local[np.maximum(twins, 0)], -1)
+        estimate = np.where(accept[:, None], z, pred)[np.maximum(j, 0)]       # (k, K, 2)
+        axis, sep = self._twin_axis[act], self._twin_sep[act]
+        with np.errstate(invalid="ignore"):
+            along = (z[:, None, 0] - estimate[..., 0]) * axis[..., 0] + \
+                (z[:, None, 1] - estimate[..., 1]) * axis[..., 1]
+            past = (j >= 0) & (along > -0.5 * sep)
+        return accept & past.any(axis=1)
 
     def _strict_limits(self) -> np.ndarray:
         """(T,) the cost limit of each track's next match without the ``paired_`` costs."""
@@ -585,6 +607,12 @@ class MarkerTracker:
             d[np.arange(len(back)), back] = np.inf                           # not itself
             own = np.linalg.norm(z[back] - pred[back], axis=1)
             accept[back[d.min(axis=1) < own]] = False
+        # the order of twins (``twin_px``): no match past the midpoint toward a close
+        # same-coloured marker (lip_surface_06 and lip_contour_06, 8 px apart: one took the
+        # other's dot while that one was occluded, in two views at once, which the epipolar
+        # check cannot see)
+        if self._twins.shape[1]:
+            accept &= ~self._out_of_order(act, z, pred, accept)
 
         if int(cfg.interlace) == 1:       # the measurement is a quarter frame late
             z = z - FIELD_MEAN_DELAY_FRAMES * kf.velocity[act]
@@ -674,7 +702,8 @@ class MarkerTracker:
             FIELD_MEAN_DELAY_FRAMES if int(cfg.interlace) == 1 else 0.0,
             float(cfg.sigma_base_px ** 2), float(cfg.alpha), float(cfg.min_separation_px),
             float(cfg.max_deviation_px), int(cfg.predicted_frames), float(cfg.adapt_cost),
-            float(INITIAL_VELOCITY_SIGMA_PX ** 2))
+            float(INITIAL_VELOCITY_SIGMA_PX ** 2), self._twins, self._twin_axis,
+            self._twin_sep)
         if cfg.template_rate > 0 and good.any():
             self.templates.adapt_compiled(image.bgr, search_kernel.NO_FIELD if field is None
                                           else int(field), act[good], best[good],
@@ -929,6 +958,32 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     points outside), vectorised over points and edges."""
     edges, _ = polygon_edges([polygon])
     return _inside_edges(points, np.broadcast_to(edges[0], (len(points),) + edges.shape[1:]))
+
+
+def twin_pairs(initial: np.ndarray, view: np.ndarray, colour: np.ndarray, twin_px: float,
+               min_px: float):
+    """Each track's twins (``tracker.twin_px``): the tracks of its view whose marker has its
+    colour and lies within ``twin_px`` of it, and further than ``min_px`` (one dot per track
+    already keeps those apart), in the session's layout ``initial`` (T, 2) (the clicks; NaN
+    where a view has none). Returns ``twins`` (T, K) indices, -1 padded; ``axis`` (T, K, 2)
+    the unit vector toward each; ``sep`` (T, K) the distance to each (px). K = 0 when off."""
+    n = len(initial)
+    if twin_px <= 0 or n == 0:
+        return np.full((n, 0), -1, np.int64), np.zeros((n, 0, 2)), np.zeros((n, 0))
+    offset = initial[None, :, :] - initial[:, None, :]                    # (T, T, 2) i -> j
+    with np.errstate(invalid="ignore"):
+        d = np.sqrt((offset ** 2).sum(axis=2))
+        ok = (view[:, None] == view[None]) & (colour[:, None] == colour[None]).all(axis=2) \
+            & (d < twin_px) & (d > min_px)
+    k = int(ok.sum(axis=1).max())
+    twins = np.full((n, k), -1, np.int64)
+    axis, sep = np.zeros((n, k, 2)), np.zeros((n, k))
+    for i in np.flatnonzero(ok.any(axis=1)):          # once, at start
+        js = np.flatnonzero(ok[i])
+        twins[i, :len(js)] = js
+        sep[i, :len(js)] = d[i, js]
+        axis[i, :len(js)] = offset[i, js] / d[i, js, None]
+    return twins, axis, sep
 
 
 def polygon_edges(polygons) -> tuple:
