@@ -14,9 +14,10 @@ the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md)
    accelerated more than the filter expected), search again around the prediction moved by the
    mean innovation of the marker's measured neighbours (the local motion of the face);
 4. refine the best integer match to sub-pixel (:mod:`.subpixel`);
-5. reject matches whose cost exceeds ``lost_cost``, that fall outside the view's polygon or
-   that claim a dot another track of the view already holds; update the filter with the others,
-   sigma_p^2 = sigma_base^2 + alpha * Cost (step 4);
+5. reject matches whose cost exceeds ``lost_cost``, that fall outside the view's polygon,
+   that claim a dot another track of the view already holds, or that lie past the midpoint
+   toward a same-coloured twin close in the layout (``twin_px``: :func:`twin_pairs`); update
+   the filter with the others, sigma_p^2 = sigma_base^2 + alpha * Cost (step 4);
 6. a rejected marker is PREDICTED: it follows the mean displacement of its ``neighbours``
    nearest measured neighbours in that view; after ``predicted_frames`` frames it is LOST; it
    keeps being searched (with a window capped at ``reacquire_px``) and is re-acquired when a
