@@ -71,16 +71,16 @@ class Handover:
         at once, the head frame when its neutral frame changed (a new plane estimate re-bases
         it) or every ``period_s``. Raises :class:`FacecapError` when a file cannot be written."""
         now = time.monotonic() if now is None else now
-        self._create()
         if rec.planes is not None and rec.mirrors and rec.mirrors is not self._mirrors_saved:
+            self._create()
             save_mirrors(self.path / MIRRORS, rec.mirrors, rec.report.method, rec.report.frames)
             self._mirrors_saved = rec.mirrors
-        frame = rec.head.head_frame()
-        if frame is None:
+        if not rec.head.referenced:
             return
         changed = self._neutral_saved is None or rec.head.neutral is not self._neutral_saved
-        if changed or now - self._head_saved_at >= self.period_s:
-            save_head_frame(self.path / HEAD_FRAME, frame, self.session)
+        if changed or now - self._head_saved_at >= self.period_s:     # a copy, only then
+            self._create()
+            save_head_frame(self.path / HEAD_FRAME, rec.head.head_frame(), self.session)
             self._head_saved_at, self._neutral_saved = now, rec.head.neutral
 
     def _create(self) -> None:
