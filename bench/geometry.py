@@ -349,6 +349,7 @@ def pose_bound(session, truth, frames, sigma_px: float = POSE_SIGMA) -> dict:
     rotation (deg, about the rigid centroid) and translation (mm) standard errors. A method with
     a prior on the motion between frames (the reconstructor's pose from images) is not bound by
     it; one that poses each frame alone is."""
+    from facecap_geometry.head_pose import pose_jacobian
     from facecap_geometry.mirror import MirrorPlane
     from facecap_geometry.projection import view_transforms
 
@@ -360,15 +361,10 @@ def pose_bound(session, truth, frames, sigma_px: float = POSE_SIGMA) -> dict:
     for f in frames:
         X, seen = truth.X[f][rigid], truth.visible[f][:, rigid]          # (R, 3), (V, R)
         v, k = np.nonzero(seen)
-        Xv = np.einsum("oij,oj->oi", A[v], X[k]) + b[v]
-        z = Xv[:, 2:3]
-        uv = Xv[:, :2] / z
-        dp = (A[v][:, :2, :] - uv[:, :, None] * A[v][:, 2:3, :]) / z[:, :, None]  # (O, 2, 3)
-        d = X[k] - X.mean(0)                        # a turn w moves a point by w x d
-        skew = np.zeros((len(d), 3, 3))
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
-        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
-        J = (focal * np.concatenate([-(dp @ skew), dp], axis=2)).reshape(-1, 6)
+        # the pose about the rigid centroid, with camera axes (a turn moves a point by w x d)
+        c = X.mean(0)
+        _, J = pose_jacobian(np.eye(3), c, X[k] - c, A[v], b[v])
+        J = focal * J.reshape(-1, 6)
         fisher = J.T @ J / sigma_px ** 2
         if np.linalg.matrix_rank(fisher) < 6:
             continue                                # no pose from these images at all

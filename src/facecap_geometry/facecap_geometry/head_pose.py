@@ -134,23 +134,12 @@ def _gauss_newton(R, t, P, obs, A, b, iterations: int, prior=None):
     R exp(w); returns R, t and the residuals (O, 2) of the result. ``prior`` = (R0, t0,
     w (6,)): six more residuals w * (log(R0^T R), t - t0), in the images' units (a pose change
     of 1 / w costs as much as an image off by one unit)."""
-    J = np.empty((len(P), 2, 6))
-    A2, A3 = A[:, :2, :], A[:, 2:3, :]
-    # R exp(w) P = R P + R (w x P) = R P - R [P]x w: the point's derivative by w is -R [P]x
-    Px = np.zeros((len(P), 3, 3))
-    Px[:, 0, 1], Px[:, 0, 2], Px[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
-    Px[:, 1, 0], Px[:, 2, 0], Px[:, 2, 1] = P[:, 2], -P[:, 1], P[:, 0]
+    Px = _cross_matrices(P)
     for step in range(iterations + 1):
-        Xv = np.einsum("oij,oj->oi", A, P @ R.T + t) + b
-        z = Xv[:, 2:3]
-        uv = Xv[:, :2] / z
+        uv, J = pose_jacobian(R, t, P, A, b, Px, jacobian=step < iterations)
         r = uv - obs
         if step == iterations:
             return R, t, r
-        # d(x/z, y/z)/dXv, times A: the image's derivative by the camera-frame point (O, 2, 3)
-        dp = (A2 - uv[:, :, None] * A3) / z[:, :, None]
-        J[:, :, 3:] = dp
-        J[:, :, :3] = -((dp @ R) @ Px)
         Jf = J.reshape(-1, 6)
         if prior is None:
             dx = np.linalg.lstsq(Jf, -r.reshape(-1), rcond=None)[0]
@@ -160,6 +149,34 @@ def _gauss_newton(R, t, P, obs, A, b, iterations: int, prior=None):
             dx = -np.linalg.solve(Jf.T @ Jf + np.diag(w * w), Jf.T @ r.reshape(-1) + w * rp)
         R = R @ _exp_so3(dx[:3])
         t = t + dx[3:]
+
+
+def pose_jacobian(R, t, P, A, b, Px=None, jacobian: bool = True):
+    """The images ``uv`` (O, 2) of points P (O, 3) posed by ``x = R P + t`` through view
+    transforms A (O, 3, 3), b (O, 3), and their Jacobian (O, 2, 6) by the pose's turn w in the
+    head frame (``R exp(w)``) and its translation (None without ``jacobian``); ``Px``: the
+    points' cross-product matrices, if already made (:func:`_gauss_newton` reuses them)."""
+    Xv = np.einsum("oij,oj->oi", A, P @ R.T + t) + b
+    z = Xv[:, 2:3]
+    uv = Xv[:, :2] / z
+    if not jacobian:
+        return uv, None
+    Px = _cross_matrices(P) if Px is None else Px
+    # d(x/z, y/z)/dXv, times A: the image's derivative by the camera-frame point (O, 2, 3)
+    dp = (A[:, :2, :] - uv[:, :, None] * A[:, 2:3, :]) / z[:, :, None]
+    J = np.empty((len(P), 2, 6))
+    J[:, :, 3:] = dp
+    # R exp(w) P = R P + R (w x P) = R P - R [P]x w: the point's derivative by w is -R [P]x
+    J[:, :, :3] = -((dp @ R) @ Px)
+    return uv, J
+
+
+def _cross_matrices(P: np.ndarray) -> np.ndarray:
+    """(O, 3, 3) [p]x of each point of P (O, 3): [p]x w = p x w."""
+    Px = np.zeros((len(P), 3, 3))
+    Px[:, 0, 1], Px[:, 0, 2], Px[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
+    Px[:, 1, 0], Px[:, 2, 0], Px[:, 2, 1] = P[:, 2], -P[:, 1], P[:, 0]
+    return Px
 
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
