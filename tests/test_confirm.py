@@ -85,3 +85,68 @@ def test_a_world_fixed_marker_is_judged_by_its_own_group_only():
         got[grouped] = states
     assert got[True] == [True, False, False, False, False] + [True] * 7
     assert got[False] == [True] + [False] * 11     # judged against the moving face: never
+
+
+def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
+    """Steps 7 and 8's report compiled (facecap_tracker.confirm_kernel.report) against its
+    NumPy form (MarkerTracker._report and TrackConfirmation.update), driven through
+    MarkerTracker._confirm with random reports of a rig session: statuses that change, jitter
+    that breaks the layout and the epipolar lines, placements, loose costs; the same reports,
+    counts and state every frame."""
+    from dataclasses import replace
+
+    from facecap_common.session import parse_session
+    from facecap_common.stages import Markers2D, MarkerStatus
+    from facecap_sim.capture import Simulator, session_dict
+    from facecap_sim.config import SimConfig
+    from facecap_tracker import search_kernel
+    from facecap_tracker.tracker import MarkerTracker
+
+    if not search_kernel.available():
+        pytest.skip("numba is not installed")
+    sim = Simulator(SimConfig(frames=1))
+    sd = session_dict(sim, sim.truth(0), None)
+    K = sim.rig.K
+    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
+                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                    "cy": float(K[1, 2])}
+    session = parse_session(sd)
+    session = replace(session, tracker=replace(session.tracker, confirm_layout_px=1.5))
+    image = sim.image(0)
+    trackers = [MarkerTracker(session), MarkerTracker(session)]
+    trackers[1].compiled_step = False
+    first = [t.update(image, 0) for t in trackers]
+    assert trackers[0].epipolar.active
+    rng = np.random.default_rng(3)
+    shape = first[0].status.shape
+    status = first[0].status.copy()
+    uv = first[0].uv.copy()
+    seen = {"tentative": 0, "doubted": 0, "blamed": 0}
+    for f in range(1, 80):
+        change = rng.random(shape) < 0.15
+        status = np.where(change, rng.choice([MarkerStatus.MEASURED, MarkerStatus.PREDICTED,
+                                              MarkerStatus.LOST], size=shape), status)
+        status = status.astype(np.uint8)
+        uv = uv + rng.normal(0.0, 1.2, uv.shape) * (rng.random(shape) < 0.3)[..., None]
+        cost = np.where(status == MarkerStatus.MEASURED, rng.random(shape), np.nan)
+        m = Markers2D(f, f, np.where((status == MarkerStatus.LOST)[..., None], np.nan, uv),
+                      status, cost, np.sqrt(0.25 + cost))
+        trusted = rng.random(trackers[0]._n) < 0.02
+        strict = rng.random(trackers[0]._n) if f % 2 else None
+        outs = []
+        for t in trackers:
+            t.frame = f
+            outs.append(t._confirm(m, trusted, strict))
+        a, b = trackers
+        for key in ("uv", "status", "cost", "sigma_px"):
+            np.testing.assert_array_equal(getattr(outs[0], key), getattr(outs[1], key))
+        for key in ("_runs", "_doubted", "_tentative", "withheld_epipolar",
+                    "withheld_unconfirmed"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+        for key in ("confirmed", "_offset", "_run"):
+            np.testing.assert_array_equal(getattr(a._confirmation, key),
+                                          getattr(b._confirmation, key), err_msg=key)
+        seen["tentative"] += int(a._tentative.sum())
+        seen["doubted"] += int(a._doubted.sum())
+        seen["blamed"] += a.withheld_epipolar
+    assert min(seen.values()) > 0, seen          # every branch was taken

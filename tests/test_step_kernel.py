@@ -1,5 +1,6 @@
-"""The compiled rest of a tracking step (facecap_tracker.step_kernel) against the NumPy step
-(MarkerTracker._step with the compiled search): on rig frames the two runs give the same
+"""The compiled rest of a tracking step (facecap_tracker.step_kernel, and confirm_kernel for the
+report) against the NumPy step (MarkerTracker._step with the compiled search, the NumPy
+report): on rig frames the two runs give the same
 Markers2D and the same filter and template state bit for bit (whole frames, interlace
 corrected, separate fields, the exhaustive search, user corrections, forced clashes), and each
 kernel equals its NumPy reference on the same inputs."""
@@ -12,7 +13,7 @@ from facecap_common.session import parse_session
 from facecap_common.stages import MarkerStatus
 from facecap_sim.capture import Simulator, session_dict
 from facecap_sim.config import SimConfig
-from facecap_tracker import search_kernel, step_kernel
+from facecap_tracker import confirm_kernel, search_kernel, step_kernel
 from facecap_tracker.templates import Templates, extract
 from facecap_tracker.tracker import MarkerTracker
 
@@ -22,7 +23,7 @@ FRAMES = 14
 KERNELS = (step_kernel.gate, step_kernel.retry_centres, step_kernel.accept,
            step_kernel.finish, step_kernel.adapt_templates, step_kernel.update,
            step_kernel.result, step_kernel.track_terms, step_kernel.search_result,
-           step_kernel.held_dots)
+           step_kernel.held_dots, confirm_kernel.report)
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +76,11 @@ def test_the_compiled_step_tracks_as_the_numpy_step_bit_for_bit(capture, setting
         np.testing.assert_array_equal(getattr(a.kf, key), getattr(b.kf, key))
     for key in ("current", "_zero_mean", "_norm", "_weight"):
         np.testing.assert_array_equal(getattr(a.templates, key), getattr(b.templates, key))
-    for key in ("_status", "_missed", "_last", "_cost", "_gate"):
+    for key in ("_status", "_missed", "_last", "_cost", "_gate", "_runs", "_doubted"):
         np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    for key in ("confirmed", "_offset", "_run"):
+        np.testing.assert_array_equal(getattr(a._confirmation, key),
+                                      getattr(b._confirmation, key))
     # the run is not vacuous: retries, re-acquisitions and templates that moved
     steps = (FRAMES - 1) * (2 if settings["interlace"] == 2 else 1)
     assert seen["searches"] > steps

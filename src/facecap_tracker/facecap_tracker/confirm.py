@@ -31,6 +31,12 @@ class TrackConfirmation:
         self._run = None            # (T,) consecutive measured frames
         self.confirmed = None       # (T,) confirmed in the last update
 
+    @property
+    def started(self) -> bool:
+        """The layout neighbours are fixed and the M-of-N rule applies (``frames`` > 1): the
+        state :func:`.confirm_kernel.report` takes on from here."""
+        return self.frames > 1 and self._nb is not None
+
     def update(self, uv: np.ndarray, measured: np.ndarray, trusted: np.ndarray) -> np.ndarray:
         """(V, N) True where a track is confirmed this frame: measured (``measured`` (V, N)
         bool) and confirmed last frame, ``trusted`` (V, N) (snapped or placed by a user), or

@@ -338,6 +338,67 @@ def _window_variance(sums, squares, ch, i, j, s):
 
 
 @_jit
+def _eq3_one(flat, zm, i, j, rr, us, row_skip, out):
+    """Eq. 3's template products of the candidate at window (i, j): the sums over the template's
+    pixels (raster order) of the region ``flat`` (rr x rr x 3, flat) times the zero-mean
+    template ``zm``, per channel, into ``out`` (3,)."""
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    a0 = a1 = a2 = 0.0
+    pix = np.uint64((i * rr + j) * 3)
+    tpl = np.uint64(0)
+    for a in range(us):
+        for b in range(us):
+            a0 += flat[pix] * zm[tpl]
+            a1 += flat[pix + one] * zm[tpl + one]
+            a2 += flat[pix + two] * zm[tpl + two]
+            pix += three
+            tpl += three
+        pix += row_skip
+    out[0], out[1], out[2] = a0, a1, a2
+
+
+@_jit
+def _eq3_four(flat, zm, ci, cj, z, rr, us, row_skip, out):
+    """:func:`_eq3_one` of the candidates ``z`` .. ``z`` + 3 at once (rows of ``out``), each
+    candidate's sums in the same order: the same values."""
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = d0 = d1 = d2 = 0.0
+    pa = np.uint64((ci[z] * rr + cj[z]) * 3)
+    pb = np.uint64((ci[z + 1] * rr + cj[z + 1]) * 3)
+    pc = np.uint64((ci[z + 2] * rr + cj[z + 2]) * 3)
+    pd = np.uint64((ci[z + 3] * rr + cj[z + 3]) * 3)
+    tpl = np.uint64(0)
+    for a in range(us):
+        for b in range(us):
+            w0, w1, w2 = zm[tpl], zm[tpl + one], zm[tpl + two]
+            a0 += flat[pa] * w0
+            a1 += flat[pa + one] * w1
+            a2 += flat[pa + two] * w2
+            b0 += flat[pb] * w0
+            b1 += flat[pb + one] * w1
+            b2 += flat[pb + two] * w2
+            c0 += flat[pc] * w0
+            c1 += flat[pc + one] * w1
+            c2 += flat[pc + two] * w2
+            d0 += flat[pd] * w0
+            d1 += flat[pd + one] * w1
+            d2 += flat[pd + two] * w2
+            pa += three
+            pb += three
+            pc += three
+            pd += three
+            tpl += three
+        pa += row_skip
+        pb += row_skip
+        pc += row_skip
+        pd += row_skip
+    out[z, 0], out[z, 1], out[z, 2] = a0, a1, a2
+    out[z + 1, 0], out[z + 1, 1], out[z + 1, 2] = b0, b1, b2
+    out[z + 2, 0], out[z + 2, 1], out[z + 2, 2] = c0, c1, c2
+    out[z + 3, 0], out[z + 3, 1], out[z + 3, 2] = d0, d1, d2
+
+
+@_jit
 def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight, exclude,
            template_half, colour_weight, distance_weight, n_best, exclusion_px,
            search_window_px, rim_margin_px, unique_radius_px, centroid_half):
@@ -388,6 +449,7 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     cj = np.empty(cmax * cmax, np.int64)
     total = np.empty(cmax * cmax)
     eq3 = np.empty(cmax * cmax)
+    dots = np.empty((cmax * cmax, 3))               # eq. 3's template products per candidate
     sums = np.empty((3, rr + 1, rr + 1))
     squares = np.empty((3, rr + 1, rr + 1))
     zm = np.empty(npx * 3, np.float32)
@@ -404,7 +466,6 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
     for q in range(reciprocal.shape[0]):
         reciprocal[q] = 1.0 / max(np.float32(q / scale), 1.0)
     # flat unsigned offsets for eq. 3's loop (no negative-index fix-up, no strides per pixel)
-    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
     us = np.uint64(s)
     row_skip = np.uint64((rr - s) * 3)
     sep2 = exclusion_px * exclusion_px
@@ -536,21 +597,18 @@ def search(img, field, centres, gate, dot, bg, dotness, zero_mean, norm, weight,
             for b in range(s):
                 for ch in range(3):
                     zm[(a * s + b) * 3 + ch] = zero_mean[t, a, b, ch]
+        # the sums of four candidates at a time: each candidate's three sums run in raster
+        # order as one at a time would (the same values), twelve independent chains sharing
+        # each template pixel's loads
+        for z in range(0, m - 3, 4):
+            _eq3_four(flat, zm, ci, cj, z, rr, us, row_skip, dots)
+        for z in range(m - m % 4, m):
+            _eq3_one(flat, zm, ci[z], cj[z], rr, us, row_skip, dots[z])
         ib = -1
         s1 = np.inf
         for z in range(m):
             i, j = ci[z], cj[z]
-            a0 = a1 = a2 = 0.0
-            pix = np.uint64((i * rr + j) * 3)
-            tpl = np.uint64(0)
-            for a in range(us):
-                for b in range(us):
-                    a0 += flat[pix] * zm[tpl]
-                    a1 += flat[pix + one] * zm[tpl + one]
-                    a2 += flat[pix + two] * zm[tpl + two]
-                    pix += three
-                    tpl += three
-                pix += row_skip
+            a0, a1, a2 = dots[z, 0], dots[z, 1], dots[z, 2]
             v0 = _window_variance(sums, squares, 0, i - i0, j - j0, s)
             v1 = _window_variance(sums, squares, 1, i - i0, j - j0, s)
             v2 = _window_variance(sums, squares, 2, i - i0, j - j0, s)
@@ -763,10 +821,12 @@ def compile_now() -> None:
     taken_elsewhere(np.zeros(1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)), yes,
                     np.zeros(1, np.int64))
     inside_views(np.zeros((1, 2)), np.zeros(1, np.int64), np.zeros((1, 3, 4)), yes)
-    from . import line_kernel, step_kernel     # the rest of a step (they import this module)
+    # the rest of a step (they import this module)
+    from . import confirm_kernel, line_kernel, step_kernel
 
     step_kernel.compile_now()
     line_kernel.compile_now()
+    confirm_kernel.compile_now()
 
 
 if __name__ == "__main__":

@@ -479,6 +479,35 @@ def result(active, status, s, measured, cost_all, sigma_base2, alpha):
     return uv, st, cost, sigma
 
 
+@_jit
+def cost_limits(status, faint, noise_cost, normals, lost_cost, reacquire_cost,
+                paired_lost_cost, paired_reacquire_cost):
+    """:meth:`.tracker.MarkerTracker._cost_limits` and ``_strict_limits``: per track (T,) of
+    the (V, N) tracks flattened (``status`` (T,) after the last step), its ``lost_cost`` and
+    ``reacquire_cost`` (the ``paired_`` ones for a track whose marker was measured in the other
+    view of a pair the epipolar check checks: ``normals`` (V, 3), NaN rows not checked) and its
+    strict limit (the limit of its next match without the ``paired_`` costs, beyond the noise
+    cost ``noise_cost`` of a ``faint`` dot)."""
+    n_tracks = status.shape[0]
+    n_views = normals.shape[0]
+    n_markers = n_tracks // n_views
+    lost = np.empty(n_tracks)
+    reacquire = np.empty(n_tracks)
+    strict = np.empty(n_tracks)
+    paired = np.zeros(n_tracks, np.bool_)
+    for v in range(1, n_views):
+        if np.isfinite(normals[v, 0]):
+            for i in range(n_markers):
+                paired[i] |= status[v * n_markers + i] == MEASURED
+                paired[v * n_markers + i] |= status[i] == MEASURED
+    for t in range(n_tracks):
+        lost[t] = paired_lost_cost if paired[t] else lost_cost
+        reacquire[t] = paired_reacquire_cost if paired[t] else reacquire_cost
+        c0 = noise_cost[t] if faint[t] else 0.0
+        strict[t] = c0 + (1.0 - c0) * (lost_cost if status[t] == MEASURED else reacquire_cost)
+    return lost, reacquire, strict
+
+
 def compile_now() -> None:
     """Compile (or load from numba's cache) the step's kernels for the tracker's argument types
     (:func:`.search_kernel.compile_now` calls it; the frame's writable and read-only kinds)."""
@@ -508,6 +537,7 @@ def compile_now() -> None:
     tpl = np.zeros((1, 3, 3, 3), np.float32)
     c3 = np.ones((1, 3), np.float32)
     result(yes, status, s, yes, one, 0.25, 4.0)
+    cost_limits(status, yes, one, np.ones((1, 3)), 0.6, 0.4, 0.7, 0.5)
     track_terms(i1, c3, c3, one, tpl, c3, c3)
     search_result(i1, best, p2, one, one, yes, p2, 0.1)
     frozen = np.zeros((8, 8, 3), np.uint8)

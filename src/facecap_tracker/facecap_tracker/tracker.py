@@ -2,8 +2,9 @@
 
 One :class:`MarkerTracker` follows all markers of a session through the frames of one camera:
 ``update(image, stamp_ns) -> Markers2D``. Per frame, for all tracks at once (numpy, no Python
-loop over markers; with ``tracker.kernel`` compiled, the search is :mod:`.search_kernel` and
-the rest of the step :mod:`.step_kernel`, the same arithmetic: docs/tracking.md):
+loop over markers; with ``tracker.kernel`` compiled, the search is :mod:`.search_kernel`, the
+rest of the step :mod:`.step_kernel` and the report of steps 7 and 8 :mod:`.confirm_kernel`,
+the same arithmetic: docs/tracking.md):
 
 1. predict each track with the batched constant-velocity filter (:mod:`.kalman`, step 2);
 2. search a window around the prediction whose half-size is ``gate_sigmas`` times the predicted
@@ -61,7 +62,7 @@ from facecap_geometry.mirrors_file import load_mirrors
 
 from .dots import detect_dots
 from .initialise import register_layout
-from . import line_kernel, search_kernel, step_kernel
+from . import confirm_kernel, line_kernel, search_kernel, step_kernel
 from .confirm import TrackConfirmation
 from .epipolar import EpipolarCheck
 from .kalman import BatchedKalman
@@ -154,8 +155,8 @@ class MarkerTracker:
                          and subpixel == "centroid")
         if self.compiled:     # load it from numba's cache now, not on the first frame (~0.3 s)
             search_kernel.compile_now()
-        #: the rest of a step compiled too (:mod:`.step_kernel`; False: NumPy around the
-        #: compiled search, the reference the tests compare it with)
+        #: the rest of a step compiled too (:mod:`.step_kernel`, :mod:`.confirm_kernel`; False:
+        #: NumPy around the compiled search, the reference the tests compare it with)
         self.compiled_step = self.compiled
         self.n_views, self.n_markers = len(VIEWS), len(session.markers)
         n = self.n_views * self.n_markers
@@ -213,6 +214,8 @@ class MarkerTracker:
         self.withheld_epipolar = 0
         self.withheld_unconfirmed = 0
         self._tentative = np.zeros((self.n_views, self.n_markers), bool)   # step 7's, (V, N)
+        self._tentative_flat = np.zeros(n, bool)   # ... as the compiled report writes it
+        self._no_limits = np.empty(0)              # the compiled report's "no strict limits"
         self._lens_D = line_kernel.lens_coefficients(session.camera)   # (5,) plumb_bob
         self._line_misses = np.zeros(n, np.int64)   # step 9: searches in a row that missed
         self._line_retry = np.zeros(n, np.int64)    # ... and the frame of the next one
@@ -273,6 +276,8 @@ class MarkerTracker:
     def _strict_limits(self) -> np.ndarray:
         """(T,) the cost limit of each track's next match without the ``paired_`` costs."""
         cfg = self.config
+        if self.compiled_step:
+            return self._compiled_limits()[2]
         c0 = np.where(self._faint, self.templates.noise_cost(slice(None)), 0.0)
         return c0 + (1.0 - c0) * np.where(self._status == MarkerStatus.MEASURED,
                                           cfg.lost_cost, cfg.reacquire_cost)
@@ -295,7 +300,23 @@ class MarkerTracker:
         runs = self._runs.reshape(measured.shape)
         if self._confirmation.confirmed is not None:
             runs = np.where(self._confirmation.confirmed.reshape(measured.shape), runs + 1, 0)
-        blamed = self._inconsistent(m.uv, measured, runs) & ~trusted
+        blamed = self._inconsistent(m.uv, measured, runs)
+        if self.compiled_step and self._confirmation.started:
+            tentative, out = self._report_compiled(m, trusted, blamed, strict)
+        else:
+            tentative = self._report(m, measured, trusted, blamed & ~trusted, strict)
+            out = m if not tentative.any() else Markers2D(
+                m.frame, m.stamp_ns, m.uv,
+                np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
+                np.where(tentative, np.nan, m.cost), np.where(tentative, np.nan, m.sigma_px))
+        if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
+            self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
+        return out
+
+    def _report(self, m: Markers2D, measured, trusted, blamed, strict) -> np.ndarray:
+        """(V, N) the tentative tracks of :meth:`_confirm` after the blame ``blamed`` (V, N);
+        the doubt, the runs, step 7's confirmation and the withheld counts updated (NumPy: the
+        reference of :func:`.confirm_kernel.report`)."""
         checked = self.epipolar.checked(measured)
         # a blamed track stays doubted (withheld) until a checked pair is on its line again,
         # it is LOST (a later re-acquisition is a new claim) or a user places it
@@ -313,14 +334,28 @@ class MarkerTracker:
         tentative = self._tentative = measured & ~self._confirmation.update(m.uv, consistent,
                                                                             trusted)
         self._count_withheld(~tentative)
-        if self.epipolar.unfitted and self.frame % EPIPOLAR_REFIT_FRAMES == 0 and self.frame:
-            self.epipolar.fit(m.uv, measured & ~tentative, self.epipolar.unfitted)
-        if not tentative.any():
-            return m
-        return Markers2D(m.frame, m.stamp_ns, m.uv,
-                         np.where(tentative, np.uint8(MarkerStatus.PREDICTED), m.status),
-                         np.where(tentative, np.nan, m.cost),
-                         np.where(tentative, np.nan, m.sigma_px))
+        return tentative
+
+    def _report_compiled(self, m: Markers2D, trusted, blamed, strict) -> tuple:
+        """:meth:`_report` and the report's Markers2D in one compiled loop
+        (:func:`.confirm_kernel.report`, bit-identical): (V, N) the tentative tracks, and
+        ``m`` with them PREDICTED."""
+        c = self._confirmation
+        status, cost, sigma = (np.empty_like(m.status), np.empty_like(m.cost),
+                               np.empty_like(m.sigma_px))
+        n_tentative, doubted = confirm_kernel.report(
+            np.ascontiguousarray(m.uv.reshape(-1, 2)), m.status.reshape(-1), m.cost.reshape(-1),
+            m.sigma_px.reshape(-1), trusted.reshape(-1), blamed.reshape(-1),
+            self._no_limits if strict is None else strict.reshape(-1), self.epipolar.normal_rows,
+            self.frame == 0, c.frames, c.layout_px, c._nb, c._same, c._offset, c._run,
+            c.confirmed, self._runs, self._doubted, self._tentative_flat, status.reshape(-1),
+            cost.reshape(-1), sigma.reshape(-1))
+        self.withheld_epipolar = doubted
+        self.withheld_unconfirmed = n_tentative - doubted
+        self._tentative = self._tentative_flat.reshape(status.shape)
+        if not n_tentative:
+            return self._tentative, m
+        return self._tentative, Markers2D(m.frame, m.stamp_ns, m.uv, status, cost, sigma)
 
     def _count_withheld(self, reported: np.ndarray) -> None:
         """``withheld_epipolar`` and ``withheld_unconfirmed``: step 7's tentative tracks not
@@ -716,11 +751,22 @@ class MarkerTracker:
         track whose marker was measured in the other view of an epipolar pair (front and a
         checked mirror) in the last step, where step 8 catches a wrong match."""
         cfg = self.config
+        if self.compiled_step:
+            return self._compiled_limits()[:2]
         measured = (self._status == MarkerStatus.MEASURED).reshape(self.n_views,
                                                                    self.n_markers)
         paired = self.epipolar.partnered(measured).reshape(-1)
         return (np.where(paired, float(cfg.paired_lost_cost), float(cfg.lost_cost)),
                 np.where(paired, float(cfg.paired_reacquire_cost), float(cfg.reacquire_cost)))
+
+    def _compiled_limits(self) -> tuple:
+        """:meth:`_cost_limits` and :meth:`_strict_limits` in one compiled loop
+        (:func:`.step_kernel.cost_limits`, the same values)."""
+        cfg = self.config
+        return step_kernel.cost_limits(
+            self._status, self._faint, self.templates._noise_cost, self.epipolar.normal_rows,
+            float(cfg.lost_cost), float(cfg.reacquire_cost), float(cfg.paired_lost_cost),
+            float(cfg.paired_reacquire_cost))
 
     def _by_track(self, act, values) -> np.ndarray:
         """(T, ...) array holding ``values`` (k, ...) at tracks ``act``, NaN elsewhere."""
