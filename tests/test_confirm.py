@@ -91,8 +91,8 @@ def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
     """Steps 7 and 8's report compiled (facecap_tracker.confirm_kernel.report) against its
     NumPy form (MarkerTracker._report and TrackConfirmation.update), driven through
     MarkerTracker._confirm with random reports of a rig session: statuses that change, jitter
-    that breaks the layout and the epipolar lines, placements, loose costs; the same reports,
-    counts and state every frame."""
+    that breaks the layout and the epipolar lines, placements, loose costs, twins missing; the
+    same reports, counts and state every frame."""
     from dataclasses import replace
 
     from facecap_common.session import parse_session
@@ -121,7 +121,7 @@ def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
     shape = first[0].status.shape
     status = first[0].status.copy()
     uv = first[0].uv.copy()
-    seen = {"tentative": 0, "doubted": 0, "blamed": 0}
+    seen = {"tentative": 0, "doubted": 0, "blamed": 0, "unverified": 0}
     for f in range(1, 80):
         change = rng.random(shape) < 0.15
         status = np.where(change, rng.choice([MarkerStatus.MEASURED, MarkerStatus.PREDICTED,
@@ -140,7 +140,7 @@ def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
         a, b = trackers
         for key in ("uv", "status", "cost", "sigma_px"):
             np.testing.assert_array_equal(getattr(outs[0], key), getattr(outs[1], key))
-        for key in ("_runs", "_doubted", "_tentative", "withheld_epipolar",
+        for key in ("_runs", "_doubted", "_unverified", "_tentative", "withheld_epipolar",
                     "withheld_unconfirmed"):
             np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
         for key in ("confirmed", "_offset", "_run"):
@@ -149,4 +149,5 @@ def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
         seen["tentative"] += int(a._tentative.sum())
         seen["doubted"] += int(a._doubted.sum())
         seen["blamed"] += a.withheld_epipolar
+        seen["unverified"] += int(a._unverified.sum())
     assert min(seen.values()) > 0, seen          # every branch was taken

@@ -339,8 +339,9 @@ def test_a_reacquired_track_is_reported_measured_once_confirmed(rig_capture, rig
     session = rig_capture["session"]
     cfg = replace(session.tracker, interlace=1)
     assert cfg.confirm_frames == 3 and cfg.confirm_layout_px > 0     # the defaults
-    # without step 8 (the epipolar check, which withholds more: test_epipolar.py)
-    cfg = replace(cfg, epipolar_px=0.0)
+    # without step 8 (the epipolar check, which withholds more: test_epipolar.py) and twins
+    # (a re-acquisition beside a missing twin waits for its epipolar pair: test_twins.py)
+    cfg = replace(cfg, epipolar_px=0.0, twin_px=0.0)
     _, every = _run(session, rig_capture["images"], config=replace(cfg, confirm_frames=1))
     _, runs = _run(session, rig_capture["images"], config=replace(cfg, confirm_layout_px=0))
     _, confirmed = _run(session, rig_capture["images"], config=cfg)

@@ -94,3 +94,64 @@ def test_the_tracker_takes_its_twins_from_the_session(twin_px):
     session = load_session(SAMPLE_SESSION)
     tracker = MarkerTracker(session, replace(session.tracker, twin_px=twin_px))
     assert (tracker._twins.shape[1] > 0) == (twin_px > 0)
+
+
+@pytest.fixture(scope="module")
+def rig_frame():
+    """A rig session (the lip pair are twins in it) and its first frame."""
+    from facecap_common.session import parse_session
+    from facecap_sim.capture import Simulator, session_dict
+    from facecap_sim.config import SimConfig
+
+    sim = Simulator(SimConfig(frames=1))
+    sd = session_dict(sim, sim.truth(0), None)
+    K = sim.rig.K
+    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
+                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                    "cy": float(K[1, 2])}
+    return parse_session(sd), sim.image(0)
+
+
+def _reported(session, image, compiled, twin_px=16.0, twin_lost=True):
+    """Reports of lip_surface_06 in the front view, driven through MarkerTracker._confirm: a
+    static face; frames 1-3 it is predicted and lost in the mirrors, then measured again at
+    its place; its twin lip_contour_06 lost from frame 1 (``twin_lost``); from frame 10 its
+    mirror images are measured again (a checked pair, on its line)."""
+    from facecap_common.stages import Markers2D, MarkerStatus
+
+    tracker = MarkerTracker(session, replace(session.tracker, twin_px=twin_px))
+    tracker.compiled_step = compiled
+    m0 = tracker.update(image, 0)
+    a, b = session.marker_index("lip_surface_06"), session.marker_index("lip_contour_06")
+    assert (m0.status[:, a] == MarkerStatus.MEASURED).sum() >= 2
+    got = []
+    for f in range(1, 13):
+        status = m0.status.copy()
+        if twin_lost:
+            status[0, b] = MarkerStatus.LOST
+        if f < 10:
+            status[1:, a] = np.where(status[1:, a] == MarkerStatus.MEASURED, MarkerStatus.LOST,
+                                     status[1:, a])
+        if f <= 3:
+            status[0, a] = MarkerStatus.PREDICTED
+        m = Markers2D(f, f, m0.uv, status, np.where(status == 0, 0.1, np.nan),
+                      np.where(status == 0, 0.6, np.nan))
+        tracker.frame = f
+        got.append(MarkerStatus(int(tracker._confirm(m, np.zeros(tracker._n, bool),
+                                                     None).status[0, a])).name[0])
+    return "".join(got)
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_a_reacquisition_beside_a_missing_twin_waits_for_its_epipolar_pair(rig_frame, compiled):
+    """A track measured again while its twin is lost may hold the twin's dot (profile90's lip
+    pair, docs/tracking.md): it is reported PREDICTED until a checked epipolar pair puts it on
+    its line, however long its layout has confirmed it; with the twin measured, or twins off,
+    the layout's confirmation alone decides (its third frame)."""
+    session, image = rig_frame
+    if compiled and not MarkerTracker(session).compiled:
+        pytest.skip("numba is not installed")
+    #           frame 1 ... 12: P P P, measured again at 4, its pair measured again at 10
+    assert _reported(session, image, compiled) == "PPPPPPPPPMMM"
+    assert _reported(session, image, compiled, twin_lost=False) == "PPPPPMMMMMMM"
+    assert _reported(session, image, compiled, twin_px=0.0) == "PPPPPMMMMMMM"

@@ -88,7 +88,9 @@ class TrackerConfig:
     #:                                 marker's measured neighbours by at most this
     twin_px: float = 16.0           #: same-coloured markers of a view closer than this in the
     #:                                 session's layout keep their order: a match past the
-    #:                                 midpoint toward the twin's place is refused (0: off)
+    #:                                 midpoint toward the twin's place is refused, and a
+    #:                                 track re-acquired while its twin is not measured waits
+    #:                                 for a checked epipolar pair (0: off)
     search_candidates: int = 32     #: 0: eq. 3 at every candidate of the window; N: only at
     #:                                 the N best by the colour and motion priors (faster)
     interlace: int = 0              #: 0 progressive; 1 interlaced, tracked per frame; 2

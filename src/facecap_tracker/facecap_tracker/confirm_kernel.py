@@ -24,8 +24,8 @@ MEASURED, PREDICTED, LOST = (int(MarkerStatus.MEASURED), int(MarkerStatus.PREDIC
 
 @_jit
 def report(uv, status, cost, sigma, trusted, blamed, strict, normals, first_frame, frames,
-           layout_px, nb, same, offset, run, confirmed, runs, doubted, tentative, out_status,
-           out_cost, out_sigma):
+           layout_px, nb, same, offset, run, confirmed, runs, doubted, twins, unverified,
+           tentative, out_status, out_cost, out_sigma):
     """One frame of ``_confirm`` after the blame, for the (V, N) tracks flattened to (T,):
     ``uv`` (T, 2) px, ``status``, ``cost``, ``sigma`` (T,) the step's report; ``trusted`` (T,)
     snapped or placed this frame; ``blamed`` (T,) step 8's blame; ``strict`` (T,) the cost
@@ -34,8 +34,10 @@ def report(uv, status, cost, sigma, trusted, blamed, strict, normals, first_fram
     :attr:`.epipolar.EpipolarCheck.normal_rows`). Updates in place the doubt ``doubted``
     (T,), the measured runs ``runs`` (T,) and the confirmation state of
     :class:`.confirm.TrackConfirmation` (``offset`` (T, K, 2), ``run`` (T,), ``confirmed``
-    (T,); ``nb``, ``same`` (T, K) its layout neighbours); sets ``tentative`` (T,) (measured,
-    not confirmed) and the report ``out_status``, ``out_cost``, ``out_sigma`` (T,) with the
+    (T,); ``nb``, ``same`` (T, K) its layout neighbours) and ``unverified`` (T,) (re-acquired
+    while one of its ``twins`` (T, K2), -1 padded, was not measured, and neither in a checked
+    pair on its line nor beside a measured twin since); sets ``tentative`` (T,) (measured, not
+    confirmed or unverified) and the report ``out_status``, ``out_cost``, ``out_sigma`` (T,) with the
     tentative tracks PREDICTED, with no cost or sigma. ``first_frame``: frame 0 (the user's
     clicks get no longest run). Returns how many tracks are tentative, and how many of them
     doubted."""
@@ -95,7 +97,13 @@ def report(uv, status, cost, sigma, trusted, blamed, strict, normals, first_fram
     held = n_tentative = 0
     for t in range(n_tracks):
         confirmed[t] = now[t]
-        tentative[t] = measured[t] and not now[t]
+        twin_missing = False
+        for q in range(twins.shape[1]):
+            twin_missing |= twins[t, q] >= 0 and not measured[twins[t, q]]
+        unverified[t] = ((unverified[t] or (measured[t] and runs[t] == 1 and twin_missing))
+                         and measured[t] and twin_missing
+                         and not (checked[t] and not doubted[t]) and not trusted[t])
+        tentative[t] = measured[t] and (not now[t] or unverified[t])
         n_tentative += tentative[t]
         held += tentative[t] and doubted[t]
         out_status[t] = PREDICTED if tentative[t] else status[t]
@@ -119,4 +127,5 @@ def compile_now() -> None:
     report(np.zeros((2, 2)), np.zeros(2, np.uint8), nan, nan, no, no, np.zeros(2),
            np.ones((2, 3)), False, 3, 1.0, np.zeros((2, 1), np.int64), np.ones((2, 1), np.bool_),
            np.zeros((2, 1, 2)), np.zeros(2, np.int64), no.copy(), np.zeros(2, np.int64),
-           no.copy(), no.copy(), np.zeros(2, np.uint8), nan.copy(), nan.copy())
+           no.copy(), np.full((2, 1), -1, np.int64), no.copy(), no.copy(),
+           np.zeros(2, np.uint8), nan.copy(), nan.copy())

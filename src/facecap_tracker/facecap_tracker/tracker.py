@@ -27,8 +27,10 @@ the same arithmetic: docs/tracking.md):
    filter) until it was measured ``confirm_frames`` frames in a row (the M-of-N confirmation of
    track management) with its offsets to its layout neighbours within ``confirm_layout_px`` of
    theirs when last confirmed (:mod:`.confirm`): a re-acquisition of the wrong dot seldom holds
-   that long, or sits off the layout. The tracks snapped at initialisation and those a user
-   placed are confirmed at once;
+   that long, or sits off the layout. A track re-acquired while a twin is not measured (it may
+   hold the twin's dot, 8 px from its own: the layout cannot tell) stays tentative until a
+   checked pair of step 8 puts it on its epipolar line or the twin is measured again. The
+   tracks snapped at initialisation and those a user placed are confirmed at once;
 8. a marker measured in the front view and a mirror must lie on its epipolar line (the
    mirror's normal u fitted on the first frame's tracks, paper eqs. 6-11) within
    ``epipolar_px``; otherwise one view is blamed (the mirror where the front view agrees with
@@ -215,6 +217,8 @@ class MarkerTracker:
         self.withheld_unconfirmed = 0
         self._tentative = np.zeros((self.n_views, self.n_markers), bool)   # step 7's, (V, N)
         self._tentative_flat = np.zeros(n, bool)   # ... as the compiled report writes it
+        #: re-acquired beside a twin that is not measured, and not verified since (step 7)
+        self._unverified = np.zeros(n, bool)
         self._no_limits = np.empty(0)              # the compiled report's "no strict limits"
         self._lens_D = line_kernel.lens_coefficients(session.camera)   # (5,) plumb_bob
         self._line_misses = np.zeros(n, np.int64)   # step 9: searches in a row that missed
@@ -331,8 +335,18 @@ class MarkerTracker:
             with np.errstate(invalid="ignore"):
                 loose = measured & (m.cost > strict.reshape(measured.shape))
             consistent &= ~(loose & ~checked)
-        tentative = self._tentative = measured & ~self._confirmation.update(m.uv, consistent,
-                                                                            trusted)
+        tentative = measured & ~self._confirmation.update(m.uv, consistent, trusted)
+        if self._twins.shape[1] and self._confirmation.frames > 1:
+            # a track re-acquired while a twin is not measured may hold the twin's dot: it is
+            # unverified until a checked pair puts it on its line or the twin is measured
+            # again (the order of twins then applies); with the confirmation off, not either
+            flat, placed = measured.reshape(-1), trusted.reshape(-1)
+            twin_missing = ((self._twins >= 0) & ~flat[np.maximum(self._twins, 0)]).any(axis=1)
+            verified = (checked & ~doubted).reshape(-1)
+            self._unverified = (self._unverified | (flat & (self._runs == 1) & twin_missing)) \
+                & flat & twin_missing & ~verified & ~placed
+            tentative |= self._unverified.reshape(measured.shape)
+        self._tentative = tentative
         self._count_withheld(~tentative)
         return tentative
 
@@ -348,8 +362,8 @@ class MarkerTracker:
             m.sigma_px.reshape(-1), trusted.reshape(-1), blamed.reshape(-1),
             self._no_limits if strict is None else strict.reshape(-1), self.epipolar.normal_rows,
             self.frame == 0, c.frames, c.layout_px, c._nb, c._same, c._offset, c._run,
-            c.confirmed, self._runs, self._doubted, self._tentative_flat, status.reshape(-1),
-            cost.reshape(-1), sigma.reshape(-1))
+            c.confirmed, self._runs, self._doubted, self._twins, self._unverified,
+            self._tentative_flat, status.reshape(-1), cost.reshape(-1), sigma.reshape(-1))
         self.withheld_epipolar = doubted
         self.withheld_unconfirmed = n_tentative - doubted
         self._tentative = self._tentative_flat.reshape(status.shape)
