@@ -14,6 +14,10 @@ For each rig preset (``facecap_sim.config.RIG_PRESETS``) a capture with every ar
 - ``detector, perfect labels`` (``--detector``): the dots ``facecap detect`` finds in each
   frame afresh, each visible marker given the nearest one of its colour within 2 px of its
   true position: perfect identity, single frame, the true position used only to label;
+- ``perfect report`` (``--perfect-report``): the first tracker variant's estimates of every
+  track (its reports, and the filter's positions of the tracks it reports predicted, tentative
+  or LOST) reported measured exactly where they lie within 1.5 px of the truth: the coverage a
+  perfect judge of what to report would reach with this tracker;
 - ``lk``: OpenCV pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) from the session's
   initial points, frame to frame; a point is lost when LK's status says so.
 
@@ -30,7 +34,7 @@ stretch of the step between the searches).
 
     .venv/bin/python bench/tracker.py [--frames 90] [--rigs triple24,profile90] [--cache DIR]
         [--seeds N] [--first-seed K] [--variants 'tracker/frames;tracker/frames, exhaustive']
-        [--profile] [--sections] [--gross] [--detector]
+        [--profile] [--sections] [--gross] [--detector] [--perfect-report]
 """
 from __future__ import annotations
 
@@ -66,6 +70,7 @@ ANGLE_BINS_DEG = (0, 30, 45, 60, 75, 90)
 FLOOR_WINDOW_PX = 2          # floor centroid window half-size (dots are ~4 px across)
 FLOOR_MIN_WEIGHT = 1.0       # summed coverage (px) below which the floor finds no dot
 DETECTOR_MATCH_PX = 2.0      # --detector: a detected dot this near the truth is the marker's
+PERFECT_REPORT_PX = 1.5      # --perfect-report: an estimate this near the truth is reported
 LK_WINDOW = (9, 9)
 #: The tracker runs of the table: label, MarkerTracker keyword / TrackerConfig overrides.
 TRACKER_VARIANTS = (
@@ -135,7 +140,12 @@ def render(rig_name: str, frames: int, cache: Path | None, seed: int = 0) -> dic
     return out
 
 
-def run_tracker(session, images, profile: bool = False, subpixel: str = "centroid", **config):
+def run_tracker(session, images, profile: bool = False, subpixel: str = "centroid",
+                estimates: list | None = None, **config):
+    """The tracker's reports on ``images``: uv (F, V, N, 2), measured (F, V, N), the seconds
+    a frame, the profile; with ``estimates`` (a list) each frame's (V, N, 2) estimate of every
+    track is appended to it: the reported measurement where measured, else the filter's
+    position (predicted, tentative or LOST tracks' too; NaN where never started)."""
     cfg = replace(session.tracker, **config)
     tr = MarkerTracker(session, cfg, subpixel=subpixel)
     uv, status = [], []
@@ -147,10 +157,24 @@ def run_tracker(session, images, profile: bool = False, subpixel: str = "centroi
         m = tr.update(img, i)
         uv.append(m.uv)
         status.append(m.status)
+        if estimates is not None:
+            own = np.where(tr._active[:, None], tr.kf.position, np.nan).reshape(m.uv.shape)
+            estimates.append(np.where((m.status == MarkerStatus.MEASURED)[..., None], m.uv,
+                                      own))
     if prof:
         prof.disable()
     dt = (time.perf_counter() - t0) / len(images)
     return np.stack(uv), np.stack(status) == MarkerStatus.MEASURED, dt, prof
+
+
+def perfect_report(estimates, uv_true):
+    """``--perfect-report``: the tracker's estimates (F, V, N, 2) of :func:`run_tracker`
+    reported measured exactly where they lie within ``PERFECT_REPORT_PX`` of the truth: what a
+    perfect judge of this tracker's reports (which of its estimates are on their dot) would
+    cover, the bound of any step that only decides what to report."""
+    with np.errstate(invalid="ignore"):
+        good = np.linalg.norm(estimates - uv_true, axis=-1) <= PERFECT_REPORT_PX
+    return estimates, good
 
 
 def run_floor(images, uv_true, visible, colours_bgr):
@@ -419,6 +443,9 @@ def main(argv=None) -> None:
     ap.add_argument("--detector", action="store_true",
                     help="also the dots facecap detect finds in every frame, labelled "
                          "perfectly (slow: ~0.25 s a frame)")
+    ap.add_argument("--perfect-report", action="store_true",
+                    help="also the first variant's estimates (reported or not, predicted and "
+                         "lost tracks' too) reported exactly where within 1.5 px of the truth")
     ap.add_argument("--gross", action="store_true",
                     help="also list, per track, the gross errors on markers facing the view "
                          "within 60 deg of each method (where they start, and whose dot)")
@@ -445,12 +472,20 @@ def main(argv=None) -> None:
         profile_here = args.profile and first is None     # the first capture's first run
         first = first or (images, session)
         for label, kw in variants:
+            own = [] if args.perfect_report and label == variants[0][0] else None
             uv, meas, dt, prof = run_tracker(session, images, profile_here
-                                             and label == variants[0][0], **kw)
+                                             and label == variants[0][0], estimates=own, **kw)
             r = metrics(uv, meas, uv_t, vis, ang)
             r["ms/frame"] = dt * 1e3
             rows.append((f"{name} / {label}", r))
             pools.setdefault(label, []).append((uv, meas, uv_t, vis, ang, dt))
+            if own is not None:
+                best, good = perfect_report(np.stack(own), uv_t)
+                r = metrics(best, good, uv_t, vis, ang)
+                r["ms/frame"] = dt * 1e3
+                key = f"{label}, perfect report"
+                rows.append((f"{name} / {key}", r))
+                pools.setdefault(key, []).append((best, good, uv_t, vis, ang, dt))
             if args.gross:
                 names = [m.name for m in session.markers]
                 gross += [f"| {name} | {label} | {row} |"
