@@ -100,7 +100,9 @@ tracker:                      # adaptive Kalman tracking, paper section 3.2 (def
   ambiguity_margin: 0.1       # a runner-up dot scoring within this of the best: not measured
   max_deviation_px: 4.0       # a step may differ from its measured neighbours' mean by this
   twin_px: 16.0               # same-coloured markers this close in the layout keep their
-                              # order: no match past the midpoint toward the twin (0: off)
+                              # order: no match past the midpoint toward the twin; one
+                              # re-acquired while its twin is missing waits for its
+                              # epipolar pair (0: off)
   search_candidates: 32       # 0: eq. 3 at every candidate of the window; N: only at the N
                               # best by the colour and motion priors (faster, less accurate)
   interlace: 0                # 0 progressive; 1 interlaced, per frame (measurement moved back
