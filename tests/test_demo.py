@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 
-import numpy as np
-
 from conftest import console_script
 
 FRAMES = 45      # past the 30 plane frames: the reconstructor answers live frames too

@@ -139,7 +139,6 @@ import subprocess                                                 # noqa: E402
 import sys                                                        # noqa: E402
 
 import numpy as np                                                # noqa: E402
-import yaml                                                       # noqa: E402
 
 from facecap_bringup.label.setup_app import SetupApp, error_item  # noqa: E402
 from facecap_common.session import VIEWS, load_session            # noqa: E402

@@ -8,7 +8,6 @@ refuses them with one logged error per cause and keeps tracking.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from conftest import REPO, console_script
 from facecap_common.bag import BagReader

@@ -114,7 +114,7 @@ def by_stamp(entity: dict, component: str) -> dict:
     return dict(zip(entity["stamp"][component], entity["values"][component]))
 
 
-def _stop_viewer(processes, p, lines: Lines) -> dict[str, int]:
+def _stop_viewer(processes, p, lines: OutputLines) -> dict[str, int]:
     """SIGINT, exit 0, nothing refused; the counts of its last line: ``images``,
     ``images_dropped``, ``dropped`` (the other topics') and what it logged of each kind."""
     p.send_signal(signal.SIGINT)
@@ -299,7 +299,7 @@ def test_launch_rerun_rrd_views_the_graph_as_the_recorder_records_it(tmp_path, p
 
 
 # ------------------------------------------------------------------------------ live sinks
-def _view_the_sample(processes, ros_node, *view_args) -> tuple[Lines, dict]:
+def _view_the_sample(processes, ros_node, *view_args) -> tuple[OutputLines, dict]:
     """``facecap view`` with ``view_args`` while the player replays the sample (images and
     ground truth); stopped with SIGINT once it handled what came. Its lines, its last line's
     counts."""

@@ -49,7 +49,6 @@ def assert_same_cdr(written: bytes, msg) -> None:
 @pytest.fixture(scope="module")
 def sample():
     """(session, frames (BGR), Markers2D, reconstruction results, meshes) of the first frames."""
-    from facecap_animator.face_stage import FaceStage
     from facecap_geometry.reconstructor import Reconstructor
     from facecap_tracker.tracker import MarkerTracker
 

@@ -395,7 +395,7 @@ def build_generic_model() -> FaceModel:
 
     # ---- the neck: rows from the jaw's rim down to the neck's bottom ring ------------------
     rim = grid[-1]
-    neck_c, neck_s = np.array(_NECK[0]), np.array(_NECK[1])
+    neck_c = np.array(_NECK[0])
     phi = np.arctan2(rim[:, 0] - neck_c[0], -(rim[:, 2] - neck_c[2]))
     neck_rows = []
     for k in range(1, N_NECK_ROWS + 1):

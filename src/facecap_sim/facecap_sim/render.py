@@ -55,7 +55,6 @@ def _draw_markers(image, scene: Scene, rig, rows: slice) -> None:
     row_ok[rows] = True
     s, b = SUPERSAMPLE, BOX_HALF_PX
     colours = rig.marker_colours.astype(np.float32) / 255.0           # (N, 3)
-    n = len(scene.markers)
     offs = np.arange(-b, b + 1)
     sub = (np.arange(s) + 0.5) / s - 0.5                              # sub-pixel offsets
     # box pixel offsets (B, 2) and sub-ray offsets (S, 2)

@@ -18,7 +18,7 @@ from facecap_common.session import VIEWS
 
 from .config import RigConfig
 from .head import HeadModel, generic_head
-from .mirrors import Mirror, make_mirror
+from .mirrors import make_mirror
 from .raycast import Rectangle
 
 RULER_NAMES = ("ruler_left", "ruler_centre", "ruler_right")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .raycast import Ellipsoid, Rectangle, intersect_rectangle, intersect_union
+from .raycast import Rectangle, intersect_rectangle, intersect_union
 
 BACKGROUND_BGR = (0.30, 0.26, 0.22)        # the wall behind the subject
 MIRROR_BACKGROUND_BGR = (0.42, 0.40, 0.36)  # what the mirrors show behind the head

@@ -60,7 +60,7 @@ def dot_and_background(patches: np.ndarray, dot_rgb_bgr: np.ndarray) -> tuple:
     """The dot's seen colour and the skin around it from patches (M, S, S, 3) centred on the
     dots: background (M, 3) = median of the patch border, dot (M, 3) = mean of the pixels most
     like the nominal colour ``dot_rgb_bgr`` (M, 3) (its shaded, reflected appearance)."""
-    m, s = patches.shape[0], patches.shape[1]
+    m = patches.shape[0]
     border = np.concatenate([patches[:, 0], patches[:, -1], patches[:, 1:-1, 0],
                              patches[:, 1:-1, -1]], axis=1)               # (M, 4S-4, 3)
     bg = np.median(border, axis=1)

@@ -40,8 +40,7 @@ from facecap_common.errors import FacecapError, SessionError, SourceError
 from facecap_common.outputs import write_atomic
 from facecap_common.session import (MARKER_REGIONS, VIEWS, MarkerSpec, Session, load_session,
                                     parse_session)
-from facecap_tracker.detect import (LABEL_GATE_PX, label_dots, labelled_initial,
-                                    propose_mirrors)
+from facecap_tracker.detect import LABEL_GATE_PX, label_dots, propose_mirrors
 from facecap_tracker.dots import detect_dots
 from facecap_tracker.sources import FramePastEndError, read_frame
 from facecap_tracker.tracker import snap

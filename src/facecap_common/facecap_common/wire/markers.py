@@ -29,8 +29,8 @@ import numpy as np
 from ..session import VIEWS  # noqa: F401  (re-exported: view index on the wire)
 from ..stages import FacialMotion, MarkerStatus, Markers2D, Markers3D
 from .header import header, stamp_ns
-from .pointcloud import (PointCloudLayoutError, cloud_from_cdr, cloud_to_points,
-                         points_to_cloud, points_to_cloud_cdr)
+from .pointcloud import (PointCloudLayoutError, cloud_to_points, points_to_cloud,
+                         points_to_cloud_cdr)
 
 MARKERS_2D_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("marker", "<u2"), ("view", "u1"),
                              ("status", "u1"), ("cost", "<f4"), ("sigma", "<f4")])

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from .header import CDR_LE, CdrReader, header
+from .header import CDR_LE, CdrReader
 
 # PointField datatype <-> numpy dtype (sensor_msgs/PointField constants).
 _TO_NUMPY = {
