@@ -105,11 +105,8 @@ def test_the_compiled_report_is_the_numpy_report_bit_for_bit():
     if not search_kernel.available():
         pytest.skip("numba is not installed")
     sim = Simulator(SimConfig(frames=1))
+    # the camera inline (the rig's intrinsics, no lens distortion)
     sd = session_dict(sim, sim.truth(0), None)
-    K = sim.rig.K
-    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
-                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                    "cy": float(K[1, 2])}
     session = parse_session(sd)
     session = replace(session, tracker=replace(session.tracker, confirm_layout_px=1.5))
     image = sim.image(0)

@@ -23,11 +23,8 @@ FRAMES = 12
 def capture():
     sim = Simulator(SimConfig(frames=FRAMES))
     truth0 = sim.truth(0)
+    # the camera inline (the rig's intrinsics, no lens distortion)
     sd = session_dict(sim, truth0, None)
-    K = sim.rig.K
-    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
-                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                    "cy": float(K[1, 2])}
     return parse_session(sd), [sim.image(i) for i in range(FRAMES)]
 
 

@@ -29,11 +29,8 @@ KERNELS = (step_kernel.gate, step_kernel.retry_centres, step_kernel.accept,
 @pytest.fixture(scope="module")
 def capture():
     sim = Simulator(SimConfig(frames=FRAMES))
+    # the camera inline (the rig's intrinsics, no lens distortion)
     sd = session_dict(sim, sim.truth(0), None)
-    K = sim.rig.K
-    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
-                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                    "cy": float(K[1, 2])}
     return parse_session(sd), [sim.image(i) for i in range(FRAMES)]
 
 

@@ -216,11 +216,8 @@ OCCLUSION_START_S = 0.4          # frames 12..19 occluded by the finger
 
 
 def _session(sim, truth0):
-    sd = session_dict(sim, truth0, "camera_info.yaml")
-    K = sim.rig.K
-    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
-                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                    "cy": float(K[1, 2])}
+    # the camera inline (the rig's intrinsics, no lens distortion)
+    sd = session_dict(sim, truth0, None)
     return parse_session(sd)
 
 

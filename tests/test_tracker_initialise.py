@@ -67,11 +67,8 @@ def profile90():
     from facecap_sim.config import RIG_PRESETS, SimConfig
 
     sim = Simulator(SimConfig(frames=max(STARTS) + 1, rig=RIG_PRESETS["profile90"]))
-    sd = session_dict(sim, sim.truth(0), "camera_info.yaml")
-    K = sim.rig.K
-    sd["camera"] = {"width": sim.rig.camera.width, "height": sim.rig.camera.height,
-                    "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                    "cy": float(K[1, 2])}
+    # the camera inline (the rig's intrinsics, no lens distortion)
+    sd = session_dict(sim, sim.truth(0), None)
     return {s: (sim.image(s), sim.truth(s)) for s in STARTS}, parse_session(sd)
 
 
