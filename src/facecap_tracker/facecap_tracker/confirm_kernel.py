@@ -37,8 +37,8 @@ def report(uv, status, cost, sigma, trusted, blamed, strict, normals, first_fram
     (T,); ``nb``, ``same`` (T, K) its layout neighbours) and ``unverified`` (T,) (re-acquired
     while one of its ``twins`` (T, K2), -1 padded, was not measured, and neither in a checked
     pair on its line nor beside a measured twin since); sets ``tentative`` (T,) (measured, not
-    confirmed or unverified) and the report ``out_status``, ``out_cost``, ``out_sigma`` (T,) with the
-    tentative tracks PREDICTED, with no cost or sigma. ``first_frame``: frame 0 (the user's
+    confirmed or unverified) and the report ``out_status``, ``out_cost``, ``out_sigma`` (T,)
+    with the tentative tracks PREDICTED, with no cost or sigma. ``first_frame``: frame 0 (the user's
     clicks get no longest run). Returns how many tracks are tentative, and how many of them
     doubted."""
     n_tracks = status.shape[0]

@@ -339,7 +339,7 @@ class MarkerTracker:
         if self._twins.shape[1] and self._confirmation.frames > 1:
             # a track re-acquired while a twin is not measured may hold the twin's dot: it is
             # unverified until a checked pair puts it on its line or the twin is measured
-            # again (the order of twins then applies); with the confirmation off, not either
+            # again (the order of twins then applies); not with the confirmation off
             flat, placed = measured.reshape(-1), trusted.reshape(-1)
             twin_missing = ((self._twins >= 0) & ~flat[np.maximum(self._twins, 0)]).any(axis=1)
             verified = (checked & ~doubted).reshape(-1)
