@@ -261,6 +261,8 @@ def test_a_restarted_reconstructor_takes_over_the_planes_and_the_head_frame(capt
     assert "taken over from the previous reconstructor: the mirror planes; the head frame" \
         in logs[1], logs[1][-3000:]
     assert "estimating the mirror planes" not in logs[1]
+    assert f"planes from {state / 'mirrors.yaml'}; head frame from {state / 'head_frame.yaml'})" \
+        in logs[1], logs[1][-3000:]
     before = motion[frames[N_FRAMES - 1].stamp_ns].neutral_m
     errs = []
     for m in frames[N_FRAMES:]:
@@ -361,3 +363,22 @@ def test_frame_source_tracker_and_reconstructor_processes_on_the_sample_bag(proc
     print(f"end to end: {reconstructed:.1%} of two-view marker-frames, RMS {rms:.2f} mm, "
           f"{len(measured)} of {len(truth)} frames tracked")
     assert reconstructed > 0.95 and rms < 3.0, (reconstructed, rms)
+
+
+def test_the_start_up_line_names_the_planes_and_the_head_frame_given():
+    """The planes from a file get no "again" estimate; a head frame from a file is named with
+    estimated planes as with given ones."""
+    from dataclasses import replace
+
+    from facecap_common.session import ReconstructionConfig
+    from facecap_geometry.reconstructor_node import inputs_line
+
+    c = replace(ReconstructionConfig(), plane_frames=450)
+    assert inputs_line(c, 30) == ("planes estimated from the first 30 frames, again at twice "
+                                  "as many up to 450")
+    assert inputs_line(replace(c, mirrors_file="m.yaml"), 30) == "planes from m.yaml"
+    assert inputs_line(replace(c, head_frame_file="h.yaml"), 30) == (
+        "planes estimated from the first 30 frames, again at twice as many up to 450; head "
+        "frame from h.yaml")
+    assert inputs_line(replace(c, mirrors_file="m.yaml", head_frame_file="h.yaml"), 450) == \
+        "planes from m.yaml; head frame from h.yaml"

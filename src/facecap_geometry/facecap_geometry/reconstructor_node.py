@@ -44,6 +44,7 @@ from visualization_msgs.msg import MarkerArray
 from facecap_common import intra, qos, topics
 from facecap_common.errors import FacecapError
 from facecap_common.node import param, run_node
+from facecap_common.session import ReconstructionConfig
 from facecap_common.stage_node import StageNode
 from facecap_common.wire.camera_info import camera_info_from_msg
 from facecap_common.wire.header import header
@@ -94,6 +95,20 @@ class ReconstructorParams:
                                   "oldest is dropped beyond that.", minimum=1)
     diagnostics_period: float = param(1.0, "Seconds between /diagnostics statuses.",
                                       minimum=0.0, exclusive_minimum=True)
+
+
+def inputs_line(c: ReconstructionConfig, first: int) -> str:
+    """The start-up line's account of the planes and the head frame: from the files ``c``
+    names, or the planes estimated from the first ``first`` frames (again at twice as many, up
+    to ``plane_frames``)."""
+    planes = f"planes estimated from the first {first} frames"
+    if c.mirrors_file:
+        planes = f"planes from {c.mirrors_file}"
+    elif first < c.plane_frames:
+        planes += f", again at twice as many up to {c.plane_frames}"
+    if c.head_frame_file:
+        planes += f"; head frame from {c.head_frame_file}"
+    return planes
 
 
 class ReconstructorNode(StageNode):
@@ -147,17 +162,10 @@ class ReconstructorNode(StageNode):
         self._camera_checked = False
         if self.rec.planes is not None:
             self._publish_mirrors()
-        c, first = self.config, self.rec.first_window
-        planes = f"estimated from the first {first} frames"
-        if c.mirrors_file:
-            planes = f"from {c.mirrors_file}"
-        if c.head_frame_file:
-            planes += f"; head frame from {c.head_frame_file}"
-        elif first < c.plane_frames:
-            planes += f", again at twice as many up to {c.plane_frames}"
         self.get_logger().info(
             f"{self.session.name}: reconstructing {len(self.session.markers)} markers from "
-            f"{self.sub.topic_name} ({self.config.method}; planes {planes})")
+            f"{self.sub.topic_name} ({self.config.method}; "
+            f"{inputs_line(self.config, self.rec.first_window)})")
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_message(self, msg) -> None:
