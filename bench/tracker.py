@@ -471,21 +471,20 @@ def main(argv=None) -> None:
         images, uv_t, vis, ang = cap["images"], cap["uv"], cap["visible"], cap["angle"]
         profile_here = args.profile and first is None     # the first capture's first run
         first = first or (images, session)
-        for label, kw in variants:
-            own = [] if args.perfect_report and label == variants[0][0] else None
-            uv, meas, dt, prof = run_tracker(session, images, profile_here
-                                             and label == variants[0][0], estimates=own, **kw)
+        def add(label, uv, meas, dt):
+            """One method's row of this capture, and its part of the pooled row."""
             r = metrics(uv, meas, uv_t, vis, ang)
             r["ms/frame"] = dt * 1e3
             rows.append((f"{name} / {label}", r))
             pools.setdefault(label, []).append((uv, meas, uv_t, vis, ang, dt))
+
+        for label, kw in variants:
+            own = [] if args.perfect_report and label == variants[0][0] else None
+            uv, meas, dt, prof = run_tracker(session, images, profile_here
+                                             and label == variants[0][0], estimates=own, **kw)
+            add(label, uv, meas, dt)
             if own is not None:
-                best, good = perfect_report(np.stack(own), uv_t)
-                r = metrics(best, good, uv_t, vis, ang)
-                r["ms/frame"] = dt * 1e3
-                key = f"{label}, perfect report"
-                rows.append((f"{name} / {key}", r))
-                pools.setdefault(key, []).append((best, good, uv_t, vis, ang, dt))
+                add(f"{label}, perfect report", *perfect_report(np.stack(own), uv_t), dt)
             if args.gross:
                 names = [m.name for m in session.markers]
                 gross += [f"| {name} | {label} | {row} |"
@@ -495,23 +494,10 @@ def main(argv=None) -> None:
                 pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
                 print(s.getvalue())
         colours = session.marker_colours()[:, ::-1].astype(np.float32)
-        uv, meas, dt = run_floor(images, uv_t, vis, colours)
-        r = metrics(uv, meas, uv_t, vis, ang)
-        r["ms/frame"] = dt * 1e3
-        rows.append((f"{name} / floor (true position)", r))
-        pools.setdefault("floor (true position)", []).append((uv, meas, uv_t, vis, ang, dt))
+        add("floor (true position)", *run_floor(images, uv_t, vis, colours))
         if args.detector:
-            uv, meas, dt = run_detector(images, uv_t, vis, session)
-            r = metrics(uv, meas, uv_t, vis, ang)
-            r["ms/frame"] = dt * 1e3
-            rows.append((f"{name} / detector, perfect labels", r))
-            pools.setdefault("detector, perfect labels", []).append((uv, meas, uv_t, vis, ang,
-                                                                     dt))
-        uv, meas, dt = run_lk(images, session.initial_positions())
-        r = metrics(uv, meas, uv_t, vis, ang)
-        r["ms/frame"] = dt * 1e3
-        rows.append((f"{name} / LK", r))
-        pools.setdefault("LK", []).append((uv, meas, uv_t, vis, ang, dt))
+            add("detector, perfect labels", *run_detector(images, uv_t, vis, session))
+        add("LK", *run_lk(images, session.initial_positions()))
     print(f"\n{args.frames} frames per capture, every artefact on; errors in px; angle bins in "
           f"degrees between disc normal and (virtual) camera ray\n")
     print_table(rows)
