@@ -482,7 +482,7 @@ def result(active, status, s, measured, cost_all, sigma_base2, alpha):
 @_jit
 def cost_limits(status, faint, noise_cost, normals, lost_cost, reacquire_cost,
                 paired_lost_cost, paired_reacquire_cost):
-    """:meth:`.tracker.MarkerTracker._cost_limits` and ``_strict_limits``: per track (T,) of
+    """:meth:`.tracker.MarkerTracker._cost_limits` compiled: per track (T,) of
     the (V, N) tracks flattened (``status`` (T,) after the last step), its ``lost_cost`` and
     ``reacquire_cost`` (the ``paired_`` ones for a track whose marker was measured in the other
     view of a pair the epipolar check checks: ``normals`` (V, 3), NaN rows not checked) and its

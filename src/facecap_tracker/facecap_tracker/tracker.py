@@ -245,10 +245,10 @@ class MarkerTracker:
             placed = np.zeros(self._n, bool)
             placed[list(self._pending)] = True      # a user's placement needs no confirmation
             self._apply_pending(image)
-            strict = self._strict_limits()
+            limits = self._cost_limits()      # the step's, and the report's strict ones
             out = self._confirm(self._result(self.frame, stamp_ns,
-                                             self._step(image, self._fields[0])), placed,
-                                strict)
+                                             self._step(image, self._fields[0], limits)),
+                                placed, limits[2])
             out = self._search_lines(image, out)
             if self.line_measured:            # step 9 reported some of them measured
                 self._count_withheld(out.status == MarkerStatus.MEASURED)
@@ -276,15 +276,6 @@ class MarkerTracker:
                 (z[:, None, 1] - estimate[..., 1]) * axis[..., 1]
             past = (j >= 0) & (along > -0.5 * sep)
         return accept & past.any(axis=1)
-
-    def _strict_limits(self) -> np.ndarray:
-        """(T,) the cost limit of each track's next match without the ``paired_`` costs."""
-        cfg = self.config
-        if self.compiled_step:
-            return self._compiled_limits()[2]
-        c0 = np.where(self._faint, self.templates.noise_cost(slice(None)), 0.0)
-        return c0 + (1.0 - c0) * np.where(self._status == MarkerStatus.MEASURED,
-                                          cfg.lost_cost, cfg.reacquire_cost)
 
     def _confirm(self, m: Markers2D, trusted: np.ndarray,
                  strict: np.ndarray | None = None) -> Markers2D:
@@ -583,11 +574,12 @@ class MarkerTracker:
         self._status[gone] = MarkerStatus.LOST
 
     # ---- one image (a frame, or one field of it) -----------------------------------------
-    def _step(self, image, field) -> np.ndarray:
+    def _step(self, image, field, limits=None) -> np.ndarray:
         """Predict, search, refine, gate and update every active track on one image;
-        returns (T,) bool measured."""
+        returns (T,) bool measured. ``limits``: :meth:`_cost_limits`, if already taken."""
+        limits = self._cost_limits() if limits is None else limits
         if self.compiled_step:
-            return self._step_compiled(image, field)
+            return self._step_compiled(image, field, limits)
         cfg = self.config
         kf = self.kf
         act = np.flatnonzero(self._active)
@@ -605,7 +597,7 @@ class MarkerTracker:
         # body costs ~0.5 at its true place) is judged beyond what the image noise explains:
         # threshold t becomes c0 + (1 - c0) t; faint slivers (edge-on) are not relaxed
         c0 = np.where(self._faint[act], self.templates.noise_cost(act), 0.0)
-        lost_all, reacquire_all = self._cost_limits()
+        lost_all, reacquire_all = limits[:2]
         lost_cost = c0 + (1.0 - c0) * lost_all[act]
 
         # pass 1: around the prediction
@@ -709,7 +701,7 @@ class MarkerTracker:
         measured[act[accept]] = True
         return measured
 
-    def _step_compiled(self, image, field) -> np.ndarray:
+    def _step_compiled(self, image, field, limits) -> np.ndarray:
         """:meth:`_step` with its stretches between the searches compiled
         (:mod:`.step_kernel`: the same arithmetic in the same order, so the same results bit
         for bit); the searches are :func:`.search_kernel.search` calls as in :meth:`_step`."""
@@ -718,7 +710,7 @@ class MarkerTracker:
         act = np.flatnonzero(self._active)
         views = self._view[act]
         q = kf._q
-        lost_all, reacquire_all = self._cost_limits()
+        lost_all, reacquire_all = limits[:2]
         pred, was_measured, gate, inside, c0, lost_cost = step_kernel.gate(
             act, kf.s, kf.cov, kf.dt, q[0], q[1], q[2], self._status, self._faint,
             self.templates._noise_cost, self._view, self._edges, self._has_polygon,
@@ -760,27 +752,27 @@ class MarkerTracker:
                                           cfg.template_rate, cfg.template_anchor)
         return measured
 
-    def _cost_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """(T,) each track's ``lost_cost`` and ``reacquire_cost``: the ``paired_`` ones for a
-        track whose marker was measured in the other view of an epipolar pair (front and a
-        checked mirror) in the last step, where step 8 catches a wrong match."""
+    def _cost_limits(self) -> tuple:
+        """(T,) each track's ``lost_cost`` and ``reacquire_cost`` for the next step: the
+        ``paired_`` ones for a track whose marker was measured in the other view of an epipolar
+        pair (front and a checked mirror) in the last step, where step 8 catches a wrong match;
+        and (T,) its strict limit, without the ``paired_`` costs (the report's, step 8). Compiled
+        where the step is (:func:`.step_kernel.cost_limits`, the same values)."""
         cfg = self.config
         if self.compiled_step:
-            return self._compiled_limits()[:2]
+            return step_kernel.cost_limits(
+                self._status, self._faint, self.templates._noise_cost,
+                self.epipolar.normal_rows, float(cfg.lost_cost), float(cfg.reacquire_cost),
+                float(cfg.paired_lost_cost), float(cfg.paired_reacquire_cost))
         measured = (self._status == MarkerStatus.MEASURED).reshape(self.n_views,
                                                                    self.n_markers)
         paired = self.epipolar.partnered(measured).reshape(-1)
+        c0 = np.where(self._faint, self.templates.noise_cost(slice(None)), 0.0)
+        strict = c0 + (1.0 - c0) * np.where(self._status == MarkerStatus.MEASURED,
+                                            cfg.lost_cost, cfg.reacquire_cost)
         return (np.where(paired, float(cfg.paired_lost_cost), float(cfg.lost_cost)),
-                np.where(paired, float(cfg.paired_reacquire_cost), float(cfg.reacquire_cost)))
-
-    def _compiled_limits(self) -> tuple:
-        """:meth:`_cost_limits` and :meth:`_strict_limits` in one compiled loop
-        (:func:`.step_kernel.cost_limits`, the same values)."""
-        cfg = self.config
-        return step_kernel.cost_limits(
-            self._status, self._faint, self.templates._noise_cost, self.epipolar.normal_rows,
-            float(cfg.lost_cost), float(cfg.reacquire_cost), float(cfg.paired_lost_cost),
-            float(cfg.paired_reacquire_cost))
+                np.where(paired, float(cfg.paired_reacquire_cost), float(cfg.reacquire_cost)),
+                strict)
 
     def _by_track(self, act, values) -> np.ndarray:
         """(T, ...) array holding ``values`` (k, ...) at tracks ``act``, NaN elsewhere."""
